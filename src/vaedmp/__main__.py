@@ -1,0 +1,5 @@
+import sys
+
+from vaedmp.cli import main
+
+sys.exit(main())

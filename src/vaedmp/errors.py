@@ -1,0 +1,43 @@
+"""Errors the platform raises for bad input.
+
+Every error names *where* the problem is (a file, a line, a config key) and *what was expected*, so
+the CLI can print it in one line and exit non-zero without a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class VaedmpError(Exception):
+    """Base class of every error the CLI reports without a traceback."""
+
+
+class DataError(VaedmpError):
+    """Bad demonstration data: a malformed file, NaN values, wrong shapes, an unknown clip.
+
+    Args:
+        message: what is wrong and what was expected.
+        path: the file the problem is in, if any.
+        line: the 1-based line number in a text file, if known.
+    """
+
+    def __init__(self, message: str, path: str | Path | None = None, line: int | None = None):
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.message = message
+        where = ""
+        if self.path is not None:
+            where = self.path if line is None else f"{self.path}:{line}"
+            where += ": "
+        super().__init__(where + message)
+
+
+class ConfigError(VaedmpError):
+    """A bad configuration value: names the key, the value and what was expected."""
+
+    def __init__(self, key: str, value: object, expected: str):
+        self.key = key
+        self.value = value
+        self.expected = expected
+        super().__init__(f"config key {key!r} = {value!r}: expected {expected}")

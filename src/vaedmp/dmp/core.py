@@ -102,7 +102,9 @@ class DMPConfig:
 
 
 # ---------------------------------------------------------------------------- basis (eq. 2-3)
-def canonical_time(n_steps: int, n_ref: int, tau: float = 1.0, *, device=None, dtype=None) -> Tensor:
+def canonical_time(
+    n_steps: int, n_ref: int, tau: float = 1.0, *, device=None, dtype=None
+) -> Tensor:
     """(T,) canonical time s_t = t / ((n_ref - 1) tau) of absolute steps t = 0 .. n_steps - 1."""
     t = torch.arange(n_steps, device=device, dtype=dtype or torch.get_default_dtype())
     return t / (max(n_ref - 1, 1) * tau)
@@ -117,6 +119,10 @@ def basis_matrix(s: Tensor, cfg: DMPConfig) -> Tensor:
 
     Returns:
         (..., K) rows Psi_i(s) / sum_j Psi_j(s); for ``basis="phase"`` multiplied by the phase x.
+        For ``basis="time"`` the rows sum to 1 on [0, 1]; outside it they are multiplied by
+        exp(-0.5 (d / sigma)^2), d the distance to [0, 1], so that the forcing term fades out
+        over about one basis width after the nominal end (the normalised rows alone would hold
+        the last weight forever and the goal would be missed).
     """
     k = cfg.n_basis
     grid = torch.linspace(0.0, 1.0, k, device=s.device, dtype=s.dtype)
@@ -124,11 +130,17 @@ def basis_matrix(s: Tensor, cfg: DMPConfig) -> Tensor:
     if cfg.basis == "time":
         sigma = cfg.width * spacing
         log_psi = -0.5 * ((s[..., None] - grid) / sigma) ** 2  # (..., K)
-        return torch.softmax(log_psi, dim=-1)  # = Psi / sum(Psi), stable far from all centres
+        rows = torch.softmax(log_psi, dim=-1)  # = Psi / sum(Psi), stable far from all centres
+        outside = (s - s.clamp(0.0, 1.0)) / sigma  # (...,) 0 on [0, 1]
+        return rows * torch.exp(-0.5 * outside**2)[..., None]
     x = torch.exp(-cfg.alpha_x * s)  # (...,) phase of the canonical system
     centres = torch.exp(-cfg.alpha_x * grid)  # (K,)
     # widths from the spacing of neighbouring centres in phase space
-    gaps = torch.cat([centres[:-1] - centres[1:], (centres[-2:-1] - centres[-1:])]) if k > 1 else centres
+    gaps = (
+        torch.cat([centres[:-1] - centres[1:], (centres[-2:-1] - centres[-1:])])
+        if k > 1
+        else centres
+    )
     sigma = cfg.width * gaps
     log_psi = -0.5 * ((x[..., None] - centres) / sigma) ** 2
     return torch.softmax(log_psi, dim=-1) * x[..., None]
@@ -139,11 +151,15 @@ def forcing(phi: Tensor, w: Tensor) -> Tensor:
 
     Args:
         phi: (T, K) or (B, T, K) basis activations.
-        w: (B, K, Z) weights.
+        w: (B, K, Z) weights, or (B, T, K, Z) weights per step (movement switching, eq. 23).
 
     Returns:
         (B, T, Z).
     """
+    if w.dim() == 4:
+        if phi.dim() == 2:
+            return torch.einsum("tk,btkz->btz", phi, w)
+        return torch.einsum("btk,btkz->btz", phi, w)
     if phi.dim() == 2:
         return torch.einsum("tk,bkz->btz", phi, w)
     return torch.einsum("btk,bkz->btz", phi, w)
@@ -161,6 +177,11 @@ def goal_scale(
     ``"none"`` gives ones; ``"delta"`` gives (g - y0); ``"normalised"`` gives
     (g - y0) / (|g_fit - y0_fit| + eta), where the ``_fit`` values are those of the demonstration
     the weights were fitted to (default: the same as ``z_goal`` and ``z0``).
+
+    ``"normalised"`` is bounded by |g - y0| / eta whatever the demonstration, also where
+    g_fit == y0_fit; weights fitted by dividing the target by ``"delta"`` explode there
+    (:mod:`vaedmp.dmp.joint` puts the factor into the design matrix instead). All arguments
+    broadcast (e.g. z_goal (B, T, Z) per step against z0 (B, 1, Z)).
     """
     delta = z_goal - z0
     if cfg.goal_scaling == "none":
@@ -186,21 +207,27 @@ def transition_matrix(cfg: DMPConfig, dt: float, *, device=None, dtype=None) -> 
     )
 
 
-def control_input(cfg: DMPConfig, dt: float, z_goal: Tensor, f: Tensor, eps: Tensor | None = None) -> Tensor:
+def _drive(cfg: DMPConfig, z_goal: Tensor, f: Tensor, eps: Tensor | None) -> Tensor:
+    """u_t = alpha beta z_goal + f_t + eps_t, (B, T, Z); z_goal (B, Z) or per step (B, T, Z)."""
+    goal = z_goal[:, None, :] if z_goal.dim() == 2 else z_goal
+    u = cfg.alpha * cfg.beta_ * goal + f
+    return u if eps is None else u + eps
+
+
+def control_input(
+    cfg: DMPConfig, dt: float, z_goal: Tensor, f: Tensor, eps: Tensor | None = None
+) -> Tensor:
     """b_t of eq. (11): [dt, 1]^T (alpha beta z_goal + f_t + eps_t) dt / tau^2.
 
     Args:
-        z_goal: (B, Z) goal.
+        z_goal: (B, Z) goal, or (B, T, Z) a goal per step (movement switching, eq. 23).
         f: (B, T, Z) forcing term (already goal-scaled).
         eps: (B, T, Z) noise or None for zero noise.
 
     Returns:
         (B, T, Z, 2) control for the state (z, z_dot).
     """
-    u = cfg.alpha * cfg.beta_ * z_goal[:, None, :] + f
-    if eps is not None:
-        u = u + eps
-    u = u * (dt / cfg.tau**2)  # (B, T, Z)
+    u = _drive(cfg, z_goal, f, eps) * (dt / cfg.tau**2)  # (B, T, Z)
     return torch.stack([u * dt, u], dim=-1)  # (B, T, Z, 2)
 
 
@@ -208,8 +235,7 @@ def matrix_powers(a: Tensor, n: int) -> Tensor:
     """(n, 2, 2) powers A^0 .. A^{n-1}, by doubling (log2(n) batched products, no step loop)."""
     p = torch.eye(a.shape[-1], device=a.device, dtype=a.dtype)[None]  # (1, 2, 2)
     while p.shape[0] < n:
-        m = p.shape[0]
-        a_m = p[-1] @ a  # A^m
+        a_m = p[-1] @ a  # A^m for m = len(p)
         p = torch.cat([p, a_m[None] @ p], dim=0)  # A^0 .. A^{2m-1}
     return p[:n]
 
@@ -240,8 +266,91 @@ def rollout_linear(a: Tensor, s0: Tensor, b: Tensor) -> Tensor:
     return torch.cat([s0[:, None], free + forced], dim=1)
 
 
+def spectral_radius(cfg: DMPConfig, dt: float) -> float:
+    """Largest |eigenvalue| of A (eq. 10): the discrete transition is stable iff it is < 1."""
+    a = transition_matrix(cfg, dt, dtype=torch.float64)
+    return float(torch.linalg.eigvals(a).abs().max())
+
+
+@functools.lru_cache(maxsize=256)
+def _operator(
+    alpha: float, beta: float, tau: float, dt: float, n_steps: int, dtype: torch.dtype, device
+) -> tuple[Tensor, Tensor]:
+    """The cached (free, forced) operators of :func:`rollout_operator` (read-only tensors)."""
+    cfg = DMPConfig(alpha=alpha, beta=beta, tau=tau, n_basis=1)
+    # built outside inference mode and without a graph: the cache may outlive either context
+    with torch.inference_mode(False), torch.no_grad():
+        a = transition_matrix(cfg, dt, dtype=torch.float64)
+        powers = matrix_powers(a, n_steps)  # (T, 2, 2) A^0 .. A^{T-1}
+        h = dt / tau**2
+        c = torch.tensor([dt * h, h], dtype=torch.float64)  # b_t = c u_t (eq. 11)
+        pc = powers @ c  # (T, 2) A^j c
+        t = torch.arange(n_steps)[:, None]  # target step 0 .. T-1
+        k = torch.arange(n_steps - 1)[None, :]  # source step 0 .. T-2
+        lag = t - 1 - k  # (T, T-1)
+        forced = pc[lag.clamp(min=0)] * (lag >= 0)[..., None]  # (T, T-1, 2)
+        forced = forced.permute(2, 0, 1).contiguous()  # (2, T, T-1)
+        free = powers.permute(1, 2, 0).contiguous()  # (2, 2, T): free[i, j, t] = A^t_ij
+        return free.to(device=device, dtype=dtype), forced.to(device=device, dtype=dtype)
+
+
+@functools.lru_cache(maxsize=256)
+def _combined(
+    alpha: float, beta: float, tau: float, dt: float, n_steps: int, dtype: torch.dtype, device
+) -> Tensor:
+    """(T+2, 2T) operator mapping the inputs [z0, z_dot0, z_goal, u_0 .. u_{T-2}] (with
+    u_k = f_k + eps_k) to the outputs [z_0 .. z_{T-1}, z_dot_0 .. z_dot_{T-1}] (read-only)."""
+    free, forced = _operator(alpha, beta, tau, dt, n_steps, torch.float64, torch.device("cpu"))
+    with torch.inference_mode(False), torch.no_grad():
+        n = n_steps
+        cols = [
+            free[:, 0].reshape(2 * n, 1),  # z0 -> (z_t, z_dot_t)
+            free[:, 1].reshape(2 * n, 1),  # z_dot0
+            alpha * beta * forced.sum(-1).reshape(2 * n, 1),  # a constant goal
+            forced.reshape(2 * n, n - 1),  # u_k
+        ]
+        m = torch.cat(cols, dim=1)  # (2T, T+2)
+        return m.T.contiguous().to(device=device, dtype=dtype)  # (T+2, 2T)
+
+
+def rollout_operator(
+    cfg: DMPConfig, dt: float, n_steps: int, *, device=None, dtype=None
+) -> tuple[Tensor, Tensor]:
+    """The linear operator of the closed-form rollout (eq. 9), s_t = A^t s_0 + sum_k A^{t-1-k} c u_k.
+
+    Args:
+        cfg: alpha, beta and tau are used.
+        dt: step duration.
+        n_steps: T, the number of states (T - 1 transitions).
+
+    Returns:
+        free: (2, 2, T) with free[i, j, t] = (A^t)_ij.
+        forced: (2, T, T-1) with forced[i, t, k] = (A^{t-1-k} c)_i for k < t, else 0, where
+            c = [dt, 1]^T dt / tau^2, so that z = forced[0] @ u + free[0, 0] z0 + free[0, 1] z_dot0.
+        Fresh copies: modifying them does not touch the cache.
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ConfigError("n_steps", n_steps, "a positive integer")
+    free, forced = _operator(
+        float(cfg.alpha),
+        float(cfg.beta_),
+        float(cfg.tau),
+        float(dt),
+        int(n_steps),
+        dtype or torch.get_default_dtype(),
+        torch.device(device) if device is not None else torch.device("cpu"),
+    )
+    return free.clone(), forced.clone()
+
+
 def transition_step(
-    cfg: DMPConfig, dt: float, z: Tensor, z_dot: Tensor, z_goal: Tensor, f: Tensor, eps: Tensor | None = None
+    cfg: DMPConfig,
+    dt: float,
+    z: Tensor,
+    z_dot: Tensor,
+    z_goal: Tensor,
+    f: Tensor,
+    eps: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """One step of eq. (8); every tensor (B, Z). Returns (z_{t+1}, z_dot_{t+1})."""
     acc = cfg.alpha * (cfg.beta_ * (z_goal - z) - cfg.tau * z_dot) + f
@@ -262,18 +371,29 @@ def rollout(
 ) -> tuple[Tensor, Tensor]:
     """Roll the DMP out in closed form when the controls do not depend on the state.
 
+    One matrix product with the cached operator of :func:`rollout_operator` (eq. 9); equal to
+    :func:`rollout_reference` up to rounding, differentiable in every tensor argument.
+
     Args:
-        z0, z_dot0, z_goal: (B, Z).
+        z0, z_dot0: (B, Z) initial state.
+        z_goal: (B, Z), or (B, T-1, Z) a goal per transition (movement switching, eq. 23).
         f: (B, T-1, Z) goal-scaled forcing term for the transitions t -> t+1.
         eps: (B, T-1, Z) noise, or None.
 
     Returns:
         z, z_dot: (B, T, Z) each, with z[:, 0] = z0.
     """
-    a = transition_matrix(cfg, dt, device=z0.device, dtype=z0.dtype)
-    b = control_input(cfg, dt, z_goal, f, eps)
-    s = rollout_linear(a, torch.stack([z0, z_dot0], dim=-1), b)
-    return s[..., 0], s[..., 1]
+    n = f.shape[1] + 1
+    op = _combined(
+        float(cfg.alpha), float(cfg.beta_), float(cfg.tau), float(dt), n, z0.dtype, z0.device
+    )  # (T+2, 2T)
+    u = f if eps is None else f + eps  # (B, T-1, Z)
+    if z_goal.dim() == 3:  # a goal per step enters through the drive, not the goal column
+        u = u + cfg.alpha * cfg.beta_ * z_goal
+        z_goal = torch.zeros_like(z0)
+    inputs = torch.cat([z0[:, None], z_dot0[:, None], z_goal[:, None], u], dim=1)  # (B, T+2, Z)
+    out = inputs.transpose(1, 2) @ op  # (B, Z, 2T): one folded matrix product
+    return out[..., :n].transpose(1, 2), out[..., n:].transpose(1, 2)  # (B, T, Z) each
 
 
 def rollout_reference(
@@ -289,7 +409,8 @@ def rollout_reference(
     zs, zds = [z0], [z_dot0]
     z, zd = z0, z_dot0
     for t in range(f.shape[1]):
-        z, zd = transition_step(cfg, dt, z, zd, z_goal, f[:, t], None if eps is None else eps[:, t])
+        goal = z_goal if z_goal.dim() == 2 else z_goal[:, t]
+        z, zd = transition_step(cfg, dt, z, zd, goal, f[:, t], None if eps is None else eps[:, t])
         zs.append(z)
         zds.append(zd)
     return torch.stack(zs, 1), torch.stack(zds, 1)
@@ -301,5 +422,13 @@ def velocity_from_states(z0: Tensor, z1: Tensor, dt: float) -> Tensor:
 
 
 def n_steps_for_tau(n_steps: int, tau: float) -> int:
-    """Number of steps of a rollout stretched by tau: the last step lands on s = 1 exactly."""
+    """Number of steps of a rollout stretched by tau at the same dt.
+
+    (n_steps - 1) tau rounded, plus one: for integer (n_steps - 1) tau the last step lands on the
+    canonical time s = 1 exactly (tau = 2 doubles the duration: 70 steps -> 139).
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ConfigError("n_steps", n_steps, "a positive integer")
+    if not tau > 0:
+        raise ConfigError("tau", tau, "a positive number")
     return int(round((n_steps - 1) * tau)) + 1

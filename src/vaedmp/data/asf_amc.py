@@ -1,0 +1,349 @@
+"""CMU's native format: ASF (skeleton) and AMC (motion), read into a :class:`MocapClip`.
+
+ASF sections: ``:units`` (mass, length, angle), ``:root`` (order, axis, position, orientation),
+``:bonedata`` (``begin``/``end`` blocks with id, name, direction, length, axis, dof, limits) and
+``:hierarchy`` (``parent child ...`` lines). AMC: optional ``#`` comments and ``:FULLY-SPECIFIED``
+/ ``:DEGREES`` keywords, then per frame a frame-number line followed by ``bone v1 v2 ...`` lines.
+
+Conversion to the BVH-style skeleton of :mod:`vaedmp.data.mocap`: each ASF bone becomes a joint at
+the bone's *start* (its parent's end); its offset is the parent bone's vector ``length *
+direction`` (zero below the root); bones without children get an end site ``<bone>_end``. The
+bone's rotation is ``C @ M @ C^T`` with ``C`` its ``axis`` frame; Acclaim applies the dof
+rotations in the listed order (``rx ry rz`` means ``M = Rz @ Ry @ Rx``), so the channels are
+stored reversed (``rz ry rx``) and the AMC values reordered to match. Lengths: CMU's ``length
+0.45`` means file units of 1/0.45 inch, ``scale_to_metres = 0.0254 / 0.45``.
+
+Shapes: F frames, C channels.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vaedmp.data.mocap import MocapClip, Skeleton, _axis_rotations
+from vaedmp.errors import DataError
+
+CMU_FRAME_TIME = 1.0 / 120.0
+_DOFS = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
+def _axis_frame(angles_deg: list[float], order: str, angle_unit: str) -> np.ndarray:
+    """C (3, 3) of an ASF ``axis`` line: rotations applied in ``order`` (XYZ: C = Rz Ry Rx)."""
+    a = np.asarray(angles_deg, dtype=np.float64)
+    if angle_unit == "deg":
+        a = np.deg2rad(a)
+    c = np.eye(3)
+    for ch, ang in zip(order.lower(), a):
+        c = _axis_rotations(np.array([ang]), "xyz".index(ch))[0] @ c
+    return c
+
+
+def _lines(path: Path, what: str) -> list[str]:
+    try:
+        return path.read_text(errors="replace").splitlines()
+    except OSError as exc:
+        raise DataError(f"cannot read {what} file ({exc.strerror})", path) from exc
+
+
+def _floats(parts: list[str], n: int, what: str, path: Path, line: int) -> list[float]:
+    if len(parts) != n:
+        raise DataError(f"{what}: expected {n} numbers, got {len(parts)}", path, line)
+    try:
+        return [float(v) for v in parts]
+    except ValueError:
+        raise DataError(f"{what}: expected numbers, got {' '.join(parts)!r}", path, line) from None
+
+
+def read_asf(path: str | Path) -> Skeleton:
+    """Read an ASF skeleton.
+
+    Returns:
+        Skeleton (see the module docstring for the conversion); ``limits`` in the ASF's angle unit
+        (``angle_unit``), ``units`` and ``scale_to_metres`` from ``:units``, ``dof_order`` the
+        AMC value order of each bone.
+
+    Raises:
+        DataError (file and line): unknown sections or keywords, bad numbers, fewer limits lines
+        than dofs, a bone in the hierarchy that was never defined, no hierarchy below the root.
+    """
+    path = Path(path)
+    lines = _lines(path, "ASF")
+    section = None
+    length_unit, angle_unit = 1.0, "deg"
+    root_order = ["tx", "ty", "tz", "rx", "ry", "rz"]
+    root_axis, root_orientation = "XYZ", [0.0, 0.0, 0.0]
+    bones: dict[str, dict] = {}
+    children: dict[str, list[str]] = {}
+    child_line: dict[str, int] = {}
+    current: dict | None = None
+    pending_limits = 0
+    for no, raw in enumerate(lines, start=1):
+        text = raw.split("#", 1)[0].strip()
+        if not text:
+            continue
+        parts = text.split()
+        key = parts[0].lower()
+        if pending_limits and not (key == "limits" or key.startswith("(")):
+            raise DataError(
+                f"bone {current['name']!r}: {pending_limits} more limits line(s) expected, one "
+                "per dof",
+                path,
+                no,
+            )
+        if key.startswith(":"):
+            section = key[1:]
+            if section in (
+                "version",
+                "name",
+                "documentation",
+                "units",
+                "root",
+                "bonedata",
+                "hierarchy",
+            ):
+                continue
+            raise DataError(f"unknown ASF section {parts[0]!r}", path, no)
+        if section == "units":
+            if key == "length":
+                length_unit = _floats(parts[1:], 1, "length unit", path, no)[0]
+            elif key == "angle":
+                angle_unit = "rad" if parts[1].lower().startswith("rad") else "deg"
+        elif section == "root":
+            if key == "order":
+                root_order = [p.lower() for p in parts[1:]]
+                bad = [p for p in root_order if p not in _DOFS]
+                if bad:
+                    raise DataError(
+                        f"root order: unknown dof {bad[0]!r}; expected {_DOFS}", path, no
+                    )
+            elif key == "axis":
+                root_axis = parts[1] if len(parts) > 1 else "XYZ"
+            elif key == "orientation":
+                root_orientation = _floats(parts[1:], 3, "root orientation", path, no)
+        elif section == "bonedata":
+            if key == "begin":
+                current = {"line": no, "dof": [], "limits": [], "axis": ([0, 0, 0], "XYZ")}
+            elif current is None:
+                raise DataError(f"{parts[0]!r} outside a begin ... end block", path, no)
+            elif key == "end":
+                for req in ("name", "direction", "length"):
+                    if req not in current:
+                        raise DataError(f"bone block without {req!r}", path, current["line"])
+                if len(current["limits"]) != len(current["dof"]):
+                    raise DataError(
+                        f"bone {current['name']!r}: {len(current['dof'])} dof but "
+                        f"{len(current['limits'])} limits",
+                        path,
+                        no,
+                    )
+                bones[current["name"]] = current
+                current = None
+            elif key == "id":
+                pass
+            elif key == "name":
+                current["name"] = parts[1]
+            elif key == "direction":
+                current["direction"] = _floats(parts[1:], 3, "direction", path, no)
+            elif key == "length":
+                current["length"] = _floats(parts[1:], 1, "length", path, no)[0]
+            elif key == "axis":
+                current["axis"] = (
+                    _floats(parts[1:4], 3, "axis", path, no),
+                    parts[4] if len(parts) > 4 else "XYZ",
+                )
+            elif key == "dof":
+                dof = [p.lower() for p in parts[1:]]
+                bad = [p for p in dof if p not in _DOFS]
+                if bad:
+                    raise DataError(
+                        f"bone {current['name']!r}: unsupported dof {bad[0]!r}; expected "
+                        "rx, ry, rz (or tx, ty, tz)",
+                        path,
+                        no,
+                    )
+                current["dof"] = dof
+                pending_limits = len(dof)
+            elif key == "limits" or key.startswith("("):
+                body = text[len("limits") :] if key == "limits" else text
+                nums = body.replace("(", " ").replace(")", " ").split()
+                lo, hi = (float(v) for v in _check_limit(nums, path, no))
+                current["limits"].append((lo, hi))
+                pending_limits -= 1
+            else:
+                raise DataError(f"unknown bone keyword {parts[0]!r}", path, no)
+        elif section == "hierarchy":
+            if key in ("begin", "end"):
+                continue
+            if parts[0] != "root" and parts[0] not in bones:
+                raise DataError(f"hierarchy: unknown bone {parts[0]!r}", path, no)
+            for child in parts[1:]:
+                if child not in bones:
+                    raise DataError(f"hierarchy: unknown bone {child!r}", path, no)
+                children.setdefault(parts[0], []).append(child)
+                child_line[child] = no
+    if current is not None:
+        raise DataError("truncated ASF: bone block without 'end'", path, current["line"])
+    if "root" not in children:
+        raise DataError("no ':hierarchy' below 'root'", path, len(lines))
+
+    names, parents, offsets, channels, pre, limits = [], [], [], [], [], []
+
+    def rev(dof: list[str]) -> list[str]:
+        t = [d for d in dof if d.startswith("t")]
+        r = [d for d in dof if d.startswith("r")]
+        return t + r[::-1]
+
+    names.append("root")
+    parents.append(-1)
+    offsets.append([0.0, 0.0, 0.0])
+    channels.append(rev(root_order))
+    pre.append(_axis_frame(root_orientation, root_axis, angle_unit))
+    limits.append(None)
+    index = {"root": 0}
+
+    def add(bone: str, parent: str) -> None:
+        b = bones[bone]
+        pb = bones.get(parent)
+        off = [0.0, 0.0, 0.0] if pb is None else list(np.asarray(pb["direction"]) * pb["length"])
+        index[bone] = len(names)
+        names.append(bone)
+        parents.append(index[parent])
+        offsets.append(off)
+        chs = rev(b["dof"])
+        channels.append(chs)
+        pre.append(_axis_frame(b["axis"][0], b["axis"][1], angle_unit))
+        lim = dict(zip(b["dof"], b["limits"]))
+        limits.append([lim[c] for c in chs])
+        kids = children.get(bone, [])
+        for kid in kids:
+            add(kid, bone)
+        if not kids:
+            names.append(f"{bone}_end")
+            parents.append(index[bone])
+            offsets.append(list(np.asarray(b["direction"]) * b["length"]))
+            channels.append([])
+            pre.append(None)
+            limits.append(None)
+
+    for kid in children["root"]:
+        add(kid, "root")
+    scale = 0.0254 / length_unit if length_unit > 0 else None
+    skel = Skeleton(
+        names,
+        parents,
+        np.array(offsets),
+        channels,
+        pre_rotations=pre,
+        limits=limits,
+        units=f"inches/{length_unit:g}" if length_unit != 1.0 else "inches",
+        scale_to_metres=scale,
+        angle_unit=angle_unit,
+        dof_order={"root": root_order, **{b: v["dof"] for b, v in bones.items()}},
+        source=str(path),
+    )
+    return skel
+
+
+def _check_limit(nums: list[str], path: Path, line: int) -> list[str]:
+    if len(nums) != 2:
+        raise DataError(f"limits: expected '(lower upper)', got {' '.join(nums)!r}", path, line)
+    for v in nums:
+        try:
+            float(v)
+        except ValueError:
+            raise DataError(f"limits: {v!r} is not a number", path, line) from None
+    return nums
+
+
+def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME_TIME) -> MocapClip:
+    """Read an AMC motion for ``skeleton`` (from :func:`read_asf`).
+
+    Every frame must give every bone that has dofs, with one value per dof (bones without dofs
+    may be omitted). Values are reordered into the skeleton's channel order.
+
+    Raises:
+        DataError (file and line): an unknown bone, a wrong number of values for a bone's dofs, a
+            non-numeric value, a frame that lacks bones (a truncated file), no frames.
+    """
+    path = Path(path)
+    lines = _lines(path, "AMC")
+    dof_order = skeleton.dof_order or {}
+    if not dof_order:
+        raise DataError("read_amc needs a skeleton from read_asf", path)
+    angle_unit = skeleton.angle_unit
+    # column of each (bone, dof) in the channel vector
+    col = {}
+    k = 0
+    for name, chs in zip(skeleton.names, skeleton.channels):
+        for ch in chs:
+            col[(name, ch)] = k
+            k += 1
+    n_channels = k
+    needed = {b for b, d in dof_order.items() if d}
+    frames: list[np.ndarray] = []
+    seen: set[str] = set()
+    frame_line = 0
+    current: np.ndarray | None = None
+
+    def close(no: int) -> None:
+        missing = sorted(needed - seen)
+        if missing:
+            raise DataError(
+                f"frame {len(frames) + 1} (line {frame_line}) lacks bone(s) {missing[:5]}: "
+                "truncated or incomplete AMC file",
+                path,
+                no,
+            )
+        frames.append(current)
+
+    for no, raw in enumerate(lines, start=1):
+        text = raw.strip()
+        if not text or text.startswith("#"):
+            continue
+        if text.startswith(":"):
+            if text.upper().startswith(":RADIANS"):
+                angle_unit = "rad"
+            continue
+        parts = text.split()
+        if len(parts) == 1 and parts[0].isdigit():
+            if current is not None:
+                close(no)
+            current = np.zeros(n_channels)
+            seen = set()
+            frame_line = no
+            continue
+        bone = parts[0]
+        if current is None:
+            raise DataError(f"expected a frame number before bone {bone!r}", path, no)
+        if bone not in dof_order:
+            raise DataError(f"unknown bone {bone!r} (not in the ASF skeleton)", path, no)
+        dofs = dof_order[bone]
+        vals = parts[1:]
+        if len(vals) != len(dofs):
+            raise DataError(
+                f"bone {bone!r}: expected {len(dofs)} values ({' '.join(dofs)}), got {len(vals)}",
+                path,
+                no,
+            )
+        try:
+            nums = [float(v) for v in vals]
+        except ValueError:
+            raise DataError(
+                f"bone {bone!r}: non-numeric value in {' '.join(vals)!r}", path, no
+            ) from None
+        for d, v in zip(dofs, nums):
+            current[col[(bone, d)]] = v
+        seen.add(bone)
+    if current is None:
+        raise DataError("no frames in AMC file", path, len(lines))
+    close(len(lines))
+    return MocapClip(
+        skeleton,
+        np.stack(frames),
+        float(frame_time),
+        str(path),
+        angle_unit,
+        {"asf": skeleton.source},
+    )

@@ -58,5 +58,7 @@ class Batch:
             x_goal=demos[:, -1],
             demo=demos,
             demo_index=torch.arange(n, device=demos.device),
-            label=torch.zeros(n, dtype=torch.long, device=demos.device) if labels is None else labels,
+            label=torch.zeros(n, dtype=torch.long, device=demos.device)
+            if labels is None
+            else labels,
         )

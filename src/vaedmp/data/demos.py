@@ -42,6 +42,8 @@ class Demonstrations:
         scale: (D,) per-joint divisor applied by :meth:`normalised` (defaults to ones: zero mean
             only, as in the paper).
         extras: named arrays that travel with the data (e.g. the KR5's end-effector paths).
+            Those listed in ``meta["per_demo_extras"]`` have one row per demonstration and are
+            sliced by :meth:`subset`; the others (test goals, ...) are kept whole.
         meta: JSON-serialisable free-form metadata (source options, test goals, ...).
     """
 
@@ -95,9 +97,13 @@ class Demonstrations:
         if self.joint_limits is not None:
             lim = np.asarray(self.joint_limits, dtype=np.float64)
             if lim.shape != (d, 2) or not np.all(lim[:, 0] <= lim[:, 1]):
-                raise DataError(f"joint_limits must be (D, 2) = ({d}, 2) with lower <= upper", where)
+                raise DataError(
+                    f"joint_limits must be (D, 2) = ({d}, 2) with lower <= upper", where
+                )
             self.joint_limits = lim
-        self.mean = values.reshape(-1, d).mean(0) if self.mean is None else np.asarray(self.mean, float)
+        self.mean = (
+            values.reshape(-1, d).mean(0) if self.mean is None else np.asarray(self.mean, float)
+        )
         self.scale = np.ones(d) if self.scale is None else np.asarray(self.scale, float)
         if self.mean.shape != (d,) or self.scale.shape != (d,) or np.any(self.scale <= 0):
             raise DataError("mean and scale must be (D,) with a positive scale", where)
@@ -149,19 +155,22 @@ class Demonstrations:
     def subset(self, index: np.ndarray | list[int]) -> Demonstrations:
         """The demonstrations at ``index``; normalisation statistics are kept, not recomputed."""
         idx = np.asarray(index, dtype=np.int64)
+        per_demo = set(self.meta.get("per_demo_extras", ()))
         return replace(
             self,
             values=self.values[idx],
             labels=[self.labels[i] for i in idx],
             sources=[self.sources[i] for i in idx],
-            extras={k: v[idx] if v.ndim and v.shape[0] == self.n_demos else v for k, v in self.extras.items()},
+            extras={k: v[idx] if k in per_demo else v for k, v in self.extras.items()},
         )
 
     def select(self, labels: list[str]) -> Demonstrations:
         """The demonstrations whose label is in ``labels``; unknown labels raise DataError."""
         unknown = sorted(set(labels) - set(self.labels))
         if unknown:
-            raise DataError(f"unknown movement type(s) {unknown}; this data set has {self.classes}", self.name)
+            raise DataError(
+                f"unknown movement type(s) {unknown}; this data set has {self.classes}", self.name
+            )
         return self.subset([i for i, c in enumerate(self.labels) if c in labels])
 
     def with_statistics(self, mean: np.ndarray, scale: np.ndarray) -> Demonstrations:

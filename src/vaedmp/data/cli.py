@@ -1,0 +1,177 @@
+"""``vaedmp data list | show | fetch-cmu``: look at the data sources.
+
+This module only builds the parser; the readers, numpy and matplotlib are imported inside the
+command functions so that ``vaedmp data --help`` answers fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``data`` command group to the ``vaedmp`` parser."""
+    data = subparsers.add_parser(
+        "data",
+        help="list, inspect and fetch demonstration data",
+        description="List the data sources, show a data set (summary and figures), fetch CMU files.",
+    )
+    sub = data.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
+
+    p = sub.add_parser("list", help="the built-in sources, accepted file types and DeepMimic clips")
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser(
+        "show",
+        help="print a data set's summary and plot its trajectories and poses",
+        description="Load SOURCE (a built-in name or a file path), print its summary, write "
+        "trajectories.png and poses.png.",
+    )
+    p.add_argument("source", metavar="SOURCE", help="'deepmimic', 'kuka' or a file path")
+    p.add_argument("--n-steps", type=int, default=None, help="resample to N steps")
+    p.add_argument("--out", default=None, help="output folder (default ./outputs/data/<name>/)")
+    p.add_argument(
+        "--option",
+        "-o",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="reader option (value parsed as JSON if it can be, e.g. windows=2, "
+        "clips='[\"humanoid3d_walk\"]'); repeatable",
+    )
+    p.add_argument("--demo", type=int, default=0, help="demonstration index for the pose strip")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the data cache")
+    p.add_argument("--cache-dir", default=None, help="cache folder (default $VAEDMP_CACHE_DIR)")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser(
+        "fetch-cmu",
+        help="download CMU motion capture files (needs internet)",
+        description="Download a CMU subject's ASF skeleton and AMC trials into DEST.",
+    )
+    p.add_argument("subject", type=int, metavar="SUBJECT", help="CMU subject number, e.g. 35")
+    p.add_argument(
+        "trials",
+        type=int,
+        nargs="*",
+        metavar="TRIAL",
+        help="trial numbers, e.g. 1 2 (default: all)",
+    )
+    p.add_argument("--dest", default="data/cmu", help="destination folder (default data/cmu)")
+    p.add_argument(
+        "--base-url",
+        default=None,
+        help="subject folder URL pattern with {subject}, e.g. 'http://host/subjects/{subject:02d}/' "
+        "(default CMU's server)",
+    )
+    p.add_argument("--timeout", type=float, default=30.0, help="seconds per request")
+    p.set_defaults(func=cmd_fetch)
+
+    data.set_defaults(func=lambda args: _help(data))
+
+
+def _help(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 0
+
+
+def parse_options(items: list[str]) -> dict:
+    """``["key=value", ...]`` -> dict; a value is JSON when it parses as JSON, else a string."""
+    import json
+
+    from vaedmp.errors import ConfigError
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key.isidentifier():
+            raise ConfigError("--option", item, "KEY=VALUE with KEY a name")
+        try:
+            out[key] = json.loads(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from vaedmp.data.sources import list_sources
+
+    sources = list_sources()
+    print("built-in sources:")
+    for s in sources:
+        if s.kind == "builtin":
+            print(f"  {s.name:<12} {s.description}")
+    print("file types (a path, a folder of .bvh/.amc files, or paths separated by commas):")
+    for s in sources:
+        if s.kind == "file":
+            print(f"  {s.name:<12} {s.description}")
+    try:
+        from vaedmp.data.deepmimic import list_clips
+
+        clips = list_clips()
+    except ImportError as exc:
+        print(f"DeepMimic clips: not available ({exc})")
+        return 0
+    print("DeepMimic clips (source 'deepmimic', option clips=[...]):")
+    print(f"  {'clip':<32}{'frames':>7}{'dt s':>10}  {'loop':<6}class")
+    for c in clips:
+        loop = c.loop if isinstance(c.loop, str) else ("wrap" if c.loop else "none")
+        print(f"  {c.name:<32}{c.frames:>7}{c.dt:>10.4f}  {loop:<6}{c.movement or '-'}")
+    return 0
+
+
+def _out_name(name: str) -> str:
+    import re
+
+    stem = name.rsplit("/", 1)[-1]
+    for ext in (".npz", ".npy", ".mat", ".csv", ".bvh", ".amc", ".asf"):
+        if stem.lower().endswith(ext):
+            stem = stem[: -len(ext)]
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", stem) or "data"
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from vaedmp.data.sources import load_demonstrations, resolve_source
+    from vaedmp.errors import ConfigError
+
+    options = parse_options(args.option)
+    demos = load_demonstrations(
+        args.source,
+        n_steps=args.n_steps,
+        cache_dir=args.cache_dir,
+        use_cache=not args.no_cache,
+        **options,
+    )
+    if not 0 <= args.demo < demos.n_demos:
+        raise ConfigError("--demo", args.demo, f"an index in [0, {demos.n_demos - 1}]")
+    print(demos.summary())
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("outputs") / "data" / _out_name(resolve_source(args.source).name)
+    )
+    from vaedmp.viz.data_plots import plot_poses, plot_trajectories
+
+    written = [plot_trajectories(demos, out / "trajectories.png")]
+    if demos.pose is not None:
+        written.append(plot_poses(demos, out / "poses.png", demo=args.demo))
+    else:
+        print("poses      (no pose spec for this source: no pose strip)")
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_fetch(args: argparse.Namespace) -> int:
+    from vaedmp.data.fetch import fetch_cmu
+
+    kwargs = {"timeout": args.timeout}
+    if args.base_url:
+        kwargs["base_url"] = args.base_url
+    paths = fetch_cmu(args.subject, list(args.trials) or None, args.dest, **kwargs)
+    for path in paths:
+        print(f"wrote {path}")
+    return 0

@@ -1,1 +1,10 @@
-"""vaedmp.models"""
+"""vaedmp.models: the movement models as plain nn.Modules (no Lightning).
+
+Build them with :func:`vaedmp.models.factory.build_model` (``family`` one of
+``vaedmp.models.factory.FAMILIES``); every model implements :class:`vaedmp.models.base.MovementModel`.
+Nothing is imported here, so ``import vaedmp.models`` stays free of torch until a model is built.
+
+Modules: ``base`` (interface), ``components`` (shared networks and the latent-DMP part),
+``vae_dmp`` (VAE-DMP), ``ae_dmp`` (AE-DMP), ``vae`` (plain VAE), ``joint_dmp`` (joint-space DMP),
+``factory`` (build_model, config_keys).
+"""

@@ -1,0 +1,155 @@
+"""The plain, frame-wise VAE (sec. II-B, eq. 7): the latent-space comparison of Fig. 6.
+
+No time, no DMP: every frame is encoded and decoded on its own, with the encoder of eq. (12) and
+the constant-variance decoder of eq. (16-17). Loss, annealed like eq. (21) (c scales the
+likelihood and log p(z), not log q(z)); summed over dims, mean over batch and steps::
+
+    loss = -c loglik + encoder_kl (E_q[log q(z)] - c E_q[log p(z)])
+
+Shapes: B batch, L steps, D joints, Z latent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from vaedmp.data.batch import Batch
+from vaedmp.models.base import MovementModel, Rollout
+from vaedmp.models.components import (
+    GaussianDecoder,
+    GaussianEncoder,
+    check_bool,
+    check_int,
+    check_last_dim,
+    check_positive,
+    expected_log_q,
+    expected_log_std_normal,
+)
+
+
+@dataclass
+class VAEConfig:
+    """Plain VAE hyper-parameters.
+
+    Attributes:
+        n_dims: D (data-linked).
+        n_steps: T (data-linked; kept for a uniform interface, the VAE does not use time).
+        latent_dim: Z.
+        hidden: hidden units of the encoder and decoder (d -> hidden -> d' -> hidden -> d).
+        encoder_kl: weight of KL(q(z | x) || N(0, I)).
+        learn_dec_sigma, dec_sigma_init, enc_sigma_init, sigma_floor: as in VAEDMPConfig.
+    """
+
+    n_dims: int
+    n_steps: int
+    latent_dim: int = 5
+    hidden: int = 200
+    encoder_kl: float = 1.0
+    learn_dec_sigma: bool = True
+    dec_sigma_init: float = 0.1
+    enc_sigma_init: float = 0.1
+    sigma_floor: float = 1e-4
+
+    def __post_init__(self) -> None:
+        check_int("n_dims", self.n_dims, 1)
+        check_int("n_steps", self.n_steps, 1)
+        check_int("latent_dim", self.latent_dim, 1)
+        check_int("hidden", self.hidden, 1)
+        check_positive("encoder_kl", self.encoder_kl, allow_zero=True)
+        check_bool("learn_dec_sigma", self.learn_dec_sigma)
+        check_positive("dec_sigma_init", self.dec_sigma_init)
+        check_positive("enc_sigma_init", self.enc_sigma_init)
+        check_positive("sigma_floor", self.sigma_floor)
+
+
+class VAE(MovementModel):
+    """Frame-wise VAE; ``generate`` and the DMP methods raise (``has_dynamics = False``)."""
+
+    family = "vae"
+    has_dynamics = False
+
+    def __init__(self, config: VAEConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.encoder = GaussianEncoder(
+            c.n_dims, c.hidden, c.latent_dim, sigma_init=c.enc_sigma_init, sigma_floor=c.sigma_floor
+        )
+        self.decoder = GaussianDecoder(
+            c.latent_dim,
+            c.hidden,
+            c.n_dims,
+            sigma_init=c.dec_sigma_init,
+            learn_sigma=c.learn_dec_sigma,
+        )
+
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
+
+    def _check_frames(self, x: Tensor) -> None:
+        check_last_dim(x, self.config.n_dims, "D joints")
+
+    def encode(self, x: Tensor) -> Tensor:
+        """(..., D) -> (..., Z) latent means."""
+        self._check_frames(x)
+        return self.encoder(x)[0]
+
+    def decode(self, z: Tensor) -> Tensor:
+        """(..., Z) -> (..., D) decoded means."""
+        check_last_dim(z, self.config.latent_dim, "Z latent dims")
+        return self.decoder(z)
+
+    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+        """Annealed negative ELBO (eq. 7) over every frame of the batch.
+
+        Returns:
+            loss and detached terms: loglik_enc, log_q_z, log_p_z, kl_z, recon_mse.
+        """
+        x = batch.x  # (B, L, D)
+        self._check_frames(x)
+        mu, log_sigma = self.encoder(x)  # (B, L, Z)
+        z = mu + torch.exp(log_sigma) * torch.randn_like(mu)
+        loglik = self.decoder.loglik(x, self.decoder(z)).mean()
+        log_q_z = expected_log_q(log_sigma).sum(-1).mean()
+        log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
+        loss = -c * loglik + self.config.encoder_kl * (log_q_z - c * log_p_z)
+        with torch.no_grad():
+            terms = {
+                "loglik_enc": loglik.detach(),
+                "log_q_z": log_q_z.detach(),
+                "log_p_z": log_p_z.detach(),
+                "kl_z": (log_q_z - log_p_z).detach(),
+                "recon_mse": ((self.decoder(mu) - x) ** 2).mean(),
+            }
+        return loss, terms
+
+    def reconstruct(self, demos: Tensor) -> Tensor:
+        """(N, T, D) -> (N, T, D) = decode(encode(x)), frame by frame."""
+        return self.decode(self.encode(demos))
+
+    def generate(self, demos: Tensor) -> Rollout:
+        raise self._no_dynamics()
+
+    def forcing_weights(self, demos: Tensor) -> Tensor:
+        raise self._no_dynamics()
+
+    def initial_state(self, demos: Tensor) -> tuple[Tensor, Tensor]:
+        raise self._no_dynamics()
+
+    def rollout_latent(
+        self,
+        z0: Tensor,
+        z_dot0: Tensor,
+        z_goal: Tensor,
+        w: Tensor,
+        n_steps: int,
+        *,
+        tau: float | None = None,
+        z_goal_fit: Tensor | None = None,
+        z0_fit: Tensor | None = None,
+    ) -> Tensor:
+        raise self._no_dynamics()

@@ -1,0 +1,229 @@
+"""VAE-DMP: a DMP in the latent space of a time-dependent VAE (DVBF), sec. II-C..E.
+
+Training path over a subsequence x_{t0} .. x_{t0+L-1} (B, L, D) of a demonstration:
+
+* l = 1 (eq. 14, 16): every frame is encoded, z ~ q_phi(z | x) (eq. 12), z* = g(z), and decoded.
+* l > 1 (eq. 15, 18): the latent DMP (eq. 8) starts at the encoded (sampled) first state z*_{t0},
+  with the initial velocity from the first two encoded states (sec. II-C4; their means: the
+  difference of two samples over dt would be noise of size sigma / dt), the goal z*_goal = g(mu(x_n)),
+  the forcing term f_t = Phi(t) w with w = MLP_w(x_{1:n}) (eq. 2, 22) and the noise
+  eps_{t+1} = eps_hat w_eps, eps_hat ~ p_gamma(. | x_{t+1}, z_t) (eq. 13); every later state is
+  decoded.
+
+Loss (eq. 21, analytic Gaussian terms, sum over dims, mean over batch and steps)::
+
+    loss = -c (loglik_enc + loglik_trans) + E_q[log q(eps)] - c E_q[log p(eps)]
+           + encoder_kl (E_q[log q(z)] - c E_q[log p(z)])
+
+with p(eps_hat) = p(z) = N(0, I). The encoder term is not in eq. (21): it makes the latent density
+of Fig. 9 a standard normal; it is annealed like the noise term (its log p part scales with c).
+
+Shapes: B batch, L subsequence steps, T demonstration steps, D joints, Z latent, K basis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from vaedmp.data.batch import Batch
+from vaedmp.dmp import core
+from vaedmp.models.components import (
+    GaussianDecoder,
+    GaussianEncoder,
+    LatentDMPModel,
+    LatentDMPSettings,
+    NoiseNet,
+    TransitionNet,
+    check_bool,
+    check_choice,
+    check_int,
+    check_last_dim,
+    check_positive,
+    expected_log_q,
+    expected_log_std_normal,
+)
+
+
+@dataclass
+class VAEDMPConfig(LatentDMPSettings):
+    """VAE-DMP hyper-parameters; the defaults are the paper's humanoid set-up (sec. III-A).
+
+    Attributes (besides :class:`LatentDMPSettings`):
+        transition: ``"mlp"`` -- z* = z + MLP(z) (sec. II-C2) -- or ``"identity"``.
+        g_hidden: hidden units of the transition network g.
+        noise_hidden: hidden units of the noise network p_gamma (eq. 13).
+        w_eps_init: w_eps starts at ``w_eps_init`` * I (Z, Z).
+        eps_scale: eps = eps_scale * eps_hat w_eps enters eq. (8) as an acceleration, like f;
+            None gives the forcing weights' scale (``w_scale``, by default alpha beta), so that
+            eps_hat ~ N(0, I) with w_eps ~ 0.1 I moves the attractor by ~0.1 latent units, as f
+            does. With eps_scale = 1 the noise moves z by ~dt^2 per step and the noise path is
+            inert (reconstruction = generation).
+        encoder_kl: weight of the encoder's KL to N(0, I) (0 turns it off).
+        learn_dec_sigma: learn the decoder's constant sigma (eq. 17) or keep ``dec_sigma_init``.
+        dec_sigma_init: the decoder's initial (or fixed) sigma, in normalised data units.
+        enc_sigma_init: the encoder's and noise network's initial sigma.
+        sigma_floor: the tiny floor added to the squared sigma outputs (eq. 12-13).
+    """
+
+    transition: str = "mlp"
+    g_hidden: int = 32
+    noise_hidden: int = 200
+    w_eps_init: float = 0.1
+    eps_scale: float | None = None
+    encoder_kl: float = 1.0
+    learn_dec_sigma: bool = True
+    dec_sigma_init: float = 0.1
+    enc_sigma_init: float = 0.1
+    sigma_floor: float = 1e-4
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_choice("transition", self.transition, ("mlp", "identity"))
+        check_int("g_hidden", self.g_hidden, 1)
+        check_int("noise_hidden", self.noise_hidden, 1)
+        check_positive("w_eps_init", self.w_eps_init)
+        if self.eps_scale is not None:
+            check_positive("eps_scale", self.eps_scale)
+        check_positive("encoder_kl", self.encoder_kl, allow_zero=True)
+        check_bool("learn_dec_sigma", self.learn_dec_sigma)
+        check_positive("dec_sigma_init", self.dec_sigma_init)
+        check_positive("enc_sigma_init", self.enc_sigma_init)
+        check_positive("sigma_floor", self.sigma_floor)
+
+
+class VAEDMP(LatentDMPModel):
+    """VAE-DMP (sec. II-C..E); "VAE-DMP single" is the same class with 120 hidden units."""
+
+    family = "vae_dmp"
+
+    def __init__(self, config: VAEDMPConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        z, d = c.latent_dim, c.n_dims
+        self.encoder = GaussianEncoder(
+            d, c.hidden, z, sigma_init=c.enc_sigma_init, sigma_floor=c.sigma_floor
+        )
+        self.g = TransitionNet(z, c.transition, c.g_hidden)
+        self.decoder = GaussianDecoder(
+            z, c.hidden, d, sigma_init=c.dec_sigma_init, learn_sigma=c.learn_dec_sigma
+        )
+        self.noise_net = NoiseNet(
+            d + z, c.noise_hidden, z, sigma_init=1.0, sigma_floor=c.sigma_floor
+        )
+        self.w_eps = nn.Parameter(c.w_eps_init * torch.eye(z))  # (Z, Z)
+        self._build_dynamics(c)
+        self.eps_scale = self.mlp_w.w_scale if c.eps_scale is None else float(c.eps_scale)
+
+    def noise(self, eps_hat: Tensor) -> Tensor:
+        """(..., Z) eps_hat -> (..., Z) the system noise eps = eps_scale eps_hat w_eps (eq. 8)."""
+        return self.eps_scale * eps_hat @ self.w_eps
+
+    # -- latent space --------------------------------------------------------------------------
+    def encode(self, x: Tensor) -> Tensor:
+        """(..., D) -> (..., Z) latent means z* = g(mu(x))."""
+        check_last_dim(x, self.config.n_dims, "D joints")
+        return self.g(self.encoder(x)[0])
+
+    def decode(self, z: Tensor) -> Tensor:
+        """(..., Z) -> (..., D) decoded means (eq. 17)."""
+        check_last_dim(z, self.config.latent_dim, "Z latent dims")
+        return self.decoder(z)
+
+    # -- training ------------------------------------------------------------------------------
+    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+        """Negative annealed lower bound of eq. (21) on a batch of subsequences.
+
+        Args:
+            batch: B subsequences (x: (B, L, D), t: (B, L), x_start/x_goal: (B, D), demo: (B, T, D)).
+            c: the annealing weight c_{t_a} in [0.01, 1].
+
+        Returns:
+            loss (scalar) and detached terms: loglik_enc, loglik_trans, log_q_eps, log_p_eps,
+            kl_eps, log_q_z, log_p_z, kl_z, recon_mse (transition path), recon_mse_enc.
+        """
+        x = batch.x  # (B, L, D)
+        self._check_subsequence(x)
+        cfg, dt = self.dmp, self.dt
+        n_trans = x.shape[1] - 1
+
+        # l = 1: encode and decode every frame (eq. 12, 14, 16)
+        mu, log_sigma = self.encoder(x)  # (B, L, Z) each
+        z_raw = mu + torch.exp(log_sigma) * torch.randn_like(mu)
+        z = self.g(z_raw)  # (B, L, Z) z*
+        log_q_z = expected_log_q(log_sigma).sum(-1).mean()
+        log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
+
+        # l > 1: the latent DMP from the encoded first state (eq. 8, 13, 15)
+        ends = self.encode(torch.stack([batch.x_start, batch.x_goal], dim=1))  # (B, 2, Z)
+        z_start, z_goal = ends[:, 0], ends[:, 1]  # (B, Z) each
+        w = self.batch_weights(batch)  # (B, K, Z)
+        phi = self.basis_at(batch.t[:, :-1])  # (B, L-1, K)
+        scale = core.goal_scale(cfg, z_goal, z_start)  # (B, Z)
+        f = core.forcing(phi, w) * scale[:, None]  # (B, L-1, Z)
+        z_t = z[:, 0]  # (B, Z)
+        z_dot = self._velocity(x, self.g(mu[:, :2]))  # (B, Z), from the means
+        states, eps_means, eps_log_sigmas = [], [], []
+        for j in range(n_trans):
+            m, s = self.noise_net(torch.cat([x[:, j + 1], z_t], dim=-1))  # (B, Z) each
+            eps_hat = m + torch.exp(s) * torch.randn_like(m)  # (B, Z) sample of eq. (13)
+            eps = self.noise(eps_hat)  # (B, Z)
+            z_t, z_dot = core.transition_step(cfg, dt, z_t, z_dot, z_goal, f[:, j], eps)
+            states.append(z_t)
+            eps_means.append(m)
+            eps_log_sigmas.append(s)
+        z_trans = torch.stack(states, dim=1)  # (B, L-1, Z)
+        m_eps = torch.stack(eps_means, dim=1)  # (B, L-1, Z)
+        s_eps = torch.stack(eps_log_sigmas, dim=1)  # (B, L-1, Z)
+
+        # decode both paths at once (eq. 16)
+        x_both = self.decoder(torch.cat([z, z_trans], dim=1))  # (B, 2L-1, D)
+        x_enc, x_hat = x_both[:, : n_trans + 1], x_both[:, n_trans + 1 :]
+        loglik_enc = self.decoder.loglik(x, x_enc).mean()
+        loglik_trans = self.decoder.loglik(x[:, 1:], x_hat).mean()
+        log_q_eps = expected_log_q(s_eps).sum(-1).mean()
+        log_p_eps = expected_log_std_normal(m_eps, s_eps).sum(-1).mean()
+
+        k = self.config.encoder_kl
+        loss = (
+            -c * (loglik_enc + loglik_trans)
+            + (log_q_eps - c * log_p_eps)
+            + k * (log_q_z - c * log_p_z)
+        )
+        with torch.no_grad():
+            terms = {
+                "loglik_enc": loglik_enc.detach(),
+                "loglik_trans": loglik_trans.detach(),
+                "log_q_eps": log_q_eps.detach(),
+                "log_p_eps": log_p_eps.detach(),
+                "kl_eps": (log_q_eps - log_p_eps).detach(),
+                "log_q_z": log_q_z.detach(),
+                "log_p_z": log_p_z.detach(),
+                "kl_z": (log_q_z - log_p_z).detach(),
+                "recon_mse": ((x_hat - x[:, 1:]) ** 2).mean(),
+                "recon_mse_enc": ((x_enc - x) ** 2).mean(),
+            }
+        return loss, terms
+
+    # -- evaluation ----------------------------------------------------------------------------
+    def reconstruct(self, demos: Tensor) -> Tensor:
+        """(N, T, D) -> (N, T, D): the transition path over the whole demonstration from the
+        encoded start, with the noise network's means (no sampling) as eps."""
+        self._check_demos(demos)
+        cfg, dt = self.dmp, self.dt
+        n, t_len, _ = demos.shape
+        z_t, z_dot = self.initial_state(demos)  # (N, Z) each
+        z_goal = self.encode(demos[:, -1])  # (N, Z)
+        w = self.forcing_weights(demos)  # (N, K, Z)
+        steps = torch.arange(t_len - 1, device=demos.device)
+        phi = self.basis_at(steps)  # (T-1, K)
+        f = core.forcing(phi, w) * core.goal_scale(cfg, z_goal, z_t)[:, None]  # (N, T-1, Z)
+        states = [z_t]
+        for j in range(t_len - 1):
+            m, _ = self.noise_net(torch.cat([demos[:, j + 1], z_t], dim=-1))
+            z_t, z_dot = core.transition_step(cfg, dt, z_t, z_dot, z_goal, f[:, j], self.noise(m))
+            states.append(z_t)
+        return self.decode(torch.stack(states, dim=1))  # (N, T, D)

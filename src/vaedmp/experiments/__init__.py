@@ -1,1 +1,33 @@
-"""vaedmp.experiments"""
+"""The paper's experiments, one module each (light: nothing heavy is imported here).
+
+``run_experiment(name, mode=..., runs=..., out_dir=..., tracking_uri=..., config=...)`` is the
+plain-Python entry point; ``vaedmp experiment NAME`` the command.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from vaedmp.errors import ConfigError
+
+#: experiment name -> (module, the paper's figures)
+EXPERIMENTS: dict[str, tuple[str, str]] = {
+    "learning": ("vaedmp.experiments.learning", "Fig. 4"),
+    "latent": ("vaedmp.experiments.latent", "Fig. 5, 6, 7"),
+    "smoothness": ("vaedmp.experiments.smoothness", "Fig. 8"),
+    "postures": ("vaedmp.experiments.postures", "Fig. 9"),
+    "switching": ("vaedmp.experiments.switching", "Fig. 10"),
+    "goal_changing": ("vaedmp.experiments.goal_changing", "Fig. 11, 12"),
+}
+
+
+def experiment_module(name: str):
+    if name not in EXPERIMENTS:
+        raise ConfigError("experiment", name, "one of " + ", ".join(EXPERIMENTS))
+    return importlib.import_module(EXPERIMENTS[name][0])
+
+
+def run_experiment(name: str, **kwargs: Any):
+    """Run one experiment; returns its :class:`~vaedmp.experiments.common.ExperimentResult`."""
+    return experiment_module(name).run(**kwargs)

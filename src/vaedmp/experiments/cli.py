@@ -1,0 +1,202 @@
+"""``vaedmp experiment NAME``, ``vaedmp generate``, ``vaedmp report`` (argparse only here)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+
+EXPERIMENT_NAMES = ("learning", "latent", "smoothness", "postures", "switching", "goal_changing")
+SWITCH_RE = re.compile(r"^(?P<a>[^:@]+):(?P<b>[^:@]+)@(?P<s>-?\d+)-(?P<e>-?\d+)$")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "experiment",
+        help="run one of the paper's experiments",
+        description="Train (or reuse runs), evaluate, write figures and a table "
+        "into the report folder and log them to MLflow.",
+    )
+    p.add_argument("name", choices=EXPERIMENT_NAMES)
+    p.add_argument("-c", "--config", help="base run config (YAML) for the VAE-DMP models")
+    p.add_argument(
+        "--run",
+        action="append",
+        default=[],
+        metavar="[ROLE=]RUN_ID",
+        help="reuse an MLflow run instead of training (ROLE=ID, or one ID for every "
+        "role); repeatable",
+    )
+    p.add_argument("--mode", choices=("reduced", "full"), default="full")
+    p.add_argument("--out", default="reports", help="report folder (default reports/)")
+    p.add_argument("--tracking-uri", default=None)
+    p.set_defaults(func=cmd_experiment)
+
+    g = sub.add_parser(
+        "generate",
+        help="generate joint trajectories from a trained run",
+        description="New goal, movement switch or latent samples -> joint "
+        "trajectories with time stamps (radians), .npz or .csv.",
+    )
+    g.add_argument("--run", required=True, metavar="RUN_ID")
+    what = g.add_mutually_exclusive_group(required=True)
+    what.add_argument("--goal", metavar="V1,V2,...", help="new goal in radians, D values")
+    what.add_argument("--switch", metavar="A:B@START-END", help="switch movement A to B")
+    what.add_argument("--sample", type=int, metavar="N", help="N latent samples")
+    g.add_argument("--movement", default="0", help="movement (or demonstration index) for --goal")
+    g.add_argument("--goal-only", action="store_true", help="--switch: blend the goals only")
+    g.add_argument("--sigma", type=float, default=0.1, help="--sample: goal perturbation")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("-o", "--output", required=True, help="out.npz or out.csv")
+    g.add_argument("--rrd", help="also write a Rerun recording")
+    g.add_argument("--tracking-uri", default=None)
+    g.set_defaults(func=cmd_generate)
+
+    r = sub.add_parser(
+        "report",
+        help="assemble reports/ from the experiments",
+        description="Run every experiment (or reuse their results) and write "
+        "reports/index.md and one page per experiment.",
+    )
+    r.add_argument("--mode", choices=("reduced", "full"), default="full")
+    r.add_argument("--out", default="reports")
+    r.add_argument(
+        "--from-existing",
+        action="store_true",
+        help="only rebuild the pages from the results already in --out",
+    )
+    r.add_argument(
+        "--only",
+        action="append",
+        choices=EXPERIMENT_NAMES,
+        help="run only these experiments (repeatable)",
+    )
+    r.add_argument("--tracking-uri", default=None)
+    r.set_defaults(func=cmd_report)
+
+
+def parse_runs(items: list[str]) -> dict[str, str]:
+    runs: dict[str, str] = {}
+    for item in items:
+        role, sep, rid = item.partition("=")
+        if sep:
+            runs[role] = rid
+        else:
+            runs["*"] = item
+    return runs
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from vaedmp.experiments import run_experiment
+
+    res = run_experiment(
+        args.name,
+        mode=args.mode,
+        runs=parse_runs(args.run),
+        out_dir=args.out,
+        tracking_uri=args.tracking_uri,
+        config=args.config,
+    )
+    print(f"{res.name} ({res.mode}, {res.elapsed_s:.0f} s): {res.measured}")
+    print(f"written: {args.out}/{res.name}/")
+    return 0
+
+
+def parse_switch(text: str):
+    from vaedmp.errors import ConfigError
+
+    m = SWITCH_RE.match(text.strip())
+    if not m:
+        raise ConfigError("--switch", text, "A:B@START-END, e.g. walking:jogging@20-38")
+    return m["a"], m["b"], int(m["s"]), int(m["e"])
+
+
+def parse_goal(text: str):
+    from vaedmp.errors import ConfigError
+
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise ConfigError("--goal", text, "comma-separated numbers (radians)") from exc
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from vaedmp import generalize as G
+
+    path = G.check_export_path(args.output)  # before any work
+    if args.rrd and not str(args.rrd).endswith(".rrd"):
+        from vaedmp.errors import ConfigError
+
+        raise ConfigError("--rrd", args.rrd, "a file name ending in .rrd")
+    switch = parse_switch(args.switch) if args.switch else None
+    goal = parse_goal(args.goal) if args.goal is not None else None
+    if args.sample is not None and args.sample < 1:
+        from vaedmp.errors import ConfigError
+
+        raise ConfigError("--sample", args.sample, "a positive number of samples")
+    from vaedmp.train.api import load_run
+
+    loaded = load_run(args.run, tracking_uri=args.tracking_uri)
+    model, demos = loaded.model, loaded.demos
+    if switch:
+        a, b, s, e = switch
+        out = G.generate_switch(
+            model, demos, a, b, s, e, mode="goal_only" if args.goal_only else "blend"
+        )
+    elif goal is not None:
+        out = G.generate_goal(model, demos, goal, movement=args.movement)
+    else:
+        out = G.generate_samples(model, demos, args.sample, sigma=args.sigma, seed=args.seed)
+    G.export_trajectories(
+        path,
+        out.times,
+        out.x,
+        out.joint_names,
+        labels=out.labels,
+        meta={**out.meta, "run_id": args.run},
+    )
+    if args.rrd:
+        _write_rrd(args.rrd, out, demos)
+    v = out.violations
+    print(
+        f"wrote {path}: {out.x.shape[0]} trajectories x {out.x.shape[1]} steps x "
+        f"{out.x.shape[2]} joints (radians), dt = {demos.dt:.4g} s; "
+        f"{v['steps']} step(s) outside the joint limits"
+    )
+    return 0
+
+
+def _write_rrd(path: str, out, demos) -> None:
+    """A Rerun recording of the generated trajectories (poses where the data has a pose spec)."""
+    import numpy as np
+    import rerun as rr
+
+    rec = rr.RecordingStream("vaedmp-generate")
+    rec.save(path)
+    for m in range(out.x.shape[0]):
+        pts = None
+        if demos.pose is not None:
+            from vaedmp.data.pose import joint_positions
+
+            pts = joint_positions(demos.pose, out.x[m])
+        for t in range(out.x.shape[1]):
+            rec.set_time("time", duration=float(out.times[t]))
+            for j, name in enumerate(out.joint_names):
+                rec.log(f"trajectory_{m}/joints/{name}", rr.Scalars(float(out.x[m, t, j])))
+            if pts is not None:
+                rec.log(f"trajectory_{m}/pose", rr.Points3D(np.asarray(pts[t])))
+    rec.flush()
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from vaedmp.report import build_report
+
+    index = build_report(
+        out_dir=args.out,
+        mode=args.mode,
+        from_existing=args.from_existing,
+        only=args.only,
+        tracking_uri=args.tracking_uri,
+    )
+    print(f"report written: {index}", file=sys.stdout)
+    return 0

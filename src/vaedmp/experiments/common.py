@@ -1,0 +1,302 @@
+"""What every experiment shares: the result record, sizes per mode, training or reusing runs,
+tables, and logging to MLflow (experiment ``experiment-<name>``).
+
+An experiment module exposes ``NAME``, ``TITLE``, ``CLAIM`` and
+``run(mode="reduced"|"full", runs=None, out_dir="reports", tracking_uri=None, config=None)
+-> ExperimentResult``; it writes PNG figures, ``table.md`` and ``result.json`` into
+``out_dir/<name>/``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vaedmp.errors import ConfigError, VaedmpError
+
+MODES = ("reduced", "full")
+
+
+@dataclass
+class ExperimentResult:
+    """The outcome of one experiment.
+
+    Attributes:
+        name: experiment name (``learning``, ``latent``, ...).
+        title: the paper's figure(s) it reproduces.
+        tables: {title: Markdown table}.
+        figures: {caption: path of a PNG, relative to the experiment's folder}.
+        metrics: flat numbers logged to MLflow.
+        claim: what the paper reports.
+        measured: what this run measured, one paragraph.
+        mode: ``reduced`` or ``full``.
+        runs: {role: MLflow run id} of the models used.
+        elapsed_s: wall time of the experiment.
+        notes: extra remarks (data substitutions, choices).
+    """
+
+    name: str
+    title: str
+    tables: dict[str, str]
+    figures: dict[str, str]
+    metrics: dict[str, float]
+    claim: str
+    measured: str
+    mode: str
+    runs: dict[str, str] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+    mlflow_run_id: str | None = None
+
+    def save(self, folder: str | Path) -> Path:
+        path = Path(folder) / "result.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(asdict(self), indent=1, sort_keys=True))
+        return path
+
+    @classmethod
+    def load(cls, folder: str | Path) -> ExperimentResult:
+        from vaedmp.errors import DataError
+
+        path = Path(folder) / "result.json"
+        try:
+            return cls(**json.loads(path.read_text()))
+        except (OSError, ValueError, TypeError) as exc:
+            raise DataError(f"not an experiment result ({exc})", path) from exc
+
+
+def check_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise ConfigError("mode", mode, f"one of {list(MODES)}")
+    return mode
+
+
+class Timer:
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+
+# ------------------------------------------------------------------------------ configs
+#: the trainer settings per mode (reduced: seconds; full: the sizes the report was made with)
+TRAINER = {
+    "reduced": {"max_epochs": 2, "anneal_epochs": 1, "check_val_every_n_epoch": 100},
+    "full": {"max_epochs": 60, "anneal_epochs": 20, "check_val_every_n_epoch": 1000},
+}
+#: model sizes per mode for the humanoid (paper: 200 hidden units, h = 10, K = 50, 70 steps)
+HUMANOID_MODEL = {
+    "reduced": {"hidden": 16, "h": 3, "n_basis": 8},
+    "full": {"hidden": 200, "h": 10, "n_basis": 50},
+}
+HUMANOID_DATA = {
+    "reduced": {"n_steps": 24, "l_sub": 6, "stride": 3, "batch_size": 64},
+    "full": {"n_steps": 70, "l_sub": 10, "stride": 1, "batch_size": 64},
+}
+
+
+def run_config(
+    name: str,
+    mode: str,
+    *,
+    family: str = "vae_dmp",
+    model: Mapping[str, Any] | None = None,
+    data: Mapping[str, Any] | None = None,
+    trainer: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    base: str | Path | Mapping[str, Any] | None = None,
+    tracking_uri: str | None = None,
+) -> dict[str, Any]:
+    """A run configuration dict for :func:`vaedmp.train.api.train`.
+
+    ``base`` (a YAML path or a dict, the ``-c`` option) gives the starting point; the experiment's
+    own settings for ``mode`` are applied on top, then ``model``/``data``/``trainer``.
+    """
+    from vaedmp.train.config import load_config
+
+    if base is not None:
+        cfg = load_config(base, check_model_keys=False).to_dict()
+    else:
+        cfg = {}
+    cfg["name"] = f"experiment-{name}"
+    cfg["seed"] = int(seed)
+    m = dict(cfg.get("model") or {})
+    if base is None or "family" not in m:
+        m["family"] = family
+    elif family != m["family"]:
+        m = {"family": family}
+    if m["family"] != "joint_dmp" and base is None:
+        m.update(HUMANOID_MODEL[mode])
+        if m["family"] in ("vae_dmp", "vae_dmp_single"):
+            m["noise_hidden"] = m["hidden"]
+            if mode == "reduced":
+                m["g_hidden"] = 8
+    if m["family"] == "joint_dmp":
+        m = {
+            k: v
+            for k, v in m.items()
+            if k in ("family", "n_basis", "alpha", "beta", "reg", "basis", "goal_scaling", "eta")
+        }
+    m.update(model or {})
+    d = dict(cfg.get("data") or {})
+    if base is None:
+        d.update(HUMANOID_DATA[mode])
+    d.update(data or {})
+    d["seed"] = int(seed)
+    t = dict(cfg.get("trainer") or {})
+    t.update(TRAINER[mode])
+    t.update({"num_threads": t.get("num_threads")})
+    if m["family"] == "joint_dmp":  # closed form: Lightning refuses clipping without an optimiser
+        t["grad_clip"] = None
+        t["max_epochs"] = 1
+    t.update(trainer or {})
+    tr = dict(cfg.get("tracking") or {})
+    tr.update(
+        {
+            "uri": tracking_uri,
+            "experiment": f"experiment-{name}",
+            "record": False,
+            "log_checkpoint": False,
+        }
+    )
+    cfg.update(model=m, data=d, trainer=t, tracking=tr)
+    return cfg
+
+
+@dataclass
+class Trained:
+    """A model ready for evaluation: the model, its (training) demonstrations and the run id."""
+
+    model: Any
+    demos: Any
+    run_id: str
+    config: Any = None
+
+
+def train_or_load(
+    config: Mapping[str, Any],
+    *,
+    run_id: str | None = None,
+    tracking_uri: str | None = None,
+    run_name: str | None = None,
+    tags: Mapping[str, str] | None = None,
+    out_dir: str | Path = "outputs",
+) -> Trained:
+    """Train ``config`` with :func:`vaedmp.train.api.train`, or load ``run_id`` instead."""
+    from vaedmp.train import api
+
+    if run_id:
+        loaded = api.load_run(run_id, tracking_uri=tracking_uri)
+        loaded.model.eval()
+        return Trained(loaded.model, loaded.demos, loaded.run_id, loaded.config)
+    res = api.train(
+        dict(config),
+        tracking_uri=tracking_uri,
+        run_name=run_name,
+        tags=dict(tags or {}),
+        progress=False,
+        out_dir=str(out_dir),
+    )
+    res.model.eval()
+    return Trained(res.model, res.demos, res.run_id, res.config)
+
+
+def pick_run(runs: Mapping[str, str] | None, role: str) -> str | None:
+    """The run id given for ``role`` (or under ``"*"`` for every role)."""
+    if not runs:
+        return None
+    return runs.get(role) or runs.get("*")
+
+
+def as_tensor(values: np.ndarray, model: Any):
+    """A float tensor on the model's dtype (float32 unless the model says otherwise)."""
+    import torch
+
+    for p in list(model.parameters()) + list(model.buffers()):
+        if p.is_floating_point():
+            return torch.as_tensor(np.asarray(values), dtype=p.dtype, device=p.device)
+    return torch.as_tensor(np.asarray(values), dtype=torch.float32)
+
+
+def to_numpy(t) -> np.ndarray:
+    return t.detach().double().cpu().numpy()
+
+
+# ------------------------------------------------------------------------------ tables
+def fmt(v: float, digits: int = 4) -> str:
+    if v is None or not np.isfinite(v):
+        return "-"
+    if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e4):
+        return f"{v:.{max(digits - 1, 1)}e}"
+    return f"{v:.{digits}f}"
+
+
+def pm(mean: float, sd: float, digits: int = 4) -> str:
+    return f"{fmt(mean, digits)} ± {fmt(sd, digits)}"
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A GitHub Markdown table."""
+    line = "| " + " | ".join(str(h) for h in headers) + " |"
+    sep = "|" + "|".join("---" for _ in headers) + "|"
+    body = ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join([line, sep, *body])
+
+
+def experiment_dir(out_dir: str | Path, name: str) -> Path:
+    path = Path(out_dir) / name
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def finish(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> ExperimentResult:
+    """Write table.md and result.json, then log figures, tables and metrics to MLflow."""
+    text = []
+    for title, table in result.tables.items():
+        text += [f"### {title}", "", table, ""]
+    (folder / "table.md").write_text("\n".join(text))
+    result.mlflow_run_id = log_result(result, folder, tracking_uri)
+    result.save(folder)
+    return result
+
+
+def log_result(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> str | None:
+    """One MLflow run in experiment ``experiment-<name>`` with metrics, figures and tables."""
+    import re
+
+    from vaedmp.train import tracking
+
+    uri = tracking.resolve_uri(tracking_uri)
+    try:
+        cl = tracking.client(uri)
+        exp = tracking.experiment_id(cl, f"experiment-{result.name}")
+        run = cl.create_run(
+            exp,
+            run_name=f"{result.name}-{result.mode}",
+            tags={"vaedmp.experiment": result.name, "vaedmp.mode": result.mode},
+        )
+        rid = run.info.run_id
+        metrics = {
+            re.sub(r"[^A-Za-z0-9_.\-/ ]+", "_", k): float(v) for k, v in result.metrics.items()
+        }
+        tracking.log_metrics(cl, rid, metrics, step=0)
+        params = {"mode": result.mode, **{f"run.{k}": v for k, v in result.runs.items()}}
+        tracking.log_params(cl, rid, params)
+        for f in result.figures.values():
+            tracking.log_file(cl, rid, folder / f, "figures")
+        tracking.log_file(cl, rid, folder / "table.md")
+        cl.set_terminated(rid)
+        return rid
+    except VaedmpError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a tracking failure must not lose the results
+        result.notes.append(f"MLflow logging failed: {exc}")
+        return None

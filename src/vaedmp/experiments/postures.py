@@ -1,0 +1,154 @@
+"""Postures of the latent space (sec. III-A2, Fig. 9).
+
+Decoded poses on a grid of the 2D latent space within +-sigma of the prior N(0, I), drawn as
+skeletons, with each grid point's density under the prior.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vaedmp.experiments import common as C
+
+NAME = "postures"
+TITLE = "Postures of the latent space (Fig. 9)"
+CLAIM = (
+    "Within sigma = 1 of the Gaussian latent space the decoded postures interpolate smoothly "
+    "between the demonstrated movements and are viable; only between 2 sigma and 3 sigma do "
+    "nonsensical postures appear (Fig. 9)."
+)
+ROLES = ("vae_dmp_2d",)
+SIZES = {
+    "reduced": {"grid": 3, "classes": ["walking", "jogging", "kicking"], "windows": 1},
+    "full": {"grid": 7, "classes": None, "windows": 2},
+}
+
+
+def prior_density(z: np.ndarray) -> np.ndarray:
+    """Density of N(0, I) at points z (..., Z)."""
+    zd = z.shape[-1]
+    return np.exp(-0.5 * (z**2).sum(-1)) / (2 * np.pi) ** (zd / 2)
+
+
+def posture_grid(model, demos, n: int, sigma: float = 1.0) -> dict[str, np.ndarray]:
+    """Decode an n x n grid over [-sigma, sigma]^2.
+
+    Returns {"grid": (n, n, 2), "values": (n, n, D) radians, "density": (n, n)}; grid[i, j] has
+    z1 from column i, z2 from row j.
+    """
+    import torch
+
+    g = np.linspace(-sigma, sigma, n)
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), -1)  # (n, n, 2)
+    with torch.no_grad():
+        x = C.to_numpy(model.decode(C.as_tensor(grid.reshape(-1, 2), model)))  # (n*n, D)
+    values = demos.to_original(x).reshape(n, n, -1)
+    return {"grid": grid, "values": values, "density": prior_density(grid)}
+
+
+def run(
+    mode: str = "reduced",
+    runs: dict[str, str] | None = None,
+    out_dir: str | Path = "reports",
+    tracking_uri: str | None = None,
+    config: Any = None,
+) -> C.ExperimentResult:
+    from vaedmp.data.pose import bones, joint_positions
+    from vaedmp.experiments.latent import encoded
+    from vaedmp.viz import plots
+
+    C.check_mode(mode)
+    timer = C.Timer()
+    size = SIZES[mode]
+    folder = C.experiment_dir(out_dir, NAME)
+    opts: dict[str, Any] = {"windows": size["windows"]}
+    if size["classes"]:
+        opts["classes"] = size["classes"]
+    cfg = C.run_config(
+        NAME,
+        mode,
+        model={"latent_dim": 2},
+        data={"source": "deepmimic", "val_fraction": 0.0, "options": opts},
+        base=config,
+        tracking_uri=tracking_uri,
+    )
+    tr = C.train_or_load(
+        cfg,
+        run_id=C.pick_run(runs, "vae_dmp_2d"),
+        tracking_uri=tracking_uri,
+        run_name="vae_dmp_2d",
+        tags={"vaedmp.role": "vae_dmp_2d"},
+    )
+    n = size["grid"]
+    pg = posture_grid(tr.model, tr.demos, n)
+    pts = np.stack([joint_positions(tr.demos.pose, pg["values"][i]) for i in range(n)])
+    f = plots.postures(
+        folder / "fig9_postures.png",
+        pg["grid"],
+        pts,
+        bones(tr.demos.pose),
+        pg["density"],
+        title="Decoded postures within ±1σ of the prior (numbers: prior density)",
+    )
+    z = encoded(tr.model, tr.demos).reshape(-1, 2)
+    inside = float(np.mean(np.all(np.abs(z) <= 1.0, axis=-1)))
+    d = tr.demos
+    lim = d.joint_limits
+    in_limits = (
+        1.0
+        if lim is None
+        else float(
+            np.mean(np.all((pg["values"] >= lim[:, 0]) & (pg["values"] <= lim[:, 1]), axis=-1))
+        )
+    )
+    # how far the grid postures are from the nearest demonstrated frame (radians, RMS)
+    frames = d.values.reshape(-1, d.n_dims)
+    v = pg["values"].reshape(-1, d.n_dims)
+    dist = np.sqrt(((v[:, None] - frames[None]) ** 2).mean(-1)).min(1)
+    metrics = {
+        "grid": n,
+        "demo_frames_within_1sigma": inside,
+        "postures_within_limits": in_limits,
+        "nearest_demo_rms/mean": float(dist.mean()),
+        "nearest_demo_rms/max": float(dist.max()),
+        "density/min": float(pg["density"].min()),
+        "density/max": float(pg["density"].max()),
+    }
+    rows = [
+        [
+            f"{pg['grid'][i, j, 0]:+.2f}",
+            f"{pg['grid'][i, j, 1]:+.2f}",
+            f"{pg['density'][i, j]:.4f}",
+            C.fmt(float(dist.reshape(n, n)[i, j]), 3),
+        ]
+        for i in range(n)
+        for j in range(n)
+    ]
+    table = C.markdown_table(["z1", "z2", "prior density", "RMS to nearest demo frame (rad)"], rows)
+    measured = (
+        f"{n}×{n} postures decoded within ±1σ; {100 * in_limits:.0f}% inside the joint limits; "
+        f"RMS distance to the nearest demonstrated frame {C.fmt(metrics['nearest_demo_rms/mean'], 3)}"
+        f" rad on average (max {C.fmt(metrics['nearest_demo_rms/max'], 3)}); "
+        f"{100 * inside:.0f}% of the encoded demonstration frames lie within ±1σ."
+    )
+    result = C.ExperimentResult(
+        name=NAME,
+        title=TITLE,
+        tables={"Grid points": table},
+        figures={"Fig. 9: decoded postures on the latent grid (side view)": f.name},
+        metrics=metrics,
+        claim=CLAIM,
+        measured=measured,
+        mode=mode,
+        runs={"vae_dmp_2d": tr.run_id},
+        elapsed_s=timer.elapsed,
+        notes=[
+            "The decoder's input is the latent after the transition g; the grid is laid over "
+            "the prior N(0, I) as in the paper, whatever the latent's actual spread (the "
+            "share of demonstration frames within ±1σ says how well they match)."
+        ],
+    )
+    return C.finish(result, folder, tracking_uri)

@@ -1,0 +1,205 @@
+"""Movement switching (sec. II-F, III-A3, Fig. 10).
+
+A VAE-DMP (5D) trained on walking and jogging switches from walking to jogging between two chosen
+steps by blending forcing weights and goals with eta (eq. 23), in latent space; the joint-space DMP
+does the same in joint space. The switched trajectory is compared with the target demonstration
+after the switch; "goal only" switching (goals blended, weights kept) is the paper's contrast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vaedmp.experiments import common as C
+
+NAME = "switching"
+TITLE = "Movement switching (Fig. 10)"
+CLAIM = (
+    "Blending the forcing weights and goals with eta (eq. 23) switches walking to jogging between "
+    "steps 20 and 38; afterwards the movement follows the jogging demonstration. Changing only "
+    "the goal also switches, but the trajectory after the switch is 'quite random' (sec. II-F)."
+)
+ROLES = ("vae_dmp_5d",)
+SIZES = {"reduced": {"windows": 1}, "full": {"windows": 3}}
+PAPER_WINDOW = (20, 38)  # at T = 70
+
+
+def window_for(n_steps: int) -> tuple[int, int]:
+    """The paper's window 20-38 of 70 steps, scaled to ``n_steps``."""
+    s = int(round(PAPER_WINDOW[0] * (n_steps - 1) / 69))
+    e = int(round(PAPER_WINDOW[1] * (n_steps - 1) / 69))
+    return s, max(e, s + 1)
+
+
+def _hip_joint(names: list[str], values: np.ndarray) -> int:
+    cands = [i for i, n in enumerate(names) if "left_hip" in n or "lhip" in n.lower()]
+    if not cands:
+        cands = list(range(len(names)))
+    return max(cands, key=lambda i: float(values[..., i].std()))
+
+
+def run(
+    mode: str = "reduced",
+    runs: dict[str, str] | None = None,
+    out_dir: str | Path = "reports",
+    tracking_uri: str | None = None,
+    config: Any = None,
+    movement_a: str = "walking",
+    movement_b: str = "jogging",
+) -> C.ExperimentResult:
+    from vaedmp import generalize as G
+    from vaedmp.models.factory import build_model
+    from vaedmp.viz import plots
+
+    C.check_mode(mode)
+    timer = C.Timer()
+    folder = C.experiment_dir(out_dir, NAME)
+    opts = {"windows": SIZES[mode]["windows"], "classes": [movement_a, movement_b]}
+    cfg = C.run_config(
+        NAME,
+        mode,
+        model={"latent_dim": 5},
+        data={"source": "deepmimic", "val_fraction": 0.0, "options": opts},
+        base=config,
+        tracking_uri=tracking_uri,
+    )
+    tr = C.train_or_load(
+        cfg,
+        run_id=C.pick_run(runs, "vae_dmp_5d"),
+        tracking_uri=tracking_uri,
+        run_name="vae_dmp_5d",
+        tags={"vaedmp.role": "vae_dmp_5d"},
+    )
+    d = tr.demos
+    start, end = window_for(d.n_steps)
+    ka, kb = G.movement_index(d, movement_a), G.movement_index(d, movement_b)
+    dmp = build_model(
+        "joint_dmp", n_dims=d.n_dims, n_steps=d.n_steps, n_basis=C.HUMANOID_MODEL[mode]["n_basis"]
+    )
+    dmp.fit_closed_form(C.as_tensor(d.normalised(), dmp))
+    out: dict[str, Any] = {}
+    for method, model in (("VAE-DMP", tr.model), ("joint-space DMP", dmp)):
+        for sm in ("blend", "goal_only"):
+            out[(method, sm)] = G.generate_switch(model, d, ka, kb, start, end, mode=sm)
+    tail = slice(end, None)
+    demo_step = float(np.abs(np.diff(d.values, axis=1)).max())
+    metrics: dict[str, float] = {"start": start, "end": end, "demo_max_step": demo_step}
+    rows = []
+    for (method, sm), g in out.items():
+        x = g.x[0]
+        mse_b = float(((x[tail] - d.values[kb, tail]) ** 2).mean())
+        mse_a = float(((x[tail] - d.values[ka, tail]) ** 2).mean())
+        before = float(((x[:start] - d.values[ka, :start]) ** 2).mean()) if start else 0.0
+        step = float(np.abs(np.diff(x, axis=0)).max())
+        key = f"{method.replace(' ', '_')}/{sm}"
+        metrics.update(
+            {
+                f"{key}/mse_to_target_after": mse_b,
+                f"{key}/mse_to_source_after": mse_a,
+                f"{key}/mse_to_source_before": before,
+                f"{key}/max_step": step,
+            }
+        )
+        rows.append(
+            [
+                method,
+                sm.replace("_", " "),
+                C.fmt(before),
+                C.fmt(mse_b),
+                C.fmt(mse_a),
+                C.fmt(step, 3),
+            ]
+        )
+    table = C.markdown_table(
+        [
+            "method",
+            "switching",
+            f"MSE to {movement_a} before step {start} (rad²)",
+            f"MSE to {movement_b} after step {end} (rad²)",
+            f"MSE to {movement_a} after step {end} (rad²)",
+            "largest step (rad)",
+        ],
+        rows,
+    )
+    # figure: the two latent dims of largest variance; the left hip
+    vz = out[("VAE-DMP", "blend")]
+    import torch
+
+    with torch.no_grad():
+        z_demo = C.to_numpy(tr.model.encode(C.as_tensor(d.normalised()[[ka, kb]], tr.model)))
+    dims = np.argsort(-np.concatenate([z_demo.reshape(-1, z_demo.shape[-1]), vz.z[0]]).var(0))[:2]
+    j = _hip_joint(d.joint_names, d.values)
+    latent = {
+        f"{movement_a} (demo, encoded)": z_demo[0][:, dims],
+        f"{movement_b} (demo, encoded)": z_demo[1][:, dims],
+        "switched (weights + goals)": vz.z[0][:, dims],
+        "goal only": out[("VAE-DMP", "goal_only")].z[0][:, dims],
+    }
+    joint = {
+        f"{movement_a} (demo)": d.values[ka, :, j],
+        f"{movement_b} (demo)": d.values[kb, :, j],
+        "VAE-DMP switched": vz.x[0][:, j],
+        "VAE-DMP goal only": out[("VAE-DMP", "goal_only")].x[0][:, j],
+    }
+    f1 = plots.switching(
+        folder / "fig10_switching_vaedmp.png",
+        d.times,
+        start,
+        end,
+        latent,
+        joint,
+        joint_name=d.joint_names[j],
+        title=f"VAE-DMP: {movement_a} → {movement_b}, steps {start}-{end}",
+    )
+    jd = {
+        f"{movement_a} (demo)": d.values[ka, :, j],
+        f"{movement_b} (demo)": d.values[kb, :, j],
+        "joint DMP switched": out[("joint-space DMP", "blend")].x[0][:, j],
+        "joint DMP goal only": out[("joint-space DMP", "goal_only")].x[0][:, j],
+    }
+    jl = {k: np.stack([v, v], -1) for k, v in jd.items()}
+    f2 = plots.switching(
+        folder / "fig10_switching_joint_dmp.png",
+        d.times,
+        start,
+        end,
+        jl,
+        jd,
+        joint_name=d.joint_names[j],
+        title=f"joint-space DMP: {movement_a} → {movement_b}",
+    )
+    v_b = metrics["VAE-DMP/blend/mse_to_target_after"]
+    v_g = metrics["VAE-DMP/goal_only/mse_to_target_after"]
+    measured = (
+        f"After the switch (steps {end}-{d.n_steps - 1}) the VAE-DMP trajectory is "
+        f"{C.fmt(v_b)} rad² from the {movement_b} demonstration with weights + goals and "
+        f"{C.fmt(v_g)} rad² with the goal only "
+        f"({'goal only follows the target less well, as the paper says' if v_g > v_b else 'goal only is not worse here'}); "
+        f"joint-space DMP: {C.fmt(metrics['joint-space_DMP/blend/mse_to_target_after'])} / "
+        f"{C.fmt(metrics['joint-space_DMP/goal_only/mse_to_target_after'])} rad². Largest step "
+        f"of the switched VAE-DMP trajectory {C.fmt(metrics['VAE-DMP/blend/max_step'], 3)} rad vs "
+        f"{C.fmt(demo_step, 3)} rad in the demonstrations."
+    )
+    result = C.ExperimentResult(
+        name=NAME,
+        title=TITLE,
+        tables={"Switching walking → jogging": table},
+        figures={
+            "Fig. 10a/b: VAE-DMP switching in latent space and in the left hip": f1.name,
+            "Switching with the joint-space DMP (left hip)": f2.name,
+        },
+        metrics=metrics,
+        claim=CLAIM,
+        measured=measured,
+        mode=mode,
+        runs={"vae_dmp_5d": tr.run_id},
+        elapsed_s=timer.elapsed,
+        notes=[
+            f"Window scaled from the paper's 20-38 of 70 steps to {start}-{end} of {d.n_steps}.",
+            "Start state from the walking demonstration; eta ramps linearly.",
+        ],
+    )
+    return C.finish(result, folder, tracking_uri)

@@ -1,0 +1,117 @@
+"""``vaedmp report``: reports/index.md and one Markdown page per experiment.
+
+Each page puts the paper's claim beside the measured result, then the figures and tables the
+experiment wrote into ``<out>/<name>/``. ``build_report(from_existing=True)`` only rebuilds the
+pages from the ``result.json`` files already there.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from vaedmp.errors import VaedmpError
+
+REGENERATE = "vaedmp report --mode {mode} --out {out}"
+
+
+def experiment_page(result, folder: Path) -> str:
+    """The Markdown page of one experiment (links relative to the report folder)."""
+    lines = [
+        f"# {result.title}",
+        "",
+        f"Mode: **{result.mode}** · wall time {result.elapsed_s:.0f} s · "
+        f"regenerate: `vaedmp experiment {result.name} --mode {result.mode}`",
+        "",
+        "| the paper | measured here |",
+        "|---|---|",
+        f"| {result.claim} | {result.measured} |",
+        "",
+    ]
+    for title, table in result.tables.items():
+        lines += [f"## {title}", "", table, ""]
+    lines += ["## Figures", ""]
+    for caption, name in result.figures.items():
+        lines += [f"![{caption}]({folder.name}/{name})", "", f"*{caption}*", ""]
+    if result.notes:
+        lines += ["## Notes", ""] + [f"- {n}" for n in result.notes] + [""]
+    if result.runs:
+        lines += ["## MLflow runs", "", "| role | run id |", "|---|---|"]
+        lines += [f"| {k} | `{v}` |" for k, v in result.runs.items()]
+        if result.mlflow_run_id:
+            lines += [
+                f"| experiment record (experiment-{result.name}) | `{result.mlflow_run_id}` |"
+            ]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def build_report(
+    out_dir: str | Path = "reports",
+    mode: str = "full",
+    *,
+    from_existing: bool = False,
+    only: Sequence[str] | None = None,
+    tracking_uri: str | None = None,
+) -> Path:
+    """Run the experiments (or reuse their results) and write the pages; returns index.md."""
+    from vaedmp.experiments import EXPERIMENTS, run_experiment
+    from vaedmp.experiments.common import ExperimentResult, check_mode
+
+    check_mode(mode)
+    out = Path(out_dir)
+    names = list(only or EXPERIMENTS)
+    results = {}
+    for name in names:
+        if from_existing:
+            if not (out / name / "result.json").is_file():
+                raise VaedmpError(
+                    f"no result of experiment {name!r} in {out}/{name}/ (run "
+                    f"`vaedmp experiment {name}` first or drop --from-existing)"
+                )
+            results[name] = ExperimentResult.load(out / name)
+        else:
+            results[name] = run_experiment(name, mode=mode, out_dir=out, tracking_uri=tracking_uri)
+    # pages for every result present (also ones run earlier, when --only narrows the run)
+    for name in EXPERIMENTS:
+        if name not in results and (out / name / "result.json").is_file():
+            results[name] = ExperimentResult.load(out / name)
+    for name, res in results.items():
+        (out / f"{name}.md").write_text(experiment_page(res, out / name))
+    modes = sorted({r.mode for r in results.values()})
+    shown_mode = modes[0] if len(modes) == 1 else mode
+    lines = [
+        "# VAE-DMP: the paper's experiments, reproduced",
+        "",
+        "Regenerate this report (every experiment, figures, tables, pages) with:",
+        "",
+        "```",
+        REGENERATE.format(mode=shown_mode, out=out_dir),
+        "```",
+        "",
+        f"Mode: **{', '.join(modes)}** · generated {time.strftime('%Y-%m-%d %H:%M')} on "
+        f"{platform.machine()} with Python {platform.python_version()} from the embedded data "
+        "(DeepMimic clips in pybullet_data; the KUKA KR5 set by IK).",
+        "",
+        "| experiment | paper | the paper says | measured here | wall time |",
+        "|---|---|---|---|---|",
+    ]
+    for name, (_, figs) in EXPERIMENTS.items():
+        if name in results:
+            r = results[name]
+            lines.append(
+                f"| [{r.title}]({name}.md) | {figs} | {r.claim} | {r.measured} | "
+                f"{r.elapsed_s:.0f} s |"
+            )
+    lines += [
+        "",
+        "Reduced mode trains for a few epochs at small sizes (for tests); its numbers "
+        "show the pipeline, not the paper's accuracy. Full mode uses the paper's sizes.",
+        "",
+    ]
+    index = out / "index.md"
+    out.mkdir(parents=True, exist_ok=True)
+    index.write_text("\n".join(lines))
+    return index

@@ -1,0 +1,384 @@
+"""Matplotlib figures of the paper's experiments (Agg backend; import this module lazily).
+
+Every function takes plain numpy arrays in original units (radians, metres, seconds), draws one
+figure, writes it to ``path`` (PNG) and returns the path. Nothing here trains or evaluates.
+
+Shapes: N demonstrations, T steps, D joints, Z latent dims, J skeleton points, G grid size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 110
+matplotlib.rcParams.update({"axes.titlesize": 9, "figure.titlesize": 10})
+
+
+def class_colours(classes: Sequence[str]) -> dict[str, tuple]:
+    """One stable colour per movement type (tab10)."""
+    cmap = plt.get_cmap("tab10")
+    return {c: cmap(i % 10) for i, c in enumerate(classes)}
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def error_bars(
+    path: str | Path,
+    movements: Sequence[str],
+    methods: Sequence[str],
+    mean: np.ndarray,
+    sd: np.ndarray,
+    *,
+    reference: Mapping[str, np.ndarray] | None = None,
+    title: str = "",
+    ylabel: str = "MSE (rad$^2$)",
+) -> Path:
+    """Grouped bars (Fig. 4): one group per movement, one bar per method, error bars = SD.
+
+    Args:
+        mean, sd: (len(methods), len(movements)) values.
+        reference: {name: (len(movements),)} drawn as horizontal ticks over each group (e.g. PCA).
+    """
+    mean, sd = np.asarray(mean, float), np.asarray(sd, float)
+    n_m, n_c = len(methods), len(movements)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * n_c + 2), 4.0))
+    width = 0.8 / max(n_m, 1)
+    xs = np.arange(n_c)
+    cmap = plt.get_cmap("viridis")
+    for i, m in enumerate(methods):
+        pos = xs - 0.4 + width * (i + 0.5)
+        ax.bar(
+            pos,
+            mean[i],
+            width,
+            yerr=sd[i],
+            capsize=2,
+            label=m,
+            color=cmap(i / max(n_m - 1, 1)),
+            edgecolor="black",
+            linewidth=0.4,
+        )
+    styles = ["--", ":", "-."]
+    for k, (name, vals) in enumerate((reference or {}).items()):
+        vals = np.asarray(vals, float)
+        for c in range(n_c):
+            ax.hlines(
+                vals[c],
+                xs[c] - 0.45,
+                xs[c] + 0.45,
+                colors="red",
+                linestyles=styles[k % 3],
+                linewidth=1.2,
+                label=name if c == 0 else None,
+            )
+    ax.set_xticks(xs, list(movements), rotation=20)
+    ax.set_ylabel(ylabel)
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def latent_trajectories(
+    path: str | Path,
+    panels: Mapping[str, np.ndarray],
+    labels: Sequence[str],
+    *,
+    title: str = "",
+) -> Path:
+    """2D latent trajectories coloured by movement, one panel per model (Fig. 5, 6).
+
+    Args:
+        panels: {model name: (N, T, Z >= 2) latent trajectories} (the first two dims are drawn).
+        labels: N movement types.
+    """
+    colours = class_colours(sorted(set(labels)))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
+    for ax, (name, z) in zip(axes[0], panels.items()):
+        z = np.asarray(z)
+        seen = set()
+        for n in range(z.shape[0]):
+            c = labels[n]
+            ax.plot(
+                z[n, :, 0],
+                z[n, :, 1],
+                "-",
+                color=colours[c],
+                lw=1.0,
+                alpha=0.8,
+                label=None if c in seen else c,
+            )
+            ax.plot(z[n, :, 0], z[n, :, 1], ".", color=colours[c], ms=3)
+            ax.plot(z[n, 0, 0], z[n, 0, 1], "o", color=colours[c], mfc="white", ms=5)
+            seen.add(c)
+        ax.set_xlabel("$z_1$")
+        ax.set_ylabel("$z_2$")
+        ax.set_title(name)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def latent_3d(path: str | Path, z: np.ndarray, labels: Sequence[str], *, title: str = "") -> Path:
+    """3D latent trajectories coloured by movement (Fig. 7). z: (N, T, Z >= 3)."""
+    colours = class_colours(sorted(set(labels)))
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    seen = set()
+    for n in range(z.shape[0]):
+        c = labels[n]
+        ax.plot(
+            z[n, :, 0],
+            z[n, :, 1],
+            z[n, :, 2],
+            color=colours[c],
+            lw=1.0,
+            label=None if c in seen else c,
+        )
+        seen.add(c)
+    ax.set_xlabel("$z_1$")
+    ax.set_ylabel("$z_2$")
+    ax.set_zlabel("$z_3$")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def heat_map(
+    path: str | Path,
+    extent: tuple[float, float, float, float],
+    values: np.ndarray,
+    *,
+    z_demos: np.ndarray | None = None,
+    labels: Sequence[str] | None = None,
+    title: str = "",
+    cbar_label: str = "",
+) -> Path:
+    """A scalar field over a 2D latent grid with demonstrations on top (Fig. 8).
+
+    Args:
+        extent: (z1_min, z1_max, z2_min, z2_max).
+        values: (G2, G1) field, rows along z2.
+        z_demos: (N, T, 2) latent demonstrations to draw on top.
+    """
+    fig, ax = plt.subplots(figsize=(5.6, 4.6))
+    im = ax.imshow(values, origin="lower", extent=extent, cmap="gray", aspect="auto")
+    fig.colorbar(im, ax=ax, label=cbar_label)
+    if z_demos is not None and labels is not None:
+        colours = class_colours(sorted(set(labels)))
+        seen = set()
+        for n in range(z_demos.shape[0]):
+            c = labels[n]
+            ax.plot(
+                z_demos[n, :, 0],
+                z_demos[n, :, 1],
+                ".",
+                ms=3,
+                color=colours[c],
+                label=None if c in seen else c,
+            )
+            seen.add(c)
+        ax.legend(fontsize=7, loc="upper right")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_xlabel("$z_1$")
+    ax.set_ylabel("$z_2$")
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def postures(
+    path: str | Path,
+    grid: np.ndarray,
+    points: np.ndarray,
+    bone_pairs: Sequence[tuple[int, int]],
+    density: np.ndarray,
+    *,
+    view: tuple[int, int] = (0, 1),
+    title: str = "",
+) -> Path:
+    """Decoded skeletons on a latent grid, shaded by prior density (Fig. 9).
+
+    Args:
+        grid: (G, G, 2) latent coordinates of the grid points.
+        points: (G, G, J, 3) joint positions (metres) of the decoded pose at each grid point.
+        bone_pairs: (parent, child) index pairs into J.
+        density: (G, G) prior density N(z; 0, I) at each grid point.
+        view: the two position axes drawn (default x forward, y up: a side view).
+    """
+    g1, g2 = grid.shape[:2]
+    fig, ax = plt.subplots(figsize=(1.1 * g1 + 1.5, 1.1 * g2 + 0.8))
+    a, b = view
+    span = np.ptp(points[..., [a, b]].reshape(-1, 2), axis=0).max() or 1.0
+    step = np.min(np.abs(np.diff(grid[:, 0, 0]))) if g1 > 1 else 1.0
+    s = 0.8 * step / span
+    dmax = float(density.max()) or 1.0
+    for i in range(g1):
+        for j in range(g2):
+            p = points[i, j]
+            c = p[:, [a, b]].mean(0)
+            q = (p[:, [a, b]] - c) * s + grid[i, j]
+            shade = 0.25 + 0.75 * float(density[i, j]) / dmax
+            for u, v in bone_pairs:
+                ax.plot(
+                    [q[u, 0], q[v, 0]],
+                    [q[u, 1], q[v, 1]],
+                    "-",
+                    lw=1.2,
+                    color=(0.1, 0.2, 0.6, shade),
+                )
+            ax.text(
+                grid[i, j, 0],
+                grid[i, j, 1] - 0.45 * step,
+                f"{density[i, j]:.3f}",
+                ha="center",
+                fontsize=6,
+                color="gray",
+            )
+    ax.set_xlabel("$z_1$")
+    ax.set_ylabel("$z_2$")
+    ax.set_aspect("equal")
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def switching(
+    path: str | Path,
+    times: np.ndarray,
+    start: int,
+    end: int,
+    latent: Mapping[str, np.ndarray],
+    joint: Mapping[str, np.ndarray],
+    *,
+    joint_name: str = "",
+    title: str = "",
+) -> Path:
+    """Movement switching in latent space and in one joint over time (Fig. 10).
+
+    Args:
+        times: (T,) seconds.
+        latent: {name: (T, Z >= 2)} latent trajectories (demo A, demo B, switched, goal only).
+        joint: {name: (T,)} one joint's angle (radians) for the same curves.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    styles = {
+        0: ("tab:blue", "--"),
+        1: ("tab:orange", "--"),
+        2: ("black", "-"),
+        3: ("tab:red", ":"),
+    }
+    for k, (name, z) in enumerate(latent.items()):
+        col, ls = styles.get(k, (None, "-"))
+        axes[0].plot(z[:, 0], z[:, 1], ls, color=col, label=name, lw=1.3)
+        if k >= 2:
+            axes[0].plot(z[start : end + 1, 0], z[start : end + 1, 1], "o", color=col, ms=3)
+    axes[0].set_xlabel("$z_1$")
+    axes[0].set_ylabel("$z_2$")
+    axes[0].set_title("latent space")
+    axes[0].legend(fontsize=7)
+    for k, (name, q) in enumerate(joint.items()):
+        col, ls = styles.get(k, (None, "-"))
+        axes[1].plot(times, q, ls, color=col, label=name, lw=1.3)
+    axes[1].axvspan(times[start], times[end], color="gray", alpha=0.15, label="switch window")
+    axes[1].set_xlabel("time (s)")
+    axes[1].set_ylabel(f"{joint_name} (rad)")
+    axes[1].set_title("joint space")
+    axes[1].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def end_effector_paths(
+    path: str | Path,
+    demos: np.ndarray,
+    paths: Mapping[str, np.ndarray],
+    *,
+    optimal: Mapping[str, np.ndarray] | None = None,
+    title: str = "",
+) -> Path:
+    """End-effector paths in the x-y plane (Fig. 11, 12).
+
+    Args:
+        demos: (N, T, 3) demonstrated paths (grey).
+        paths: {name: (T, 3)} generated paths.
+        optimal: {name: (T, 3)} straight-line optimal paths (dashed).
+    """
+    fig, ax = plt.subplots(figsize=(5.6, 5.2))
+    for n in range(demos.shape[0]):
+        ax.plot(
+            demos[n, :, 0],
+            demos[n, :, 1],
+            "-",
+            color="0.7",
+            lw=1,
+            label="demonstrations" if n == 0 else None,
+        )
+    for name, p in (optimal or {}).items():
+        ax.plot(p[:, 0], p[:, 1], "k--", lw=1.2, label=name)
+    for name, p in paths.items():
+        ax.plot(p[:, 0], p[:, 1], "-", lw=1.6, label=name)
+        ax.plot(p[-1, 0], p[-1, 1], "x", color="black")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def joint_trajectories(
+    path: str | Path,
+    times: np.ndarray,
+    curves: Mapping[str, np.ndarray],
+    joint_names: Sequence[str],
+    *,
+    limits: np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """One panel per joint with every curve and the joint limits (Fig. 12).
+
+    Args:
+        curves: {name: (T, D)} joint trajectories in radians.
+        limits: (D, 2) lower/upper bounds, drawn as red lines.
+    """
+    d = len(joint_names)
+    cols = 3 if d > 4 else d
+    rows = int(np.ceil(d / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 2.8 * rows), squeeze=False)
+    for j in range(d):
+        ax = axes[j // cols][j % cols]
+        for name, q in curves.items():
+            ax.plot(times, q[:, j], lw=1.3, label=name, ls="--" if "optimal" in name else "-")
+        if limits is not None:
+            ax.axhline(limits[j, 0], color="red", lw=0.8)
+            ax.axhline(limits[j, 1], color="red", lw=0.8)
+            lo = min(limits[j, 0], min(q[:, j].min() for q in curves.values()))
+            hi = max(limits[j, 1], max(q[:, j].max() for q in curves.values()))
+            pad = 0.05 * (hi - lo)
+            ax.set_ylim(lo - pad, hi + pad)
+        ax.set_title(joint_names[j], fontsize=9)
+        ax.set_xlabel("time (s)", fontsize=8)
+        ax.set_ylabel("rad", fontsize=8)
+    for k in range(d, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    axes[0][0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)

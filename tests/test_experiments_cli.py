@@ -1,0 +1,105 @@
+"""``vaedmp generate`` / ``experiment`` / ``report`` from ``vaedmp.cli.main``: a real MLflow run
+(joint-space DMP trained through train() into a SQLite store), bad input -> exit 2, nothing
+written."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vaedmp.cli import main
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from vaedmp.experiments import common as C
+    from vaedmp.train.api import train
+
+    tmp = tmp_path_factory.mktemp("mlflow")
+    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    cfg = C.run_config(
+        "cli",
+        "reduced",
+        family="joint_dmp",
+        data={
+            "source": "deepmimic",
+            "val_fraction": 0.0,
+            "options": {"classes": ["walking", "jogging"]},
+        },
+        tracking_uri=uri,
+    )
+    res = train(cfg, tracking_uri=uri, progress=False, out_dir=str(tmp / "out"))
+    return res.run_id, uri, res.demos
+
+
+def _gen(run, tmp_path, *args, out="o.npz"):
+    rid, uri, _ = run
+    return main(["generate", "--run", rid, "--tracking-uri", uri, "-o", str(tmp_path / out), *args])
+
+
+def test_generate_switch_goal_sample(run, tmp_path):
+    from vaedmp.generalize import read_trajectories
+
+    _, _, demos = run
+    assert _gen(run, tmp_path, "--switch", "walking:jogging@5-15", out="s.npz") == 0
+    s = read_trajectories(tmp_path / "s.npz")
+    assert s["x"].shape == (1, demos.n_steps, demos.n_dims)
+    np.testing.assert_allclose(s["times"], demos.times)
+    goal = demos.values[0, -1] + 0.05
+    assert _gen(run, tmp_path, "--goal", ",".join(map(str, goal)), out="g.csv") == 0
+    g = read_trajectories(tmp_path / "g.csv")
+    np.testing.assert_allclose(g["x"][0, -1], goal, atol=0.05)
+    assert _gen(run, tmp_path, "--sample", "3", "--rrd", str(tmp_path / "s.rrd"), out="n.npz") == 0
+    assert read_trajectories(tmp_path / "n.npz")["x"].shape[0] == 3
+    assert (tmp_path / "s.rrd").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--switch", "walking:flying@5-15"], "unknown movement 'flying'"),
+        (["--switch", "walking:jogging@5-99"], "switch window"),
+        (["--switch", "walking-jogging"], "A:B@START-END"),
+        (["--goal", "0.1,0.2"], "expected D = 28"),
+        (["--goal", ",".join(["9.0"] * 28)], "outside its limits"),
+        (["--goal", "a,b"], "comma-separated"),
+    ],
+)
+def test_generate_bad_input_exit_2_nothing_written(run, tmp_path, capsys, args, message):
+    assert _gen(run, tmp_path, *args) == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_generate_unknown_run_and_bad_output(run, tmp_path, capsys):
+    _, uri, _ = run
+    code = main(
+        [
+            "generate",
+            "--run",
+            "0" * 32,
+            "--tracking-uri",
+            uri,
+            "--sample",
+            "2",
+            "-o",
+            str(tmp_path / "o.npz"),
+        ]
+    )
+    assert code == 2 and "no MLflow run" in capsys.readouterr().err
+    assert _gen(run, tmp_path, "--sample", "2", out="o.txt") == 2
+    assert "output format" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_experiment_unknown_name_and_mode(tmp_path):
+    for argv in (["experiment", "dancing"], ["experiment", "latent", "--mode", "huge"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv + ["--out", str(tmp_path)])
+        assert exc.value.code == 2
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_report_from_existing_without_results_fails(tmp_path, capsys):
+    assert main(["report", "--from-existing", "--out", str(tmp_path / "r")]) == 2
+    assert "no result of experiment" in capsys.readouterr().err

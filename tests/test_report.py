@@ -1,0 +1,70 @@
+"""The report pages: claim beside result, figures and tables linked, regenerate command on top."""
+
+from __future__ import annotations
+
+import re
+
+from vaedmp.experiments import EXPERIMENTS
+from vaedmp.experiments.common import ExperimentResult, finish
+from vaedmp.report import build_report
+
+
+def test_report_from_existing_results(tmp_path):
+    out = tmp_path / "reports"
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    from vaedmp.viz import plots
+
+    for i, name in enumerate(EXPERIMENTS):
+        folder = out / name
+        folder.mkdir(parents=True)
+        import numpy as np
+
+        plots.error_bars(folder / "f.png", ["a", "b"], ["m"], np.ones((1, 2)), np.ones((1, 2)))
+        res = ExperimentResult(
+            name=name,
+            title=f"T{i}",
+            tables={"tab": "| a |\n|---|\n| 1 |"},
+            figures={"the figure": "f.png"},
+            metrics={"x": float(i)},
+            claim=f"claim {i}",
+            measured=f"measured {i}",
+            mode="reduced",
+            runs={"r": "abc"},
+        )
+        finish(res, folder, uri)
+        assert (folder / "table.md").read_text().startswith("### tab")
+    index = build_report(out, mode="full", from_existing=True)
+    text = index.read_text()
+    assert "vaedmp report --mode reduced" in text.split("\n\n")[2]  # the command on top
+    for i, name in enumerate(EXPERIMENTS):
+        page = (out / f"{name}.md").read_text()
+        assert f"| claim {i} | measured {i} |" in page
+        for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", page):
+            assert (out / link).is_file()
+        assert f"]({name}.md)" in text
+
+
+def test_experiment_results_are_logged_to_mlflow(tmp_path):
+    import mlflow
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    folder = tmp_path / "x"
+    folder.mkdir()
+    res = finish(
+        ExperimentResult(
+            name="latent",
+            title="T",
+            tables={},
+            figures={},
+            metrics={"silhouette/vae": 0.5},
+            claim="c",
+            measured="m",
+            mode="reduced",
+        ),
+        folder,
+        uri,
+    )
+    client = mlflow.tracking.MlflowClient(uri)
+    run = client.get_run(res.mlflow_run_id)
+    assert run.data.metrics["silhouette/vae"] == 0.5
+    assert client.get_experiment(run.info.experiment_id).name == "experiment-latent"

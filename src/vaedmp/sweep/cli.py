@@ -1,0 +1,160 @@
+"""``vaedmp sweep``: run a sweep file, show a study's status, start optuna-dashboard.
+
+Forms::
+
+    vaedmp sweep sweeps/humanoid.yaml [--n-trials N] [--storage URL] [--workers K] [--timeout S]
+    vaedmp sweep status STUDY [--storage URL] [--json]
+    vaedmp sweep dashboard [--storage URL] [--port 8081] [--host 127.0.0.1]
+
+``sweep FILE`` and ``sweep status`` share one argparse entry: the first word picks the form
+(``run FILE`` is accepted too). Only argparse is imported here; the work happens in the
+functions below, which import Optuna, MLflow and torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+FORMS = ("run", "status", "dashboard")
+STORAGE_HELP = (
+    "sqlite:///optuna.db (default), journal:///path.log (or a path ending in .log) for parallel "
+    "workers, postgresql://user:pass@host/db for several machines"
+)
+DESCRIPTION = """Hyperparameter sweeps with Optuna, tracked as nested MLflow runs.
+
+  vaedmp sweep FILE [--n-trials N] [--storage URL] [--workers K] [--timeout S]
+  vaedmp sweep status STUDY [--storage URL] [--json]
+  vaedmp sweep dashboard [--storage URL] [--port PORT]
+
+Running the same FILE command again continues the same study up to its trial budget; a worker
+on another machine joins with the same command and --storage URL."""
+
+
+def _run_parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Run (or continue) a sweep file.")
+    p.add_argument("file", help="a sweep file, e.g. sweeps/humanoid.yaml")
+    p.add_argument("--n-trials", type=int, default=None, help="total trial budget of the study")
+    p.add_argument("--storage", default=None, help=STORAGE_HELP)
+    p.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (1 thread each)"
+    )
+    p.add_argument(
+        "--timeout", type=float, default=None, help="seconds; no trial starts after that"
+    )
+    p.add_argument("--tracking-uri", default=None, help="MLflow tracking URI (default ./mlflow.db)")
+    p.add_argument("--out-dir", default="outputs", help="checkpoint directory of the trials")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    p.add_argument(
+        "--seed-offset",
+        default="0",
+        help="added to the sampler seed of this command's workers; 'auto': from host and pid "
+        "(for workers joining from other machines or containers)",
+    )
+    return p
+
+
+def _status_parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Trials, states, best params and value.")
+    p.add_argument("study", help="the study name (the sweep file's `study:`)")
+    p.add_argument("--storage", default=None, help=STORAGE_HELP)
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    return p
+
+
+def _dashboard_parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Start optuna-dashboard on the storage.")
+    p.add_argument("--storage", default=None, help=STORAGE_HELP)
+    p.add_argument("--port", type=int, default=8081)
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    return p
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "sweep",
+        help="Optuna sweeps: run a sweep file | status STUDY | dashboard",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        add_help=False,
+    )
+    p.add_argument("-h", "--help", action="store_true", help="show this help (or a form's help)")
+    p.add_argument("target", nargs="?", help="a sweep FILE, or 'status' / 'dashboard'")
+    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p.set_defaults(func=main, _parser=p)
+
+
+def parse(args: argparse.Namespace) -> tuple[str, argparse.Namespace]:
+    """(form, namespace of that form) from the ``sweep`` entry's namespace."""
+    target, rest = args.target, list(args.rest or [])
+    if target is None:
+        args._parser.print_help()
+        raise SystemExit(0 if args.help else 2)
+    if target in ("status", "dashboard"):
+        form, argv = target, rest
+    elif target == "run":
+        form, argv = "run", rest
+    else:
+        form, argv = "run", [target, *rest]
+    if args.help:
+        argv = [*argv, "--help"]
+    parser = {"run": _run_parser, "status": _status_parser, "dashboard": _dashboard_parser}[form]
+    prog = "vaedmp sweep" + ("" if form == "run" else f" {form}")
+    return form, parser(prog).parse_args(argv)
+
+
+def main(args: argparse.Namespace) -> int:
+    form, ns = parse(args)
+    if form == "status":
+        return cmd_status(ns)
+    if form == "dashboard":
+        return cmd_dashboard(ns)
+    return cmd_run(ns)
+
+
+def cmd_run(ns: argparse.Namespace) -> int:
+    from vaedmp.errors import ConfigError
+    from vaedmp.sweep.runner import auto_seed_offset, run_sweep
+    from vaedmp.sweep.spec import load_spec
+
+    if ns.seed_offset == "auto":
+        offset = auto_seed_offset()
+    elif ns.seed_offset.lstrip("-").isdigit():
+        offset = int(ns.seed_offset)
+    else:
+        raise ConfigError("--seed-offset", ns.seed_offset, "an integer or 'auto'")
+    spec = load_spec(ns.file)
+    result = run_sweep(
+        spec,
+        storage=ns.storage,
+        n_trials=ns.n_trials,
+        workers=ns.workers,
+        timeout=ns.timeout,
+        tracking_uri=ns.tracking_uri,
+        threads=ns.threads,
+        out_dir=ns.out_dir,
+        seed_offset=offset,
+    )
+    return 0 if result.best_numbers else 1
+
+
+def cmd_status(ns: argparse.Namespace) -> int:
+    import json
+
+    from vaedmp.sweep.status import format_status, study_status
+
+    status = study_status(ns.storage, ns.study)
+    print(json.dumps(status, indent=1, default=str) if ns.json else format_status(status))
+    return 0
+
+
+def cmd_dashboard(ns: argparse.Namespace) -> int:
+    from vaedmp.sweep.status import start_dashboard
+
+    proc = start_dashboard(ns.storage, port=ns.port, host=ns.host)
+    print(f"optuna-dashboard on http://{ns.host}:{ns.port}/ (Ctrl-C stops it)", flush=True)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait(10)
+        return 0

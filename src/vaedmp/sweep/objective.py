@@ -1,0 +1,135 @@
+"""The trial objective: suggest -> config overrides -> ``train`` -> the validation error.
+
+Each trial becomes one child MLflow run of the study's parent run (``train`` writes it, with the
+per-epoch metrics; the pruning callback reports ``objective.monitor`` every validation epoch).
+A trial that raises (NaN loss, an impossible combination such as ``l_sub > n_steps``) records
+its reason as the trial's user attribute ``fail_reason`` and on its FAILED run, then re-raises so
+Optuna marks it FAIL and the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+from vaedmp.errors import VaedmpError
+from vaedmp.sweep import tracking
+from vaedmp.sweep.spec import SweepSpec
+
+if TYPE_CHECKING:  # pragma: no cover
+    import optuna
+
+
+# sweeps log neither a Rerun recording nor Lightning's checkpoint per trial, unless the sweep
+# file's overrides turn them back on (model.pt, config.yaml and the figure are always logged)
+SWEEP_DEFAULTS = ("tracking.record=false", "tracking.log_checkpoint=false")
+
+
+def trial_overrides(spec: SweepSpec, params: dict[str, Any]) -> list[str]:
+    """The ``section.key=value`` overrides for one trial's parameters (after the spec's own)."""
+    return [*SWEEP_DEFAULTS, *spec.overrides, *(f"{k}={json.dumps(v)}" for k, v in params.items())]
+
+
+class TrialObjective:
+    """Callable objective for ``study.optimize``: one call trains one configuration.
+
+    Args:
+        spec: the sweep.
+        tracking_uri: MLflow tracking URI of the parent and child runs.
+        experiment_id, parent_run_id: from :func:`vaedmp.sweep.tracking.ensure_parent_run`.
+        threads: torch CPU threads per trial (``trainer.num_threads``).
+        out_dir: where ``train`` writes checkpoints.
+    """
+
+    def __init__(
+        self,
+        spec: SweepSpec,
+        *,
+        tracking_uri: str,
+        experiment_id: str,
+        parent_run_id: str,
+        threads: int | None = 1,
+        out_dir: str = "outputs",
+    ) -> None:
+        self.spec = spec
+        self.tracking_uri = tracking_uri
+        self.experiment_id = experiment_id
+        self.parent_run_id = parent_run_id
+        self.threads = threads
+        self.out_dir = out_dir
+
+    def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
+        import optuna
+
+        params = {p.name: p.suggest(trial) for p in self.spec.space}
+        try:
+            return self._train(trial, params)
+        except optuna.TrialPruned as exc:
+            tracking.record_failed_trial(
+                self.tracking_uri,
+                self.experiment_id,
+                self.parent_run_id,
+                trial,
+                f"pruned: {exc}",
+                status="KILLED",
+            )
+            raise
+        except Exception as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+            trial.set_user_attr("fail_reason", reason[:2000])
+            tracking.record_failed_trial(
+                self.tracking_uri, self.experiment_id, self.parent_run_id, trial, reason
+            )
+            raise
+
+    def _train(self, trial: optuna.Trial, params: dict[str, Any]) -> float | tuple[float, float]:
+        from vaedmp.train.api import train
+        from vaedmp.train.config import load_config
+
+        overrides = trial_overrides(self.spec, params)
+        overrides.append(f"tracking.experiment={json.dumps(self.spec.experiment_name)}")
+        overrides.append(f"tracking.uri={json.dumps(self.tracking_uri)}")
+        overrides.append("tracking.enabled=true")
+        if self.threads is not None:
+            overrides.append(f"trainer.num_threads={int(self.threads)}")
+        config = load_config(self.spec.base, overrides)
+        trial.set_user_attr(tracking.CONFIG_ATTR, config.to_dict())
+        callbacks = []
+        if self.spec.pruner["name"] != "none":
+            from optuna_integration import PyTorchLightningPruningCallback
+
+            callbacks.append(
+                PyTorchLightningPruningCallback(trial, monitor=self.spec.objective.monitor)
+            )
+        start = time.perf_counter()
+        result = train(
+            config,
+            tracking_uri=self.tracking_uri,
+            callbacks=callbacks,
+            parent_run_id=self.parent_run_id,
+            run_name=tracking.trial_run_name(trial.number),
+            tags=tracking.trial_tags(trial),
+            progress=False,
+            out_dir=self.out_dir,
+        )
+        elapsed = time.perf_counter() - start
+        trial.set_user_attr(tracking.RUN_ATTR, result.run_id)
+        trial.set_user_attr("train_time_s", round(elapsed, 3))
+        finite = {k: float(v) for k, v in result.metrics.items() if _is_number(v)}
+        trial.set_user_attr("metrics", {k: v for k, v in finite.items() if k.startswith("val/")})
+        value = self.spec.objective.value(finite)
+        if not math.isfinite(value):
+            raise VaedmpError(f"objective {self.spec.objective.metric} is {value} (diverged)")
+        if self.spec.objective.train_time:
+            return value, elapsed
+        return value
+
+
+def _is_number(v: Any) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True

@@ -1,0 +1,416 @@
+"""Run a sweep: create the study and the MLflow parent run once, then K worker processes.
+
+``run_sweep(spec)`` is what ``vaedmp sweep FILE`` calls. The study (with its sampler's
+directions) and the MLflow experiment + parent run are created in this process *before* any
+worker starts: several workers racing on a fresh SQLite file crash on alembic's UNIQUE
+constraint. Workers are ``multiprocessing`` spawn processes with one torch thread each; a worker
+on another machine joins by running the same command with the same ``--storage`` URL.
+
+The trial budget ``n_trials`` is the study's total: finished trials (COMPLETE, PRUNED, FAIL; a
+failed trial that was retried counts once, through its retry) are counted, so running the same
+command again continues the same study up to its budget.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from vaedmp.errors import ConfigError
+from vaedmp.sweep import tracking
+from vaedmp.sweep.spec import SweepSpec, from_dict
+from vaedmp.sweep.storage import (
+    WORKER_ATTR,
+    StorageURL,
+    fail_dead_local_trials,
+    make_storage,
+    parse_storage,
+    retried_number,
+    worker_id,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    import optuna
+
+ObjectiveFn = Callable[["optuna.Trial"], Any]
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` returns."""
+
+    study: str
+    storage: str  # redacted URL
+    tracking_uri: str
+    experiment_id: str
+    parent_run_id: str
+    states: dict[str, int]
+    best_numbers: list[int]
+    best_values: list[float] | None
+    best_params: dict[str, Any]
+    best_run_ids: list[str]
+    wall_s: float
+    worker_exitcodes: list[int] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------- budget
+def finished_count(trials: list[optuna.trial.FrozenTrial]) -> int:
+    """Trials that used up budget: COMPLETE + PRUNED + FAIL, a retried FAIL counted only once."""
+    from optuna.trial import TrialState
+
+    retried = {n for n in (retried_number(t) for t in trials) if n is not None}
+    done = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+    return sum(
+        1
+        for t in trials
+        if t.state in done and not (t.state == TrialState.FAIL and t.number in retried)
+    )
+
+
+class StopAtBudget:
+    """Optuna callback: stop this worker once the study has ``n_trials`` finished trials."""
+
+    def __init__(self, n_trials: int) -> None:
+        self.n_trials = n_trials
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        if finished_count(study.get_trials(deepcopy=False)) >= self.n_trials:
+            study.stop()
+
+
+def remaining_trials(study: optuna.Study, n_trials: int) -> int:
+    """Budget left: ``n_trials`` minus finished and running trials (never negative)."""
+    from optuna.trial import TrialState
+
+    trials = study.get_trials(deepcopy=False)
+    running = sum(t.state == TrialState.RUNNING for t in trials)
+    return max(0, n_trials - finished_count(trials) - running)
+
+
+# ---------------------------------------------------------------------------------- study
+def resolve_tracking_uri(spec: SweepSpec, tracking_uri: str | None = None) -> str:
+    """``--tracking-uri``, the sweep file's, the base config's ``tracking.uri`` or the default."""
+    base_uri = (spec.base.get("tracking") or {}).get("uri")
+    return tracking_uri or spec.tracking_uri or base_uri or tracking.default_tracking_uri()
+
+
+def _storage_for(spec: SweepSpec, storage: str | None) -> StorageURL:
+    return parse_storage(storage or spec.storage)
+
+
+def _make_storage(spec: SweepSpec, parsed: StorageURL):
+    hb = spec.heartbeat
+    return make_storage(
+        parsed,
+        heartbeat_interval=hb["interval"],
+        grace_period=hb["grace"],
+        max_retry=hb["max_retry"],
+    )
+
+
+def prepare_study(
+    spec: SweepSpec, storage: str | None = None, tracking_uri: str | None = None
+) -> tuple[optuna.Study, str, str]:
+    """Create (or load) the study and its MLflow parent run, in this process, once.
+
+    Returns:
+        (study, experiment_id, parent_run_id).
+
+    Raises:
+        ConfigError: an existing study with other objective directions.
+    """
+    import optuna
+
+    parsed = _storage_for(spec, storage)
+    st = _make_storage(spec, parsed)
+    directions = spec.objective.directions
+    try:
+        existing = optuna.load_study(study_name=spec.study, storage=st)
+    except KeyError:
+        existing = None
+    if existing is not None:
+        old = [d.name.lower() for d in existing.directions]
+        if old != directions:
+            raise ConfigError(
+                "objective", directions, f"the directions of study {spec.study!r}: {old}"
+            )
+    study = optuna.create_study(
+        study_name=spec.study,
+        storage=st,
+        sampler=spec.make_sampler(),
+        pruner=spec.make_pruner(),
+        directions=directions,
+        load_if_exists=True,
+    )
+    study.set_user_attr("objective_names", spec.objective.names)
+    study.set_user_attr("n_trials", spec.n_trials)
+    study.set_user_attr("sweep_file", spec.source)
+    uri = resolve_tracking_uri(spec, tracking_uri)
+    exp_id, parent = tracking.ensure_parent_run(
+        study,
+        uri,
+        spec.experiment_name,
+        tags={
+            "optuna.storage": parsed.redacted(),
+            "optuna.sampler": spec.sampler["name"],
+            "optuna.pruner": spec.pruner["name"],
+            "optuna.metric": spec.objective.metric,
+        },
+    )
+    return study, exp_id, parent
+
+
+# ---------------------------------------------------------------------------------- worker
+class _Recovering:
+    """Wraps an objective: stamps ``host:pid`` on the trial and, for storages without a
+    heartbeat, fails (and retries) trials whose local worker died before each new trial."""
+
+    def __init__(self, func: ObjectiveFn, heartbeat: bool, max_retry: int) -> None:
+        self.func = func
+        self.heartbeat = heartbeat
+        self.max_retry = max_retry
+
+    def __call__(self, trial: optuna.Trial) -> Any:
+        trial.set_user_attr(WORKER_ATTR, worker_id())
+        if not self.heartbeat:
+            fail_dead_local_trials(trial.study, max_retry=self.max_retry)
+        return self.func(trial)
+
+
+def run_worker(
+    spec: SweepSpec | dict[str, Any],
+    storage: str | None = None,
+    *,
+    tracking_uri: str | None = None,
+    n_trials: int | None = None,
+    timeout: float | None = None,
+    threads: int | None = 1,
+    worker_index: int = 0,
+    objective: ObjectiveFn | None = None,
+    out_dir: str = "outputs",
+) -> int:
+    """Run trials of an existing study until its budget (or ``n_trials`` of this worker, or
+    ``timeout`` seconds) is used up.
+
+    Args:
+        spec: the sweep (a dict from ``SweepSpec.to_dict`` in a spawned process).
+        storage: the storage URL (default: the sweep file's, else ``sqlite:///optuna.db``).
+        tracking_uri: the MLflow URI of the parent run.
+        n_trials: at most this many trials in this worker (None: the remaining budget).
+        timeout: seconds; no new trial starts after that.
+        threads: torch CPU threads of this worker (None: leave torch's setting).
+        worker_index: offsets the sampler seed so that workers do not sample alike.
+        objective: a different objective (a picklable callable for spawned workers); default
+            :class:`~vaedmp.sweep.objective.TrialObjective`, which calls ``train``.
+        out_dir: where ``train`` writes checkpoints.
+
+    Returns:
+        the number of trials this worker ran.
+    """
+    import optuna
+
+    if isinstance(spec, dict):
+        spec = from_dict(spec, source=spec.get("source"))
+    if threads is not None and objective is None:
+        import torch
+
+        torch.set_num_threads(threads)
+    parsed = _storage_for(spec, storage)
+    st = _make_storage(spec, parsed)
+    sampler_spec = dict(spec.sampler)
+    if sampler_spec.get("seed") is not None:
+        sampler_spec["seed"] = int(sampler_spec["seed"]) + worker_index
+    sampler = SweepSpec.make_sampler(_with_sampler(spec, sampler_spec))
+    study = optuna.load_study(
+        study_name=spec.study, storage=st, sampler=sampler, pruner=spec.make_pruner()
+    )
+    heartbeat = parsed.kind != "journal"
+    if heartbeat:
+        optuna.storages.fail_stale_trials(study)
+    else:
+        fail_dead_local_trials(study, max_retry=spec.heartbeat["max_retry"])
+    budget = remaining_trials(study, spec.n_trials)
+    quota = budget if n_trials is None else min(n_trials, budget)
+    if quota <= 0:
+        return 0
+    if objective is None:
+        from vaedmp.sweep.objective import TrialObjective
+
+        parent = study.user_attrs.get(tracking.PARENT_ATTR)
+        exp_id = study.user_attrs.get(tracking.EXPERIMENT_ATTR)
+        if parent is None or exp_id is None:
+            raise ConfigError(
+                "study", spec.study, "a study created by run_sweep (no MLflow parent)"
+            )
+        objective = TrialObjective(
+            spec,
+            tracking_uri=resolve_tracking_uri(spec, tracking_uri),
+            experiment_id=exp_id,
+            parent_run_id=parent,
+            threads=threads,
+            out_dir=out_dir,
+        )
+    before = len(study.get_trials(deepcopy=False))
+    study.optimize(
+        _Recovering(objective, heartbeat, spec.heartbeat["max_retry"]),
+        n_trials=quota,
+        timeout=timeout if timeout is not None else spec.timeout,
+        catch=(Exception,),
+        callbacks=[StopAtBudget(spec.n_trials)],
+        gc_after_trial=True,
+        show_progress_bar=False,
+    )
+    return max(0, len(study.get_trials(deepcopy=False)) - before)
+
+
+def _with_sampler(spec: SweepSpec, sampler: dict[str, Any]) -> SweepSpec:
+    import copy
+
+    other = copy.copy(spec)
+    other.sampler = sampler
+    return other
+
+
+def _worker_main(kwargs: dict[str, Any]) -> None:
+    """Entry point of a spawned worker process."""
+    os.environ.setdefault("OMP_NUM_THREADS", str(kwargs.get("threads") or 1))
+    import warnings
+
+    warnings.filterwarnings("ignore", category=UserWarning)
+    run_worker(**kwargs)
+
+
+# ---------------------------------------------------------------------------------- sweep
+def run_sweep(
+    spec: SweepSpec,
+    *,
+    storage: str | None = None,
+    n_trials: int | None = None,
+    workers: int | None = None,
+    timeout: float | None = None,
+    tracking_uri: str | None = None,
+    threads: int | None = 1,
+    objective: ObjectiveFn | None = None,
+    out_dir: str = "outputs",
+    seed_offset: int = 0,
+    verbose: bool = True,
+) -> SweepResult:
+    """Run (or continue) the sweep ``spec`` and return its summary.
+
+    Args:
+        spec: the sweep (``load_spec("sweeps/humanoid.yaml")``).
+        storage: ``--storage`` URL (default: the file's ``storage``, else ``sqlite:///optuna.db``).
+        n_trials, workers, timeout: override the file's trial budget, worker count and timeout.
+        tracking_uri: MLflow URI (default: file, base config, ``MLFLOW_TRACKING_URI``, ./mlflow.db).
+        threads: torch threads per worker.
+        objective: a stand-in objective (picklable when ``workers > 1``); default: ``train``.
+        out_dir: where ``train`` writes checkpoints.
+        seed_offset: added to the sampler seed of every worker (local worker i gets
+            ``seed + seed_offset + i``), so that workers joining from other machines or
+            containers do not draw the same parameters; see :func:`auto_seed_offset`.
+        verbose: print one line at the start and a summary at the end.
+    """
+    start = time.perf_counter()
+    spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout)
+    uri = resolve_tracking_uri(spec, tracking_uri)
+    parsed = _storage_for(spec, storage)
+    study, exp_id, parent = prepare_study(spec, storage or spec.storage, uri)
+    remaining = remaining_trials(study, spec.n_trials)
+    k = max(1, min(spec.workers, remaining)) if remaining else 0
+    if verbose:
+        print(
+            f"vaedmp sweep: study {spec.study!r} on {parsed.redacted()}: "
+            f"{spec.n_trials - remaining}/{spec.n_trials} trials done or running, "
+            f"{remaining} to run with {k} worker(s); MLflow {uri} parent run {parent}",
+            flush=True,
+        )
+    common = {
+        "storage": storage or spec.storage,
+        "tracking_uri": uri,
+        "timeout": spec.timeout,
+        "threads": threads,
+        "objective": objective,
+        "out_dir": out_dir,
+    }
+    exitcodes: list[int] = []
+    if k == 1:
+        run_worker(spec, n_trials=remaining, worker_index=seed_offset, **common)
+    elif k > 1:
+        ctx = mp.get_context("spawn")
+        procs = []
+        for i in range(k):
+            quota = remaining // k + (1 if i < remaining % k else 0)
+            kwargs = {
+                "spec": spec.to_dict(),
+                "n_trials": quota,
+                "worker_index": seed_offset + i,
+                **common,
+            }
+            p = ctx.Process(target=_worker_main, args=(kwargs,), name=f"vaedmp-sweep-worker-{i}")
+            p.start()
+            procs.append(p)
+        try:
+            for p in procs:
+                p.join()
+        except KeyboardInterrupt:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.join(10)
+            raise
+        exitcodes = [int(p.exitcode or 0) for p in procs]
+    summary = tracking.finalize_parent_run(study, uri)
+    result = summarize(study, exp_id, parent, uri, parsed, time.perf_counter() - start)
+    result.best_run_ids = summary["best_run_ids"]
+    result.worker_exitcodes = exitcodes
+    if verbose:
+        print(format_result(result), flush=True)
+    return result
+
+
+def auto_seed_offset() -> int:
+    """A seed offset from this host and process (``--seed-offset auto``)."""
+    import zlib
+
+    return zlib.crc32(worker_id().encode()) % 100_000
+
+
+def summarize(
+    study: optuna.Study, exp_id: str, parent: str, uri: str, parsed: StorageURL, wall_s: float
+) -> SweepResult:
+    trials = study.get_trials(deepcopy=False)
+    states: dict[str, int] = {}
+    for t in trials:
+        states[t.state.name] = states.get(t.state.name, 0) + 1
+    best = tracking.best_trials(study)
+    return SweepResult(
+        study=study.study_name,
+        storage=parsed.redacted(),
+        tracking_uri=uri,
+        experiment_id=exp_id,
+        parent_run_id=parent,
+        states=states,
+        best_numbers=[t.number for t in best],
+        best_values=list(best[0].values) if best else None,
+        best_params=dict(best[0].params) if best else {},
+        best_run_ids=[],
+        wall_s=wall_s,
+    )
+
+
+def format_result(r: SweepResult) -> str:
+    states = ", ".join(f"{v} {k.lower()}" for k, v in sorted(r.states.items()))
+    lines = [f"study {r.study!r}: {states} in {r.wall_s:.0f} s"]
+    if r.best_numbers:
+        lines.append(
+            f"best trial {r.best_numbers[0]}: value {r.best_values} params {r.best_params}"
+        )
+        if r.best_run_ids:
+            lines.append(f"best run {r.best_run_ids[0]} under parent run {r.parent_run_id}")
+    else:
+        lines.append("no completed trial yet")
+    return "\n".join(lines)

@@ -1,0 +1,254 @@
+"""MLflow for a study: one parent run per study, one child run per trial (written by ``train``).
+
+Optuna's ``MLflowCallback`` is deprecated; the nesting is done here by hand. The parent run's id
+is stored as the study's user attribute ``mlflow_parent_run_id``, so every worker (on any
+machine) and every later invocation of the same command finds the same parent. At the end of a
+sweep the parent gets the study's figures (optimisation history, parameter importances,
+parallel coordinates), the best trial's config as ``best_config.yaml``, and the best child run
+gets the tag ``optuna.best_trial = true``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    import optuna
+
+PARENT_ATTR = "mlflow_parent_run_id"
+EXPERIMENT_ATTR = "mlflow_experiment_id"
+RUN_ATTR = "mlflow_run_id"
+CONFIG_ATTR = "config"
+REASON_TAG = "vaedmp.failure"  # the tag train() writes on a failed run
+BEST_TAG = "optuna.best_trial"
+
+
+def default_tracking_uri() -> str:
+    """``MLFLOW_TRACKING_URI`` or ``sqlite:///<cwd>/mlflow.db`` (MLflow 3 refuses ``file:``)."""
+    import os
+    from pathlib import Path
+
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlflow.db'}"
+
+
+def _client(tracking_uri: str):
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(tracking_uri=tracking_uri)
+
+
+def ensure_parent_run(
+    study: optuna.Study, tracking_uri: str, experiment: str, *, tags: dict[str, str] | None = None
+) -> tuple[str, str]:
+    """Create (once) the study's MLflow experiment and parent run; mark it RUNNING.
+
+    Returns:
+        (experiment_id, parent_run_id).
+    """
+    client = _client(tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    exp_id = exp.experiment_id if exp is not None else client.create_experiment(experiment)
+    run_id = study.user_attrs.get(PARENT_ATTR)
+    if run_id is not None:
+        try:
+            client.get_run(run_id)
+        except Exception:  # noqa: BLE001 - a parent lost with a deleted tracking store
+            run_id = None
+    if run_id is None:
+        run = client.create_run(
+            exp_id,
+            run_name=study.study_name,
+            tags={"optuna.study": study.study_name, "optuna.role": "study", **(tags or {})},
+        )
+        run_id = run.info.run_id
+        study.set_user_attr(PARENT_ATTR, run_id)
+        study.set_user_attr(EXPERIMENT_ATTR, exp_id)
+    else:
+        client.update_run(run_id, status="RUNNING")
+    return exp_id, run_id
+
+
+def child_runs(tracking_uri: str, experiment_id: str, parent_run_id: str) -> list[Any]:
+    """The trial runs under a parent (MLflow ``Run`` objects)."""
+    client = _client(tracking_uri)
+    return list(
+        client.search_runs(
+            [experiment_id],
+            filter_string=f"tags.mlflow.parentRunId = '{parent_run_id}'",
+            max_results=10000,
+        )
+    )
+
+
+def record_failed_trial(
+    tracking_uri: str,
+    experiment_id: str,
+    parent_run_id: str,
+    trial: optuna.Trial,
+    reason: str,
+    status: str = "FAILED",
+) -> str:
+    """Make sure trial ``trial`` has a child run in state ``status`` with ``fail_reason``.
+
+    ``train`` closes its own run when it fails inside fit; a trial that fails before ``train``
+    opens a run (an impossible config such as ``l_sub > n_steps``) gets one here. The reason goes in the ``vaedmp.failure`` tag.
+    """
+    client = _client(tracking_uri)
+    runs = client.search_runs(
+        [experiment_id],
+        filter_string=(
+            f"tags.mlflow.parentRunId = '{parent_run_id}' and "
+            f"tags.`optuna.trial_number` = '{trial.number}'"
+        ),
+    )
+    if runs:
+        run_id = runs[0].info.run_id
+        if runs[0].info.status in ("RUNNING", "FINISHED"):  # FINISHED: a non-finite objective
+            client.set_terminated(run_id, status)
+    else:
+        run = client.create_run(
+            experiment_id,
+            run_name=trial_run_name(trial.number),
+            tags={**trial_tags(trial), "mlflow.parentRunId": parent_run_id},
+        )
+        run_id = run.info.run_id
+        for k, v in trial.params.items():
+            client.log_param(run_id, k, v)
+        client.set_terminated(run_id, status)
+    client.set_tag(run_id, REASON_TAG, reason[:5000])
+    return run_id
+
+
+def trial_run_name(number: int) -> str:
+    return f"trial-{number:04d}"
+
+
+def trial_tags(trial: optuna.Trial) -> dict[str, str]:
+    return {
+        "optuna.study": trial.study.study_name,
+        "optuna.trial_number": str(trial.number),
+        "optuna.params": json.dumps(trial.params, default=str),
+    }
+
+
+def best_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    """The best trial (single objective) or the Pareto front (multi-objective); [] if none."""
+    from optuna.trial import TrialState
+
+    if not any(t.state == TrialState.COMPLETE for t in study.get_trials(deepcopy=False)):
+        return []
+    if len(study.directions) > 1:
+        return list(study.best_trials)
+    return [study.best_trial]
+
+
+def finalize_parent_run(
+    study: optuna.Study, tracking_uri: str, *, terminate: bool = True
+) -> dict[str, Any]:
+    """Tag the best child run(s), log the study's figures and best config on the parent run.
+
+    Idempotent: every worker and every rerun may call it; the last call wins.
+
+    Returns:
+        a summary {"best_run_ids", "best_value", "figures"}.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import yaml
+
+    parent = study.user_attrs.get(PARENT_ATTR)
+    exp_id = study.user_attrs.get(EXPERIMENT_ATTR)
+    if parent is None or exp_id is None:
+        return {"best_run_ids": [], "best_value": None, "figures": []}
+    client = _client(tracking_uri)
+    best = best_trials(study)
+    best_numbers = {t.number for t in best}
+    best_run_ids = []
+    for run in child_runs(tracking_uri, exp_id, parent):
+        number = run.data.tags.get("optuna.trial_number")
+        is_best = number is not None and int(number) in best_numbers
+        if is_best:
+            best_run_ids.append(run.info.run_id)
+        if is_best or run.data.tags.get(BEST_TAG) == "true":
+            client.set_tag(run.info.run_id, BEST_TAG, "true" if is_best else "false")
+    summary: dict[str, Any] = {"best_run_ids": best_run_ids, "best_value": None, "figures": []}
+    states: dict[str, int] = {}
+    for t in study.get_trials(deepcopy=False):
+        states[t.state.name] = states.get(t.state.name, 0) + 1
+    for state, count in states.items():
+        client.set_tag(parent, f"optuna.n_{state.lower()}", str(count))
+    if best:
+        top = best[0]
+        summary["best_value"] = top.values
+        client.set_tag(parent, "optuna.best_trial_number", ",".join(str(t.number) for t in best))
+        if best_run_ids:
+            client.set_tag(parent, "optuna.best_run_id", ",".join(best_run_ids))
+        client.set_tag(parent, "optuna.best_params", json.dumps(top.params, default=str))
+        n_done = sum(states.get(s, 0) for s in ("COMPLETE", "PRUNED", "FAIL"))
+        for name, value in zip(_objective_names(study), top.values):
+            if math.isfinite(value):
+                client.log_metric(parent, f"best/{name}", value, step=n_done)
+        config = top.user_attrs.get(CONFIG_ATTR)
+        if config is not None:
+            client.log_text(parent, yaml.safe_dump(config, sort_keys=False), "best_config.yaml")
+        summary["figures"] = _log_figures(client, parent, study, plt)
+    if terminate:
+        client.set_terminated(parent, "FINISHED")
+    return summary
+
+
+def _objective_names(study: optuna.Study) -> list[str]:
+    names = study.user_attrs.get("objective_names")
+    if isinstance(names, list) and len(names) == len(study.directions):
+        return [str(n) for n in names]
+    return [f"objective_{i}" for i in range(len(study.directions))]
+
+
+def _log_figures(client, run_id: str, study: optuna.Study, plt) -> list[str]:
+    """Optuna's matplotlib figures as PNG artifacts under ``plots/``; skip those that cannot be
+    drawn yet (importances need two finished trials with varying parameters)."""
+    import warnings
+
+    import optuna
+    from optuna.trial import TrialState
+    from optuna.visualization import matplotlib as ovm
+
+    names = _objective_names(study)
+    multi = len(study.directions) > 1
+    target = (lambda t: t.values[0]) if multi else None
+    target_name = names[0]
+    n_complete = sum(t.state == TrialState.COMPLETE for t in study.get_trials(deepcopy=False))
+    plots = {
+        "optimization_history": lambda: ovm.plot_optimization_history(
+            study, target=target, target_name=target_name
+        ),
+        "param_importances": lambda: ovm.plot_param_importances(
+            study, target=target, target_name=target_name
+        ),
+        "parallel_coordinate": lambda: ovm.plot_parallel_coordinate(
+            study, target=target, target_name=target_name
+        ),
+    }
+    if multi:
+        plots["pareto_front"] = lambda: ovm.plot_pareto_front(study, target_names=names)
+    logged = []
+    for name, make in plots.items():
+        if name == "param_importances" and n_complete < 2:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            try:
+                ax = make()
+            except (ValueError, RuntimeError, ZeroDivisionError):
+                continue
+        fig = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
+        fig.set_size_inches(9, 5.5)
+        fig.tight_layout()
+        client.log_figure(run_id, fig, f"plots/{name}.png")
+        plt.close(fig)
+        logged.append(f"plots/{name}.png")
+    return logged

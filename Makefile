@@ -6,7 +6,7 @@ TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv quickstart test test-slow test-all lint format bench clean report
+.PHONY: venv quickstart test test-slow test-postgres lint format bench clean report
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,7 +24,10 @@ test: $(STAMP)
 	$(BIN)/pytest
 
 test-slow: $(STAMP)
-	$(BIN)/pytest -m "slow or postgres"
+	$(BIN)/pytest -m slow
+
+test-postgres: $(STAMP)
+	$(BIN)/pytest -m postgres
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -104,6 +104,7 @@ def test_view_web_serves_on_localhost_and_stops_its_group(rrd):
         text=True,
         start_new_session=True,
     )
+    viewer = None
     try:
         line = proc.stdout.readline()
         assert f"http://127.0.0.1:{port}" in line
@@ -131,6 +132,8 @@ def test_view_web_serves_on_localhost_and_stops_its_group(rrd):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+        if viewer is not None and alive(viewer):  # never leave a spinning viewer behind
+            os.killpg(os.getpgid(viewer), signal.SIGKILL)
 
 
 def test_stop_process_group_kills_children_too(tmp_path):

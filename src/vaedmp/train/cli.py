@@ -1,0 +1,280 @@
+"""``vaedmp fit | validate | test | predict | quickstart``: a light argparse front-end.
+
+Nothing heavy is imported here: ``vaedmp fit --help`` answers without importing torch, Lightning
+or MLflow (they load inside the command functions). Dotted options ``--section.key value`` (or
+``--section.key=value``) are collected generically into config overrides, e.g.
+``vaedmp fit -c configs/humanoid_5d.yaml --model.latent_dim 3 --trainer.max_epochs 50``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+SECTIONS = ("model", "data", "trainer", "tracking", "name", "seed")
+
+DOTTED_HELP = """\
+config overrides:
+  --SECTION.KEY VALUE    set a config key (VALUE parsed as YAML), e.g. --model.latent_dim 3,
+                         --data.source path/to/demos.npz, --trainer.max_epochs 20,
+                         --data.options.classes "[walking, kicking]"; sections: model, data,
+                         trainer, tracking (and --name NAME, --seed N)
+"""
+
+
+class DottedArgumentParser(argparse.ArgumentParser):
+    """An ArgumentParser that turns ``--section.key value`` options into ``args.overrides``
+    (a list of ``"section.key=value"`` strings) instead of rejecting them."""
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        args = list(sys.argv[1:] if args is None else args)
+        rest, overrides = split_dotted(args)
+        ns, extra = super().parse_known_args(rest, namespace)
+        ns.overrides = list(getattr(ns, "overrides", None) or []) + overrides
+        return ns, extra
+
+
+def split_dotted(args: list[str]) -> tuple[list[str], list[str]]:
+    """(["-c", "x.yaml", "--model.latent_dim", "3"]) -> (["-c", "x.yaml"], ["model.latent_dim=3"])."""
+    rest: list[str] = []
+    overrides: list[str] = []
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            rest.extend(args[i:])
+            break
+        key = a[2:].partition("=")[0] if a.startswith("--") else ""
+        section = key.split(".")[0]
+        dotted = "." in key and section in SECTIONS
+        plain = key in ("name", "seed")
+        if dotted or plain:
+            if "=" in a:
+                overrides.append(a[2:])
+            elif i + 1 < len(args):
+                overrides.append(f"{key}={args[i + 1]}")
+                i += 1
+            else:
+                overrides.append(f"{key}=")
+            i += 1
+            continue
+        rest.append(a)
+        i += 1
+    return rest, overrides
+
+
+def _add(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, formatter_class=argparse.RawDescriptionHelpFormatter, **kwargs)
+    p.__class__ = DottedArgumentParser  # collect --section.key options (see split_dotted)
+    return p
+
+
+def register(subparsers) -> None:
+    """Add fit, validate, test, predict and quickstart to the ``vaedmp`` command."""
+    p = _add(
+        subparsers,
+        "fit",
+        help="train a model from a YAML config (tracked in MLflow)",
+        description="Train a model from a YAML config; every run is tracked in MLflow.",
+        epilog=DOTTED_HELP,
+    )
+    p.add_argument("-c", "--config", help="YAML config (configs/*.yaml); not needed with --resume")
+    p.add_argument("--tracking-uri", help="MLflow tracking URI (default: sqlite:///./mlflow.db)")
+    p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from last.ckpt")
+    p.add_argument(
+        "--print_config",
+        "--print-config",
+        action="store_true",
+        help="print the resolved config as YAML and exit",
+    )
+    p.add_argument("--no-record", action="store_true", help="do not log a Rerun recording")
+    p.add_argument("--out-dir", default="outputs", help="checkpoints go to OUT/checkpoints/RUN_ID")
+    p.add_argument("--run-name", help="MLflow run name")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_fit)
+
+    for name, what in (("validate", "the validation split"), ("test", "all demonstrations")):
+        q = _add(
+            subparsers,
+            name,
+            help=f"evaluate a trained run on {what}",
+            description=f"Evaluate a trained run on {what} of its data (or of --data.source"
+            " ...); prints the table and logs the metrics to that run.",
+            epilog=DOTTED_HELP,
+        )
+        q.add_argument("--run", required=True, metavar="RUN_ID", help="MLflow run id")
+        q.add_argument("--tracking-uri", help="MLflow tracking URI")
+        q.add_argument("--no-log", action="store_true", help="print only, log nothing to MLflow")
+        q.set_defaults(func=cmd_evaluate, stage=name)
+
+    q = _add(
+        subparsers,
+        "predict",
+        help="write a trained run's generated trajectories (.npz)",
+        description="Generate (eps = 0) or reconstruct every demonstration of a run's data "
+        "and write the trajectories in original units (radians) with time stamps.",
+        epilog=DOTTED_HELP,
+    )
+    q.add_argument("--run", required=True, metavar="RUN_ID", help="MLflow run id")
+    q.add_argument("-o", "--output", required=True, help="output .npz file")
+    q.add_argument("--tracking-uri", help="MLflow tracking URI")
+    q.add_argument("--mode", choices=("generate", "reconstruct"), default="generate")
+    q.add_argument("--split", choices=("all", "train", "val"), default="all")
+    q.set_defaults(func=cmd_predict)
+
+    q = subparsers.add_parser(
+        "quickstart",
+        help="train VAE-DMP, AE-DMP and a joint DMP on the humanoid clips",
+        description="Train VAE-DMP, AE-DMP and the joint-space DMP on the embedded DeepMimic "
+        "humanoid clips, print their errors per movement type, log everything to MLflow "
+        "(experiment 'quickstart') and write a Rerun recording.",
+    )
+    q.add_argument("--epochs", type=int, default=None, help="training epochs of the two networks")
+    q.add_argument("--tracking-uri", help="MLflow tracking URI (default: sqlite:///OUT/mlflow.db)")
+    q.add_argument("--out", default="quickstart_out", help="output folder (recording, checkpoints)")
+    q.add_argument("--quiet", action="store_true", help="no per-epoch lines")
+    q.set_defaults(func=cmd_quickstart)
+
+
+# ---------------------------------------------------------------------------------- commands
+def cmd_fit(args: argparse.Namespace) -> int:
+    from vaedmp.errors import VaedmpError
+    from vaedmp.train.config import load_config
+
+    overrides = list(args.overrides)
+    if args.no_record:
+        overrides.append("tracking.record=false")
+    if args.config:
+        cfg = load_config(args.config, overrides)
+    elif args.resume:
+        from vaedmp.train.api import run_config
+
+        cfg = load_config(run_config(args.resume, args.tracking_uri), overrides)
+    else:
+        raise VaedmpError("give a config file (-c configs/<name>.yaml) or --resume RUN_ID")
+    if args.print_config:
+        print(cfg.to_yaml(), end="")
+        return 0
+    from vaedmp.train.api import train
+    from vaedmp.train.evaluate import results_table
+
+    res = train(
+        cfg,
+        tracking_uri=args.tracking_uri,
+        resume=args.resume,
+        run_name=args.run_name,
+        progress=not args.quiet,
+        out_dir=args.out_dir,
+    )
+    for prefix in ("train", "val"):
+        if f"{prefix}/recon_mse" in res.metrics:
+            print(results_table({cfg.family: res.metrics}, res.demos.classes, prefix=prefix))
+    print(
+        f"run {res.run_id} (experiment {cfg.tracking.experiment or cfg.name}) in {res.tracking_uri}"
+    )
+    print(f"checkpoint {res.checkpoint_path}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from vaedmp.errors import VaedmpError
+    from vaedmp.train import tracking
+    from vaedmp.train.api import load_run
+    from vaedmp.train.config import parse_override
+    from vaedmp.train.evaluate import evaluate, results_table
+
+    run = load_run(args.run, args.tracking_uri)
+    data_over = _data_overrides(args.overrides, parse_override)
+    dm = run.datamodule(**data_over)
+    if args.stage == "validate":
+        demos, prefix = dm.demos_val, "val"
+        if demos is None:
+            raise VaedmpError("this data split has no validation demonstrations (val_fraction 0)")
+    else:
+        demos, prefix = dm.demos, "test"
+    metrics = evaluate(run.model, demos, prefix=prefix)
+    print(results_table({run.config.family: metrics}, demos.classes, prefix=prefix))
+    if not args.no_log:
+        cl = tracking.client(run.tracking_uri)
+        tracking.log_metrics(cl, run.run_id, metrics, step=0)
+        print(f"logged {len(metrics)} metrics to run {run.run_id}")
+    return 0
+
+
+def _data_overrides(overrides: list[str], parse) -> dict[str, Any]:
+    from vaedmp.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for item in overrides:
+        parts, value = parse(item)
+        if parts[0] != "data":
+            raise ConfigError(
+                ".".join(parts), value, "a data.* key (only the data can change here)"
+            )
+        node = out
+        for p in parts[1:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from vaedmp.data.demos import atomic_write_bytes
+    from vaedmp.train.api import load_run
+    from vaedmp.train.config import parse_override
+
+    run = load_run(args.run, args.tracking_uri)
+    dm = run.datamodule(**_data_overrides(args.overrides, parse_override))
+    demos = {"all": dm.demos, "train": dm.demos_train, "val": dm.demos_val}[args.split]
+    if demos is None:
+        from vaedmp.errors import VaedmpError
+
+        raise VaedmpError("this data split has no validation demonstrations")
+    x = torch.as_tensor(demos.normalised(), dtype=torch.float32)
+    with torch.no_grad():
+        if args.mode == "generate":
+            if not run.model.has_dynamics:
+                raise run.model._no_dynamics()
+            roll = run.model.generate(x)
+            out, z = roll.x, roll.z
+        else:
+            out = run.model.reconstruct(x)
+            z = run.model.encode(x)
+    import io
+
+    buf = io.BytesIO()
+    np.savez(
+        buf,
+        x=demos.to_original(out.double().numpy()),  # (N, T, D) radians
+        z=z.double().numpy(),  # (N, T, Z)
+        t=demos.times,  # (T,) seconds
+        ground_truth=demos.values,
+        joint_names=np.array(demos.joint_names),
+        labels=np.array(demos.labels),
+        sources=np.array(demos.sources),
+        mode=np.array(args.mode),
+        run_id=np.array(run.run_id),
+    )
+    path = Path(args.output)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, buf.getvalue())
+    print(
+        f"wrote {path}: {demos.n_demos} trajectories x {demos.n_steps} steps x {demos.n_dims} "
+        f"joints ({args.mode}, radians)"
+    )
+    return 0
+
+
+def cmd_quickstart(args: argparse.Namespace) -> int:
+    from vaedmp.train.quickstart import quickstart
+
+    quickstart(
+        epochs=args.epochs, tracking_uri=args.tracking_uri, out=args.out, progress=not args.quiet
+    )
+    return 0

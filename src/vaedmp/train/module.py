@@ -1,0 +1,157 @@
+"""MovementModule: the one thin LightningModule around any :class:`MovementModel`.
+
+Training minimises ``model.loss(batch, c)`` with the annealing weight c of eq. (21) set by
+:class:`~vaedmp.train.callbacks.AnnealingCallback`. Validation logs the loss on validation
+subsequences (at c = 1, the objective itself) and, at the end of the epoch, the two evaluation
+paths on whole validation demonstrations in original units (``val/recon_mse``, ``val/gen_mse``,
+per movement type ``val/recon_mse/<class>``). Models fitted in closed form (``trainable =
+False``, the joint-space DMP) are fitted in ``on_fit_start`` and take no optimiser step.
+
+Logging is per epoch only (``on_step=False``): per-step logging costs ~0.4 ms a step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+
+from vaedmp.data.batch import Batch
+from vaedmp.data.demos import Demonstrations
+from vaedmp.models.base import MovementModel
+from vaedmp.train.evaluate import evaluate
+
+#: names of the whole-demonstration metrics; a loss term with one of them is logged as batch_<name>
+EVAL_NAMES = frozenset({"recon_mse", "gen_mse", "recon_sd", "gen_sd"})
+
+
+class MovementModule(pl.LightningModule):
+    """Lightning wrapper: steps, optimiser, ``train/...`` and ``val/...`` logging.
+
+    Args:
+        model: the MovementModel (a plain nn.Module, usable without Lightning).
+        lr, weight_decay: AdamW settings.
+        demos_train: all training demonstrations (normalised with the training statistics);
+            the closed-form fit of a non-trainable model uses them.
+        demos_val: whole validation demonstrations for the end-of-epoch metrics (None: skip).
+        stats: (mean, scale) of the training data, kept for the checkpoint.
+    """
+
+    def __init__(
+        self,
+        model: MovementModel,
+        *,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        demos_train: Demonstrations | None = None,
+        demos_val: Demonstrations | None = None,
+        stats: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
+        super().__init__()
+        self.model = model
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.demos_train = demos_train
+        self.demos_val = demos_val
+        self.stats = stats
+        self.c = 1.0  # eq. (21), set each epoch by AnnealingCallback
+        self.last_terms: dict[str, Any] = {}
+        self._sums: dict[str, dict[str, tuple[Any, int]]] = {}
+        self.automatic_optimization = bool(model.trainable)
+
+    # ------------------------------------------------------------------ training
+    def on_fit_start(self) -> None:
+        if not self.model.trainable:
+            if self.demos_train is None:
+                raise ValueError("a closed-form model needs demos_train")
+            x = torch.as_tensor(
+                self.demos_train.normalised(), dtype=torch.float32, device=self.device
+            )
+            self.model.fit_closed_form(x)  # (N, T, D)
+
+    def training_step(self, batch: Batch, batch_idx: int):
+        b = len(batch)
+        if not self.model.trainable:  # closed form: evaluate the loss, take no step
+            with torch.no_grad():
+                loss, terms = self.model.loss(batch, self.c)
+            self._accumulate("train", loss, terms, b)
+            return None
+        loss, terms = self.model.loss(batch, self.c)
+        self.last_terms = terms
+        self._accumulate("train", loss, terms, b)
+        return loss
+
+    def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        loss, terms = self.model.loss(batch, 1.0)
+        self._accumulate("val", loss, terms, len(batch))
+
+    def on_train_epoch_start(self) -> None:
+        self._sums["train"] = {}
+
+    def on_train_epoch_end(self) -> None:
+        self.log_dict(self.epoch_means("train"), on_step=False, on_epoch=True)
+
+    def on_validation_epoch_start(self) -> None:
+        self._sums["val"] = {}
+
+    def on_validation_epoch_end(self) -> None:
+        if self.trainer.sanity_checking:
+            return
+        metrics = self.epoch_means("val")
+        if self.demos_val is not None:
+            metrics.update(evaluate(self.model, self.demos_val, prefix="val"))
+        self.log_dict(metrics, on_step=False, on_epoch=True)
+
+    # ------------------------------------------------------------------ epoch means
+    # The loss and its terms are summed here (detached tensor adds, no host sync) and logged
+    # once per epoch: one self.log call per term and step cost ~0.4 ms each (STACK-NOTES).
+    def _accumulate(self, prefix: str, loss, terms: dict[str, Any], batch_size: int) -> None:
+        sums = self._sums.setdefault(prefix, {})
+        items = {"loss": loss, **{k: v for k, v in terms.items() if k != "loss"}}
+        for name, value in items.items():
+            if name in EVAL_NAMES:  # keep the whole-demonstration metric names unambiguous
+                name = f"batch_{name}"
+            v = value.detach() if isinstance(value, torch.Tensor) else torch.tensor(float(value))
+            total, count = sums.get(name, (0.0, 0))
+            sums[name] = (total + v * batch_size, count + batch_size)
+
+    def epoch_means(self, prefix: str) -> dict[str, float]:
+        """The batch-size weighted means of the loss and its terms so far in this epoch."""
+        return {
+            f"{prefix}/{k}": float(total) / count
+            for k, (total, count) in self._sums.get(prefix, {}).items()
+            if count
+        }
+
+    # ------------------------------------------------------------------ checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """Keep the random states, so that a resumed run samples what an uninterrupted one would."""
+        import random
+
+        checkpoint["vaedmp_rng"] = {
+            "torch": torch.get_rng_state(),
+            "numpy": np.random.get_state()[1].tolist(),
+            "numpy_pos": int(np.random.get_state()[2]),
+            "python": repr(random.getstate()),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        import ast
+        import random
+
+        rng = checkpoint.get("vaedmp_rng")
+        if not rng:
+            return
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(
+            ("MT19937", np.array(rng["numpy"], dtype=np.uint32), rng["numpy_pos"], 0, 0.0)
+        )
+        random.setstate(ast.literal_eval(rng["python"]))
+
+    def configure_optimizers(self):
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        if not self.model.trainable or not params:
+            return None
+        return torch.optim.AdamW(params, lr=self.lr, weight_decay=self.weight_decay)

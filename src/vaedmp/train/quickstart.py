@@ -1,0 +1,142 @@
+"""``vaedmp quickstart``: VAE-DMP, AE-DMP and the joint-space DMP on the embedded humanoid clips.
+
+Trains the three methods on the same DeepMimic data and split (several movement types in one
+model), prints the validation reconstruction and generation errors (radians^2) per method and
+movement type, logs every run to MLflow (experiment ``quickstart``), writes a Rerun recording of
+the three methods against the ground truth and says how to open both.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+EXPERIMENT = "quickstart"
+LATENT_DIM = 5
+
+#: the shared data set: all default DeepMimic movement types, 70 steps, l_sub = 10 (sec. III-A)
+DATA: dict[str, Any] = {
+    "source": "deepmimic",
+    "n_steps": 70,
+    "l_sub": 10,
+    "stride": 1,
+    "batch_size": 64,
+    "split": "demo",
+    "val_fraction": 0.2,
+    "seed": 0,
+    "options": {"windows": 3},
+}
+
+#: (display name, model section, trainer section); epochs None -> the default below
+METHODS: tuple[tuple[str, dict[str, Any], dict[str, Any]], ...] = (
+    ("VAE-DMP", {"family": "vae_dmp", "latent_dim": LATENT_DIM}, {"lr": 2e-3, "anneal_epochs": 30}),
+    ("AE-DMP", {"family": "ae_dmp", "latent_dim": LATENT_DIM}, {"lr": 2e-3, "anneal_epochs": 0}),
+    ("DMP", {"family": "joint_dmp"}, {"max_epochs": 1, "anneal_epochs": 0}),
+)
+DEFAULT_EPOCHS = 150
+
+
+def method_config(name: str, model: dict[str, Any], trainer: dict[str, Any], epochs: int) -> dict:
+    return {
+        "name": EXPERIMENT,
+        "seed": 0,
+        "model": dict(model),
+        "data": {**DATA, "options": dict(DATA["options"])},
+        "trainer": {
+            "max_epochs": epochs,
+            "check_val_every_n_epoch": max(1, epochs // 4),
+            **trainer,
+        },
+        "tracking": {"experiment": EXPERIMENT, "record": False, "log_checkpoint": False},
+    }
+
+
+def quickstart(
+    epochs: int | None = None,
+    tracking_uri: str | None = None,
+    out: str | Path = "quickstart_out",
+    progress: bool = True,
+) -> dict[str, dict[str, float]]:
+    """Train the three methods, print the table, log to MLflow, write the recording.
+
+    Returns {method: metrics}."""
+    from vaedmp.train.api import train
+    from vaedmp.train.evaluate import results_table
+
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    uri = tracking_uri or f"sqlite:///{out / 'mlflow.db'}"
+    n_epochs = DEFAULT_EPOCHS if epochs is None else int(epochs)
+    say = _printer()
+    say(
+        f"quickstart: VAE-DMP, AE-DMP and a joint-space DMP on the DeepMimic humanoid clips "
+        f"({n_epochs} epochs, latent size {LATENT_DIM})"
+    )
+    results: dict[str, dict[str, float]] = {}
+    models: dict[str, Any] = {}
+    runs: dict[str, str] = {}
+    demos_val = None
+    t_start = time.perf_counter()
+    for i, (name, model, trainer) in enumerate(METHODS, 1):
+        cfg = method_config(name, model, trainer, n_epochs)
+        t0 = time.perf_counter()
+        say(f"[{i}/{len(METHODS)}] training {name} ({model['family']})")
+        res = train(
+            cfg,
+            tracking_uri=uri,
+            run_name=name,
+            out_dir=out,
+            progress=progress,
+            tags={"vaedmp.quickstart": "1", "vaedmp.method": name},
+        )
+        results[name] = res.metrics
+        models[name] = res.model
+        runs[name] = res.run_id
+        demos_val = res.datamodule.demos_val
+        say(
+            f"      done in {time.perf_counter() - t0:.1f} s: val recon {res.metrics.get('val/recon_mse', float('nan')):.5f}"
+            f", gen {res.metrics.get('val/gen_mse', float('nan')):.5f} rad^2 (run {res.run_id})"
+        )
+    classes = sorted(set(demos_val.labels)) if demos_val is not None else None
+    table = results_table(results, classes, prefix="val")
+    print()
+    print(table)
+    print(results_table(results, None, prefix="train"))
+    rrd = None
+    try:
+        from vaedmp.viz.recording import record_models
+    except ImportError:
+        record_models = None
+    if record_models is not None and demos_val is not None:
+        say("writing the Rerun recording (the three methods vs ground truth)")
+        rrd = record_models(
+            out / "quickstart.rrd",
+            demos_val,
+            models,
+            metadata={"runs": runs, "experiment": EXPERIMENT},
+        )
+        _log_everywhere(uri, runs, rrd, table)
+    print()
+    print(f"finished in {time.perf_counter() - t_start:.0f} s")
+    print(f"MLflow:  mlflow ui --backend-store-uri {uri}   (experiment '{EXPERIMENT}')")
+    if rrd is not None:
+        print(f"Rerun:   rerun {rrd}")
+    return results
+
+
+def _log_everywhere(uri: str, runs: dict[str, str], rrd: Path, table: str) -> None:
+    from vaedmp.train import tracking
+
+    cl = tracking.client(uri)
+    for run_id in runs.values():
+        tracking.log_file(cl, run_id, rrd)
+        tracking.log_text(cl, run_id, table, "quickstart_table.txt")
+
+
+def _printer():
+    def say(msg: str) -> None:
+        print(msg, file=sys.stdout, flush=True)
+
+    return say

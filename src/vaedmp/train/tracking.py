@@ -1,0 +1,122 @@
+"""MLflow: tracking URI, experiments, runs, params and artifacts (imported lazily by train()).
+
+The default tracking URI is ``MLFLOW_TRACKING_URI`` or ``sqlite:///<cwd>/mlflow.db`` -- never
+MLflow's ``file:`` store, which MLflow 3 refuses.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from vaedmp.errors import VaedmpError
+
+TAG_FAILURE = "vaedmp.failure"
+TAG_CHECKPOINT_DIR = "vaedmp.checkpoint_dir"
+TAG_DATA_NAME = "vaedmp.data.name"
+TAG_DATA_HASH = "vaedmp.data.hash"
+TAG_FAMILY = "vaedmp.model.family"
+PARENT_TAG = "mlflow.parentRunId"
+
+
+def resolve_uri(uri: str | None = None) -> str:
+    """The tracking URI: ``uri``, else MLFLOW_TRACKING_URI, else sqlite:///<cwd>/mlflow.db."""
+    if uri:
+        return uri
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    return f"sqlite:///{Path.cwd() / 'mlflow.db'}"
+
+
+def client(uri: str):
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(tracking_uri=uri)
+
+
+def experiment_id(cl, name: str) -> str:
+    """The id of the experiment ``name``, created when missing (tolerates a concurrent create)."""
+    exp = cl.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    try:
+        return cl.create_experiment(name)
+    except Exception:  # noqa: BLE001 - another process created it first
+        exp = cl.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def get_run(cl, run_id: str):
+    """The MLflow run ``run_id``; unknown ids raise VaedmpError naming them."""
+    try:
+        return cl.get_run(run_id)
+    except Exception as exc:  # noqa: BLE001 - MlflowException for unknown or malformed ids
+        raise VaedmpError(f"no MLflow run {run_id!r} in the tracking store ({exc})") from exc
+
+
+def log_params(cl, run_id: str, params: dict[str, str]) -> None:
+    """Log params in batches (MLflow limits a batch to 100 params, values to 6000 chars)."""
+    from mlflow.entities import Param
+
+    items = [Param(k[:250], str(v)[:6000]) for k, v in params.items()]
+    for i in range(0, len(items), 100):
+        cl.log_batch(run_id, params=items[i : i + 100])
+
+
+def log_metrics(cl, run_id: str, metrics: dict[str, float], step: int) -> None:
+    import math
+    import time
+
+    from mlflow.entities import Metric
+
+    ts = int(time.time() * 1000)
+    items = [Metric(k, float(v), ts, int(step)) for k, v in metrics.items() if math.isfinite(v)]
+    for i in range(0, len(items), 500):
+        cl.log_batch(run_id, metrics=items[i : i + 500])
+
+
+def log_text(cl, run_id: str, text: str, name: str) -> None:
+    cl.log_text(run_id, text, name)
+
+
+def log_file(cl, run_id: str, path: str | Path, artifact_dir: str | None = None) -> None:
+    cl.log_artifact(run_id, str(path), artifact_dir)
+
+
+def download(run_id: str, artifact: str, uri: str, dst: str | Path | None = None) -> Path:
+    """Download one artifact of a run to ``dst`` (a temporary dir by default)."""
+    import mlflow.artifacts
+
+    dst = Path(dst or tempfile.mkdtemp(prefix="vaedmp-"))
+    try:
+        return Path(
+            mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path=artifact, dst_path=str(dst), tracking_uri=uri
+            )
+        )
+    except Exception as exc:  # noqa: BLE001 - missing artifact
+        raise VaedmpError(f"MLflow run {run_id!r} has no artifact {artifact!r} ({exc})") from exc
+
+
+def terminate(cl, run_id: str, status: str, reason: str | None = None) -> None:
+    """End a run as FINISHED, FAILED or KILLED, with the reason as the ``vaedmp.failure`` tag."""
+    if reason:
+        cl.set_tag(run_id, TAG_FAILURE, reason[:5000])
+    cl.set_terminated(run_id, status)
+
+
+def failure_status(exc: BaseException) -> str:
+    """KILLED for a pruned trial or an interrupt, FAILED otherwise (optuna is not imported)."""
+    names = {cls.__name__ for cls in type(exc).__mro__}
+    if "TrialPruned" in names or isinstance(exc, (KeyboardInterrupt, SystemExit)):
+        return "KILLED"
+    return "FAILED"
+
+
+def run_tags(run: Any) -> dict[str, str]:
+    return dict(run.data.tags)

@@ -1,0 +1,239 @@
+"""train() and load_run() end to end on tiny synthetic data with a real SQLite MLflow store."""
+
+from __future__ import annotations
+
+import math
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+
+from vaedmp.errors import VaedmpError
+from vaedmp.train.api import load_run, train
+from vaedmp.train.callbacks import anneal_c
+
+TINY_MODEL = {
+    "family": "vae_dmp",
+    "latent_dim": 2,
+    "hidden": 16,
+    "h": 2,
+    "n_basis": 5,
+    "noise_hidden": 16,
+    "g_hidden": 8,
+}
+
+
+def tiny_config(epochs=2, model=None, **trainer):
+    return {
+        "name": "test",
+        "seed": 0,
+        "model": dict(model or TINY_MODEL),
+        "data": {
+            "source": "tiny",
+            "n_steps": None,
+            "l_sub": 5,
+            "stride": 3,
+            "batch_size": 16,
+            "val_fraction": 0.34,
+        },
+        "trainer": {"max_epochs": epochs, "lr": 3e-3, "anneal_epochs": 4, **trainer},
+        "tracking": {"record": False},
+    }
+
+
+def _client(uri):
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(tracking_uri=uri)
+
+
+def test_train_tracks_everything_in_mlflow(tiny_demos, mlflow_uri, tmp_path):
+    cfg = tiny_config(epochs=2)
+    cfg["tracking"]["record"] = True
+    res = train(
+        cfg,
+        demos=tiny_demos,
+        tracking_uri=mlflow_uri,
+        out_dir=tmp_path / "out",
+        progress=False,
+        tags={"purpose": "test"},
+        run_name="tiny-run",
+    )
+    cl = _client(mlflow_uri)
+    run = cl.get_run(res.run_id)
+    assert run.info.status == "FINISHED" and run.info.run_name == "tiny-run"
+    assert cl.get_experiment(run.info.experiment_id).name == "test"
+    assert run.data.params["model.latent_dim"] == "2"
+    assert run.data.params["data.hash"] == tiny_demos.content_hash()
+    assert run.data.tags["vaedmp.data.hash"] == tiny_demos.content_hash()
+    assert run.data.tags["purpose"] == "test"
+    # per-epoch metrics (two epochs) and the whole-demonstration errors per class
+    assert len(cl.get_metric_history(res.run_id, "train/loss")) == 2
+    assert [m.value for m in cl.get_metric_history(res.run_id, "train/anneal_c")] == pytest.approx(
+        [anneal_c(0, 4), anneal_c(1, 4)]
+    )
+    keys = set(run.data.metrics)
+    val_classes = sorted(set(res.datamodule.demos_val.labels))
+    for c in val_classes:
+        assert f"val/recon_mse/{c}" in keys and f"val/gen_mse/{c}" in keys
+    assert {"train/recon_mse", "train/gen_mse", "val/recon_mse", "val/gen_mse"} <= keys
+    assert all(math.isfinite(v) for v in res.metrics.values())
+    arts = {a.path for a in cl.list_artifacts(res.run_id)}
+    assert {"config.yaml", "model.pt", "figures", "checkpoints", "recording.rrd"} <= arts
+    assert res.checkpoint_path.is_file()
+    assert res.checkpoint_path.parent == (tmp_path / "out" / "checkpoints" / res.run_id).resolve()
+    # model.pt is plain tensors: loadable with weights_only=True
+    import mlflow.artifacts
+
+    pt = mlflow.artifacts.download_artifacts(
+        run_id=res.run_id,
+        artifact_path="model.pt",
+        dst_path=str(tmp_path / "dl"),
+        tracking_uri=mlflow_uri,
+    )
+    payload = torch.load(pt, weights_only=True)
+    assert payload["family"] == "vae_dmp" and payload["config"]["n_dims"] == tiny_demos.n_dims
+    assert np.allclose(payload["stats"]["mean"].numpy(), res.datamodule.stats[0])
+    # load_run rebuilds the same model
+    loaded = load_run(res.run_id, mlflow_uri, demos=tiny_demos)
+    x = torch.as_tensor(res.demos.normalised(), dtype=torch.float32)
+    with torch.no_grad():
+        assert torch.allclose(loaded.model.generate(x).x, res.model.generate(x).x)
+    assert loaded.config == res.config
+    assert np.allclose(loaded.demos.mean, res.demos.mean)
+
+
+def test_same_seed_same_weights(tiny_demos, tmp_path):
+    cfg = tiny_config(epochs=2)
+    cfg["tracking"]["enabled"] = False
+    a = train(cfg, demos=tiny_demos, progress=False, out_dir=tmp_path / "a")
+    b = train(cfg, demos=tiny_demos, progress=False, out_dir=tmp_path / "b")
+    cfg["seed"] = 1
+    c = train(cfg, demos=tiny_demos, progress=False, out_dir=tmp_path / "c")
+    sa, sb, sc = (r.model.state_dict() for r in (a, b, c))
+    assert sa.keys() == sb.keys()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_joint_dmp_is_fitted_in_closed_form(tiny_demos, mlflow_uri, tmp_path):
+    cfg = tiny_config(epochs=1, model={"family": "joint_dmp", "n_basis": 10})
+    res = train(cfg, demos=tiny_demos, tracking_uri=mlflow_uri, out_dir=tmp_path, progress=False)
+    assert res.model.fitted
+    assert res.metrics["train/gen_mse"] < 1e-2  # the fit reproduces its training demonstrations
+    assert _client(mlflow_uri).get_run(res.run_id).info.status == "FINISHED"
+
+
+def test_plain_vae_logs_reconstruction_only(tiny_demos, tmp_path):
+    cfg = tiny_config(epochs=1, model={"family": "vae", "latent_dim": 2, "hidden": 16})
+    cfg["tracking"]["enabled"] = False
+    res = train(cfg, demos=tiny_demos, progress=False, out_dir=tmp_path)
+    assert "val/recon_mse" in res.metrics and "val/gen_mse" not in res.metrics
+
+
+class _PoisonAt(pl.Callback):
+    """Makes the weights NaN at the start of an epoch (an injected divergence)."""
+
+    def __init__(self, epoch):
+        self.epoch = epoch
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        if trainer.current_epoch == self.epoch:
+            with torch.no_grad():
+                for p in pl_module.model.parameters():
+                    p.fill_(float("nan"))
+
+
+def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(
+    tiny_demos, mlflow_uri, tmp_path
+):
+    cfg = tiny_config(epochs=4)
+    with pytest.raises(VaedmpError, match=r"training loss is nan at epoch 2, step \d+") as err:
+        train(
+            cfg,
+            demos=tiny_demos,
+            tracking_uri=mlflow_uri,
+            out_dir=tmp_path,
+            callbacks=[_PoisonAt(2)],
+            progress=False,
+        )
+    assert "last good checkpoint" in str(err.value)
+    cl = _client(mlflow_uri)
+    (run,) = cl.search_runs([cl.get_experiment_by_name("test").experiment_id])
+    assert run.info.status == "FAILED"
+    assert "training loss is nan" in run.data.tags["vaedmp.failure"]
+    ckpt = torch.load(tmp_path / "checkpoints" / run.info.run_id / "last.ckpt", weights_only=False)
+    assert ckpt["epoch"] == 1  # the last finished epoch before the bad one
+    assert all(
+        torch.isfinite(v).all() for v in ckpt["state_dict"].values() if v.is_floating_point()
+    )
+
+
+class TrialPruned(Exception):
+    """Named like optuna.TrialPruned (checked by class name)."""
+
+
+class _Prune(pl.Callback):
+    def on_train_epoch_end(self, trainer, pl_module):
+        raise TrialPruned("pruned at epoch 0")
+
+
+def test_pruned_run_ends_killed(tiny_demos, mlflow_uri, tmp_path):
+    with pytest.raises(TrialPruned):
+        train(
+            tiny_config(epochs=3),
+            demos=tiny_demos,
+            tracking_uri=mlflow_uri,
+            out_dir=tmp_path,
+            callbacks=[_Prune()],
+            progress=False,
+            parent_run_id="parent123",
+        )
+    cl = _client(mlflow_uri)
+    (run,) = cl.search_runs([cl.get_experiment_by_name("test").experiment_id])
+    assert run.info.status == "KILLED"
+    assert run.data.tags["mlflow.parentRunId"] == "parent123"
+    assert "pruned at epoch 0" in run.data.tags["vaedmp.failure"]
+
+
+def test_resume_continues_run_and_annealing(tiny_demos, mlflow_uri, tmp_path):
+    first = train(
+        tiny_config(epochs=2),
+        demos=tiny_demos,
+        tracking_uri=mlflow_uri,
+        out_dir=tmp_path,
+        progress=False,
+    )
+    steps_per_epoch = len(first.datamodule.train_dataloader())
+    res = train(
+        tiny_config(epochs=4),
+        demos=tiny_demos,
+        tracking_uri=mlflow_uri,
+        out_dir=tmp_path,
+        progress=False,
+        resume=first.run_id,
+    )
+    assert res.run_id == first.run_id
+    cl = _client(mlflow_uri)
+    hist = cl.get_metric_history(res.run_id, "train/anneal_c")
+    assert [m.value for m in sorted(hist, key=lambda m: m.step)] == pytest.approx(
+        [anneal_c(t, 4) for t in range(4)]
+    )
+    loss_steps = sorted(m.step for m in cl.get_metric_history(res.run_id, "train/loss"))
+    assert len(set(loss_steps)) == 4  # two epochs before, two after the resume
+    assert max(loss_steps) >= 4 * steps_per_epoch - 1
+    assert cl.get_run(res.run_id).info.status == "FINISHED"
+    # the resumed run's weights equal an uninterrupted run's
+    whole = tiny_config(epochs=4)
+    whole["tracking"]["enabled"] = False
+    ref = train(whole, demos=tiny_demos, out_dir=tmp_path / "ref", progress=False)
+    sa, sb = res.model.state_dict(), ref.model.state_dict()
+    assert all(torch.allclose(sa[k], sb[k], atol=1e-6) for k in sa)
+
+
+def test_unknown_run_ids_are_named(mlflow_uri):
+    with pytest.raises(VaedmpError, match="deadbeef"):
+        load_run("deadbeef", mlflow_uri)
+    with pytest.raises(VaedmpError, match="deadbeef"):
+        train(tiny_config(), tracking_uri=mlflow_uri, resume="deadbeef")

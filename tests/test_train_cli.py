@@ -1,0 +1,248 @@
+"""`vaedmp fit | validate | test | predict`: fast help, dotted overrides, and a killed run that
+resumes (real subprocesses, real SQLite MLflow store)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from vaedmp.cli import main
+from vaedmp.train.cli import split_dotted
+
+TINY_MODEL = {
+    "family": "vae_dmp",
+    "latent_dim": 2,
+    "hidden": 16,
+    "h": 2,
+    "n_basis": 5,
+    "noise_hidden": 16,
+    "g_hidden": 8,
+}
+
+
+def write_source(demos, path: Path) -> Path:
+    np.savez(
+        path,
+        values=demos.values,
+        labels=np.array(demos.labels),
+        joint_names=np.array(demos.joint_names),
+        dt=demos.dt,
+    )
+    return path
+
+
+def write_config(tmp_path: Path, source: Path, epochs: int = 2) -> Path:
+    cfg = {
+        "name": "cli",
+        "seed": 0,
+        "model": TINY_MODEL,
+        "data": {
+            "source": str(source),
+            "n_steps": None,
+            "l_sub": 5,
+            "stride": 3,
+            "batch_size": 16,
+            "val_fraction": 0.34,
+        },
+        "trainer": {"max_epochs": epochs, "lr": 3e-3, "anneal_epochs": 4},
+        "tracking": {"record": False},
+    }
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_split_dotted():
+    rest, over = split_dotted(
+        [
+            "-c",
+            "x.yaml",
+            "--model.latent_dim",
+            "3",
+            "--data.source=a.npz",
+            "--seed",
+            "4",
+            "--resume",
+            "r1",
+            "--trainer.lr",
+            "-1",
+        ]
+    )
+    assert rest == ["-c", "x.yaml", "--resume", "r1"]
+    assert over == ["model.latent_dim=3", "data.source=a.npz", "seed=4", "trainer.lr=-1"]
+
+
+def test_fit_help_is_fast_and_imports_no_torch():
+    code = (
+        "import sys, time; t = time.perf_counter()\n"
+        "from vaedmp.cli import build_parser\n"
+        "p = build_parser()\n"
+        "try:\n    p.parse_args(['fit', '--help'])\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('torch', 'lightning', 'mlflow') if m in sys.modules]\n"
+        "print('HEAVY', heavy, time.perf_counter() - t)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert "--model.latent_dim" in out.stdout and "--resume" in out.stdout
+    line = [x for x in out.stdout.splitlines() if x.startswith("HEAVY")][0]
+    assert "HEAVY []" in line, line
+
+
+def test_print_config_applies_overrides(tmp_path, capsys, tiny_demos):
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    assert (
+        main(
+            [
+                "fit",
+                "-c",
+                str(cfg),
+                "--model.latent_dim",
+                "3",
+                "--trainer.max_epochs=9",
+                "--print_config",
+            ]
+        )
+        == 0
+    )
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["model"]["latent_dim"] == 3 and printed["trainer"]["max_epochs"] == 9
+
+
+def test_bad_override_is_a_one_line_error(tmp_path, capsys, tiny_demos):
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    assert main(["fit", "-c", str(cfg), "--model.latnt_dim", "3", "--print_config"]) == 2
+    err = capsys.readouterr().err
+    assert "model.latnt_dim" in err and "latent_dim" in err and "Traceback" not in err
+
+
+def test_fit_validate_test_predict(tmp_path, capsys, tiny_demos, mlflow_uri):
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    assert (
+        main(
+            [
+                "fit",
+                "-c",
+                str(cfg),
+                "--tracking-uri",
+                mlflow_uri,
+                "--quiet",
+                "--out-dir",
+                str(tmp_path / "out"),
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    run_id = [line.split()[1] for line in out.splitlines() if line.startswith("run ")][0]
+    assert "val/recon_mse" not in out and "MSE" in out
+
+    assert main(["validate", "--run", run_id, "--tracking-uri", mlflow_uri]) == 0
+    assert "val demonstrations" in capsys.readouterr().out
+    assert main(["test", "--run", run_id, "--tracking-uri", mlflow_uri]) == 0
+    from mlflow.tracking import MlflowClient
+
+    metrics = MlflowClient(tracking_uri=mlflow_uri).get_run(run_id).data.metrics
+    assert "test/recon_mse" in metrics and "test/gen_mse/a" in metrics
+
+    npz = tmp_path / "pred.npz"
+    assert main(["predict", "--run", run_id, "-o", str(npz), "--tracking-uri", mlflow_uri]) == 0
+    with np.load(npz) as z:
+        assert z["x"].shape == tiny_demos.values.shape
+        assert np.allclose(z["t"], tiny_demos.times)
+        assert np.allclose(z["ground_truth"], tiny_demos.values)
+        assert list(z["labels"]) == tiny_demos.labels
+        err = ((z["x"] - tiny_demos.values) ** 2).mean()
+    assert np.isfinite(err) and err < 10 * tiny_demos.values.var()
+    assert main(["validate", "--run", "nope", "--tracking-uri", mlflow_uri]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def _fit_cmd(*args):
+    return [sys.executable, "-m", "vaedmp.cli", "fit", *args]
+
+
+def _run_id(uri: str) -> str:
+    from mlflow.tracking import MlflowClient
+
+    cl = MlflowClient(tracking_uri=uri)
+    (run,) = cl.search_runs([cl.get_experiment_by_name("cli").experiment_id])
+    return run.info.run_id
+
+
+def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
+    epochs = 12
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"), epochs=epochs)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        _fit_cmd("-c", str(cfg), "--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"),
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.time() + 120
+        ckpts: list[Path] = []
+        while time.time() < deadline and proc.poll() is None:
+            ckpts = list(out.glob("checkpoints/*/last.ckpt"))
+            if ckpts:
+                break
+            time.sleep(0.05)
+        assert ckpts, "no last.ckpt appeared before the process ended"
+        time.sleep(0.3)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    run_id = _run_id(mlflow_uri)
+    from mlflow.tracking import MlflowClient
+
+    cl = MlflowClient(tracking_uri=mlflow_uri)
+    before = cl.get_metric_history(run_id, "train/loss")
+    assert cl.get_run(run_id).info.status == "RUNNING"
+    assert len(before) < epochs
+
+    done = subprocess.run(
+        _fit_cmd(
+            "--resume", run_id, "--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"
+        ),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = cl.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    hist = cl.get_metric_history(run_id, "train/anneal_c")
+    steps = [m.step for m in hist]
+    # each epoch is logged once, before the kill or after the resume; an epoch whose checkpoint
+    # was written but whose metrics were not yet logged when the kill came is not repeated
+    assert len(steps) == len(set(steps)) and epochs - 1 <= len(steps) <= epochs
+    values = [m.value for m in sorted(hist, key=lambda m: m.step)]
+    assert values == sorted(values) and values[-1] == 1.0  # annealing went on after the resume
+    after = cl.get_metric_history(run_id, "train/loss")
+    assert max(m.step for m in after) > max(m.step for m in before)
+    import torch
+
+    ckpt = torch.load(out / "checkpoints" / run_id / "last.ckpt", weights_only=False)
+    assert ckpt["epoch"] == epochs - 1
+
+
+@pytest.mark.parametrize("command", ["fit", "validate", "test", "predict", "quickstart"])
+def test_commands_are_registered(command, capsys):
+    with pytest.raises(SystemExit) as ex:
+        main([command, "--help"])
+    assert ex.value.code == 0
+    assert "usage" in capsys.readouterr().out

@@ -1,0 +1,131 @@
+"""The run config: YAML, overrides, unknown keys, flattening; and the shipped configs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from vaedmp.errors import ConfigError, DataError
+from vaedmp.train.callbacks import anneal_c
+from vaedmp.train.config import flatten_config, load_config
+
+CONFIGS = sorted((Path(__file__).parents[1] / "configs").glob("*.yaml"))
+
+
+def test_yaml_and_overrides(tmp_path):
+    path = tmp_path / "exp.yaml"
+    path.write_text(
+        "name: exp\nseed: 3\nmodel: {family: vae_dmp, latent_dim: 5}\n"
+        "data: {l_sub: 10, options: {classes: [walking]}}\ntrainer: {lr: 1e-3}\n"
+    )
+    cfg = load_config(
+        path,
+        [
+            "model.latent_dim=3",
+            "trainer.max_epochs=7",
+            "data.options.windows=2",
+            "tracking.record=false",
+            "trainer.grad_clip=null",
+        ],
+    )
+    assert cfg.name == "exp" and cfg.seed == 3
+    assert cfg.model == {"family": "vae_dmp", "latent_dim": 3}
+    assert cfg.trainer.lr == pytest.approx(1e-3) and isinstance(cfg.trainer.lr, float)
+    assert cfg.trainer.max_epochs == 7 and cfg.trainer.grad_clip is None
+    assert cfg.data.options == {"classes": ["walking"], "windows": 2}
+    assert cfg.tracking.record is False
+    again = load_config(yaml.safe_load(cfg.to_yaml()))
+    assert again == cfg
+
+
+def test_name_defaults_to_the_file_stem(tmp_path):
+    path = tmp_path / "my_exp.yaml"
+    path.write_text("model: {family: ae_dmp}\n")
+    assert load_config(path).name == "my_exp"
+
+
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("trainer.max_epoch=3", "trainer.max_epoch"),
+        ("data.lsub=3", "data.lsub"),
+        ("tracking.url=x", "tracking.url"),
+        ("trainer.lr=-1", "trainer.lr"),
+        ("data.split=random", "data.split"),
+        ("model.n_dims=3", "model.n_dims"),
+    ],
+)
+def test_bad_keys_and_values_name_the_dotted_key(override, key):
+    with pytest.raises(ConfigError) as err:
+        load_config({"model": {"family": "vae_dmp"}}, [override])
+    assert err.value.key == key
+
+
+def test_unknown_model_key_lists_the_family_keys():
+    with pytest.raises(ConfigError) as err:
+        load_config({"model": {"family": "vae_dmp", "latnt_dim": 3}})
+    assert err.value.key == "model.latnt_dim"
+    assert "latent_dim" in str(err.value)
+    with pytest.raises(ConfigError, match="model.family"):
+        load_config({"model": {"family": "transformer"}})
+
+
+def test_unknown_section_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="optimizer"):
+        load_config({"optimizer": {}})
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nmodel: {family: vae_dmp\n  latent_dim: 3\n")
+    with pytest.raises(DataError) as err:
+        load_config(bad)
+    assert err.value.path == str(bad) and err.value.line is not None
+    with pytest.raises(DataError, match="cannot read"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_flatten_config():
+    cfg = load_config(
+        {
+            "name": "x",
+            "model": {"family": "vae_dmp", "latent_dim": 2},
+            "data": {"options": {"classes": ["a", "b"]}},
+        }
+    )
+    flat = flatten_config(cfg)
+    assert flat["model.latent_dim"] == "2" and flat["name"] == "x"
+    assert flat["data.options.classes"] == '["a", "b"]'
+    assert flat["trainer.max_epochs"] == str(cfg.trainer.max_epochs)
+    assert all(isinstance(v, str) for v in flat.values())
+
+
+def test_anneal_schedule_eq21():
+    assert anneal_c(0, 10) == pytest.approx(0.01)
+    assert anneal_c(5, 10) == pytest.approx(0.51)
+    assert anneal_c(10, 10) == 1.0 and anneal_c(50, 10) == 1.0
+    assert anneal_c(0, 0) == 1.0
+    values = [anneal_c(t, 7) for t in range(12)]
+    assert values == sorted(values)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_shipped_configs_are_valid(path):
+    cfg = load_config(path)
+    assert cfg.name
+    assert cfg.trainer.max_epochs >= 1
+
+
+def test_the_expected_configs_exist():
+    names = {p.stem for p in CONFIGS}
+    assert {
+        "humanoid_2d",
+        "humanoid_3d",
+        "humanoid_5d",
+        "humanoid_7d",
+        "humanoid_single",
+        "robot",
+        "ae_dmp",
+        "dmp",
+        "vae",
+        "tiny",
+    } <= names

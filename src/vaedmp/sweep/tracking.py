@@ -47,9 +47,10 @@ def ensure_parent_run(
     Returns:
         (experiment_id, parent_run_id).
     """
+    from vaedmp.train.tracking import experiment_id
+
     client = _client(tracking_uri)
-    exp = client.get_experiment_by_name(experiment)
-    exp_id = exp.experiment_id if exp is not None else client.create_experiment(experiment)
+    exp_id = experiment_id(client, experiment)
     run_id = study.user_attrs.get(PARENT_ATTR)
     if run_id is not None:
         try:

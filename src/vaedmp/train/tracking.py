@@ -37,13 +37,23 @@ def client(uri: str):
     return MlflowClient(tracking_uri=uri)
 
 
+def artifact_location(uri: str, name: str) -> str | None:
+    """Where a new experiment's artifacts go: beside a SQLite store (``<db dir>/mlruns/<name>``),
+    not in whatever the working directory happens to be; None (the server decides) otherwise."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    db = Path(uri[len("sqlite:///") :])
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+    return (db.parent.resolve() / "mlruns" / safe).as_uri()
+
+
 def experiment_id(cl, name: str) -> str:
     """The id of the experiment ``name``, created when missing (tolerates a concurrent create)."""
     exp = cl.get_experiment_by_name(name)
     if exp is not None:
         return exp.experiment_id
     try:
-        return cl.create_experiment(name)
+        return cl.create_experiment(name, artifact_location=artifact_location(cl.tracking_uri, name))
     except Exception:  # noqa: BLE001 - another process created it first
         exp = cl.get_experiment_by_name(name)
         if exp is None:

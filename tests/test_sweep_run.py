@@ -153,3 +153,40 @@ def test_dashboard_binds_localhost(swept):
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_fit_from_trial_retrains_the_trials_config(swept, capsys, tmp_path):
+    result, storage, uri, tmp = swept
+    study = optuna.load_study(study_name="tiny", storage=storage)
+    done = [t for t in study.get_trials() if t.state.name == "COMPLETE"]
+    number = done[-1].number
+    assert (
+        main(["fit", "--from-trial", f"tiny:{number}", "--storage", storage, "--print_config"]) == 0
+    )
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["data"]["l_sub"] == done[-1].params["data.l_sub"]
+    assert printed["model"]["latent_dim"] == done[-1].params["model.latent_dim"]
+    # retrain the best trial for real, into a fresh MLflow store
+    new_uri = f"sqlite:///{tmp_path / 'retrain.db'}"
+    code = main(
+        [
+            "fit",
+            "--from-trial",
+            "tiny",
+            "--storage",
+            storage,
+            "--tracking-uri",
+            new_uri,
+            "--quiet",
+            "--no-record",
+            "--out-dir",
+            str(tmp_path / "out"),
+        ]
+    )
+    assert code == 0
+    runs = MlflowClient(new_uri).search_runs(
+        [e.experiment_id for e in MlflowClient(new_uri).search_experiments()]
+    )
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"
+    assert runs[0].data.params["data.l_sub"] == str(study.best_trial.params["data.l_sub"])
+    assert main(["fit", "--from-trial", "tiny:99", "--storage", storage]) == 2

@@ -83,6 +83,15 @@ def register(subparsers) -> None:
     p.add_argument("--tracking-uri", help="MLflow tracking URI (default: sqlite:///./mlflow.db)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from last.ckpt")
     p.add_argument(
+        "--from-trial",
+        metavar="STUDY[:N]",
+        help="retrain the config of trial N of an Optuna study (default: its best trial)",
+    )
+    p.add_argument(
+        "--storage",
+        help="Optuna storage URL of --from-trial's study (default: sqlite:///optuna.db)",
+    )
+    p.add_argument(
         "--print_config",
         "--print-config",
         action="store_true",
@@ -145,14 +154,21 @@ def cmd_fit(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if args.no_record:
         overrides.append("tracking.record=false")
-    if args.config:
+    if args.from_trial:
+        from vaedmp.sweep.status import parse_trial_ref, trial_config
+
+        study, number = parse_trial_ref(args.from_trial)
+        cfg = load_config(trial_config(args.storage, study, number), overrides)
+    elif args.config:
         cfg = load_config(args.config, overrides)
     elif args.resume:
         from vaedmp.train.api import run_config
 
         cfg = load_config(run_config(args.resume, args.tracking_uri), overrides)
     else:
-        raise VaedmpError("give a config file (-c configs/<name>.yaml) or --resume RUN_ID")
+        raise VaedmpError(
+            "give a config file (-c configs/<name>.yaml), --from-trial STUDY[:N] or --resume RUN_ID"
+        )
     if args.print_config:
         print(cfg.to_yaml(), end="")
         return 0

@@ -165,3 +165,80 @@ def test_killed_worker_trial_is_failed_and_retried(tmp_path, kind):
     assert retry and retry[0].state == TrialState.COMPLETE, "the killed trial is retried"
     assert finished_count(trials) == 3  # the failed one counts through its retry
     assert parse_storage(storage).kind == kind
+
+
+def _children(pid: int) -> list[int]:
+    """Pids whose parent is ``pid`` (read from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def test_sigterm_to_the_sweep_stops_its_workers(tmp_path):
+    script = tmp_path / "sweep_main.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import time
+            from vaedmp.sweep.runner import run_sweep
+            from vaedmp.sweep.spec import from_dict
+
+            def slow(trial):
+                trial.suggest_float("model.alpha", 5.0, 50.0)
+                time.sleep(60)
+                return 0.0
+
+            if __name__ == "__main__":
+                spec = from_dict({{
+                    "study": "term", "base": {{"name": "b", "model": {{"family": "vae_dmp"}}}},
+                    "space": {{"model.alpha": {{"type": "float", "low": 5.0, "high": 50.0}}}},
+                    "n_trials": 4, "sampler": {{"name": "random", "seed": 0}}, "pruner": "none",
+                }})
+                run_sweep(spec, storage="journal:///{tmp_path}/t.log", workers=2,
+                          tracking_uri="sqlite:///{tmp_path}/m.db", objective=slow, verbose=False)
+            """
+        )
+    )
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        workers: list[int] = []
+        while len(workers) < 2:  # the two spawned workers
+            assert time.monotonic() < deadline, "the workers did not start"
+            assert parent.poll() is None
+            workers = [p for p in _children(parent.pid) if "spawn_main" in _cmdline(p)]
+            time.sleep(0.2)
+        parent.send_signal(signal.SIGTERM)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 15
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers), "a sweep worker outlived its parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        for p in _children(parent.pid):
+            os.kill(p, signal.SIGKILL)
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

@@ -353,15 +353,21 @@ def run_sweep(
             p = ctx.Process(target=_worker_main, args=(kwargs,), name=f"vaedmp-sweep-worker-{i}")
             p.start()
             procs.append(p)
+        restore = _sigterm_as_interrupt()
         try:
             for p in procs:
                 p.join()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop every worker, none is orphaned
             for p in procs:
                 p.terminate()
             for p in procs:
                 p.join(10)
+                if p.is_alive():
+                    p.kill()
+                    p.join()
             raise
+        finally:
+            restore()
         exitcodes = [int(p.exitcode or 0) for p in procs]
     summary = tracking.finalize_parent_run(study, uri)
     result = summarize(study, exp_id, parent, uri, parsed, time.perf_counter() - start)
@@ -370,6 +376,22 @@ def run_sweep(
     if verbose:
         print(format_result(result), flush=True)
     return result
+
+
+def _sigterm_as_interrupt():
+    """Turn SIGTERM into KeyboardInterrupt while the parent waits on its workers (main thread
+    only); returns the function that puts the previous handler back."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def auto_seed_offset() -> int:

@@ -53,7 +53,9 @@ def experiment_id(cl, name: str) -> str:
     if exp is not None:
         return exp.experiment_id
     try:
-        return cl.create_experiment(name, artifact_location=artifact_location(cl.tracking_uri, name))
+        return cl.create_experiment(
+            name, artifact_location=artifact_location(cl.tracking_uri, name)
+        )
     except Exception:  # noqa: BLE001 - another process created it first
         exp = cl.get_experiment_by_name(name)
         if exp is None:

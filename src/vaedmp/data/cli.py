@@ -106,13 +106,9 @@ def cmd_list(args: argparse.Namespace) -> int:
     for s in sources:
         if s.kind == "file":
             print(f"  {s.name:<12} {s.description}")
-    try:
-        from vaedmp.data.deepmimic import list_clips
+    from vaedmp.data.deepmimic import list_clips
 
-        clips = list_clips()
-    except ImportError as exc:
-        print(f"DeepMimic clips: not available ({exc})")
-        return 0
+    clips = list_clips()
     print("DeepMimic clips (source 'deepmimic', option clips=[...]):")
     print(f"  {'clip':<32}{'frames':>7}{'dt s':>10}  {'loop':<6}class")
     for c in clips:

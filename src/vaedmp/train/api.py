@@ -415,8 +415,7 @@ def _log_artifacts(
             cl.set_tag(run_id, "vaedmp.figure_error", f"{type(exc).__name__}: {exc}"[:500])
         if cfg.tracking.record:
             rrd = _record(tmp_path / "recording.rrd", model, demos, idx, cfg, run_id)
-            if rrd is not None:
-                tracking.log_file(cl, run_id, rrd)
+            tracking.log_file(cl, run_id, rrd)
 
 
 def _one_per_class(demos: Demonstrations) -> list[int]:
@@ -426,11 +425,9 @@ def _one_per_class(demos: Demonstrations) -> list[int]:
     return [first[c] for c in sorted(first)]
 
 
-def _record(path: Path, model, demos, idx, cfg: RunConfig, run_id: str) -> Path | None:
-    try:
-        from vaedmp.viz.recording import record_models
-    except ImportError:
-        return None
+def _record(path: Path, model, demos, idx, cfg: RunConfig, run_id: str) -> Path:
+    from vaedmp.viz.recording import record_models
+
     return record_models(
         path,
         demos,

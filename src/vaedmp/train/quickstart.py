@@ -104,12 +104,15 @@ def quickstart(
     print()
     print(table)
     print(results_table(results, None, prefix="train"))
+    print(
+        "VAE-DMP and AE-DMP encode held-out demonstrations with one shared model; the joint-space\n"
+        "DMP is fitted to each demonstration it is shown (one DMP per movement), so its error is\n"
+        "imitation of that demonstration, not generalisation from the others."
+    )
     rrd = None
-    try:
+    if demos_val is not None:
         from vaedmp.viz.recording import record_models
-    except ImportError:
-        record_models = None
-    if record_models is not None and demos_val is not None:
+
         say("writing the Rerun recording (the three methods vs ground truth)")
         rrd = record_models(
             out / "quickstart.rrd",

@@ -405,7 +405,7 @@ def _log_artifacts(
         if cfg.tracking.log_checkpoint and (ckpt_dir / "last.ckpt").is_file():
             tracking.log_file(cl, run_id, ckpt_dir / "last.ckpt", "checkpoints")
         demos = dm.demos_val if dm.demos_val is not None else dm.demos_train
-        idx = _one_per_class(demos)
+        idx = one_per_class(demos)
         try:
             fig = reconstruction_figure(tmp_path / "reconstruction.png", model, demos, idx)
             tracking.log_file(cl, run_id, fig, "figures")
@@ -418,7 +418,8 @@ def _log_artifacts(
             tracking.log_file(cl, run_id, rrd)
 
 
-def _one_per_class(demos: Demonstrations) -> list[int]:
+def one_per_class(demos: Demonstrations) -> list[int]:
+    """Index of the first demonstration of each movement type, in class order."""
     first: dict[str, int] = {}
     for i, c in enumerate(demos.labels):
         first.setdefault(c, i)

@@ -114,11 +114,14 @@ def quickstart(
         from vaedmp.viz.recording import record_models
 
         say("writing the Rerun recording (the three methods vs ground truth)")
+        from vaedmp.train.api import one_per_class
+
         rrd = record_models(
             out / "quickstart.rrd",
             demos_val,
             models,
             metadata={"runs": runs, "experiment": EXPERIMENT},
+            indices=one_per_class(demos_val),  # one demonstration per movement type, side by side
         )
         _log_everywhere(uri, runs, rrd, table)
     print()

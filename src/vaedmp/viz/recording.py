@@ -57,7 +57,7 @@ Color = tuple[int, int, int]
 GROUND_TRUTH = "ground truth"
 #: fixed colours of the methods the platform knows (slug -> RGB)
 METHOD_COLORS: dict[str, Color] = {
-    "ground_truth": (60, 60, 60),
+    "ground_truth": (200, 200, 200),  # light grey: visible on the dark background
     "vae-dmp": (31, 119, 180),
     "ae-dmp": (255, 127, 14),
     "dmp": (44, 160, 44),
@@ -97,8 +97,9 @@ CLASS_PALETTE: list[Color] = [
     (0, 139, 139),
 ]
 BLUEPRINTS = ("compare", "none")
-#: poses of several demonstrations in one view are spread along this axis (per up-axis)
-_SPREAD_AXIS = {"y": np.array([0.0, 0.0, 1.0]), "z": np.array([0.0, 1.0, 0.0])}
+#: poses of several demonstrations in one view are spread sideways along this axis (per up-axis),
+#: so that the default camera sees them in a row rather than receding into the distance
+_SPREAD_AXIS = {"y": np.array([1.0, 0.0, 0.0]), "z": np.array([0.0, 1.0, 0.0])}
 
 
 def slug(name: str) -> str:
@@ -513,14 +514,24 @@ def compare_blueprint(
         view = rrb.Spatial2DView if dims == 2 else rrb.Spatial3DView
         bottom.append(view(name=f"latent {m}", origin=f"/latent/{slug(m)}"))
     if joints:
+        # no legends in the small joint plots: the error plot's legend names the colours
         series = [
-            rrb.TimeSeriesView(name=f"{j} ({demo})", origin=f"/joints/{slug(j)}/{demo}")
+            rrb.TimeSeriesView(
+                name=f"{j} ({demo})",
+                origin=f"/joints/{slug(j)}/{demo}",
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
             for j in joints
         ]
         bottom.append(rrb.Grid(*series) if len(series) > 1 else series[0])
     if len(methods) > 1:
+        # query expressions only support a trailing /**: name each method's entity
         bottom.append(
-            rrb.TimeSeriesView(name="error (rad^2)", origin="/error", contents="/error/*/mean")
+            rrb.TimeSeriesView(
+                name="error (rad^2)",
+                origin="/error",
+                contents=[f"/error/{slug(m)}/mean" for m in methods[1:]],
+            )
         )
     if bottom:
         rows.append(rrb.Horizontal(*bottom))
@@ -529,7 +540,7 @@ def compare_blueprint(
         root,
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="expanded", timeline="time"),
+        rrb.TimePanel(state="collapsed", timeline="time"),
     )
 
 

@@ -51,7 +51,12 @@ def test_generate_switch_goal_sample(run, tmp_path):
     np.testing.assert_allclose(g["x"][0, -1], goal, atol=0.05)
     assert _gen(run, tmp_path, "--sample", "3", "--rrd", str(tmp_path / "s.rrd"), out="n.npz") == 0
     assert read_trajectories(tmp_path / "n.npz")["x"].shape[0] == 3
-    assert (tmp_path / "s.rrd").stat().st_size > 0
+    # the recording comes from the recording module: generated vs ground truth, per sample
+    from rerun.chunk import RrdReader
+
+    ents = {c.entity_path for c in RrdReader(tmp_path / "s.rrd").stream().to_chunks()}
+    assert any("generated" in e for e in ents) and any("ground_truth" in e for e in ents)
+    assert any("/d2" in e for e in ents) and not any("/d3" in e for e in ents)
 
 
 @pytest.mark.parametrize(

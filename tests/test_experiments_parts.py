@@ -104,3 +104,48 @@ def test_run_config_is_valid_for_every_family():
     for family in ("vae_dmp", "vae_dmp_single", "ae_dmp", "joint_dmp"):
         cfg = C.run_config("t", "reduced", family=family, data={"source": "deepmimic"})
         load_config(cfg)  # validates model keys too
+
+
+def test_run_config_base_applies_to_every_trained_family(tmp_path):
+    """-c gives sizes, data and trainer of every model; the experiment's design keys win."""
+    from vaedmp.train.config import load_config
+
+    base = tmp_path / "base.yaml"
+    base.write_text(
+        "name: mine\nmodel: {family: ae_dmp, latent_dim: 9, hidden: 33, h: 4, n_basis: 7}\n"
+        "data: {source: deepmimic, n_steps: 31, l_sub: 4}\ntrainer: {max_epochs: 3, lr: 0.01}\n"
+    )
+    for family in ("vae_dmp", "vae_dmp_single", "ae_dmp", "vae"):
+        cfg = C.run_config("x", "full", family=family, model={"latent_dim": 2}, base=base)
+        m = cfg["model"]
+        assert m["family"] == family and m["latent_dim"] == 2 and m["hidden"] == 33
+        assert ("h" in m) == (family != "vae")  # keys the family does not take are dropped
+        assert cfg["data"]["n_steps"] == 31 and cfg["trainer"]["max_epochs"] == 3
+        assert cfg["trainer"]["lr"] == 0.01 and cfg["tracking"]["experiment"] == "experiment-x"
+        load_config(cfg)
+    # without -c: the mode's sizes, and the trainer's single-thread default is kept
+    full = C.run_config("x", "full", model={"latent_dim": 5})
+    assert full["model"]["hidden"] == 200 and full["model"]["n_basis"] == 50
+    assert "num_threads" not in full["trainer"] and load_config(full).trainer.num_threads == 1
+    assert C.run_config("x", "reduced")["trainer"]["max_epochs"] < full["trainer"]["max_epochs"]
+    dmp = C.run_config("x", "full", family="joint_dmp", base=base)
+    assert dmp["model"] == {"family": "joint_dmp", "n_basis": 7}
+    assert dmp["trainer"]["grad_clip"] is None and dmp["trainer"]["max_epochs"] == 1
+    with pytest.raises(Exception, match="mode"):
+        C.run_config("x", "huge")
+
+
+def test_joint_dmp_for_uses_the_config_basis_and_reconstructs():
+    from vaedmp.data.demos import Demonstrations
+
+    t = np.linspace(0, 1, 30)
+    values = np.stack([np.stack([np.sin(3 * t + p), np.cos(2 * t + p)], -1) for p in (0, 0.5)])
+    demos = Demonstrations("t", values=values, dt=0.02, joint_names=["a", "b"], labels=["u", "v"])
+    coarse = C.joint_dmp_for(demos, {"model": {"n_basis": 3}})
+    dmp = C.joint_dmp_for(demos, {"model": {"n_basis": 20}})
+    with torch.no_grad():
+        x = dmp.generate(C.as_tensor(demos.normalised(), dmp)).x
+        xc = coarse.generate(C.as_tensor(demos.normalised(), coarse)).x
+    err = ((demos.to_original(C.to_numpy(x)) - values) ** 2).mean()
+    err_c = ((demos.to_original(C.to_numpy(xc)) - values) ** 2).mean()
+    assert err < 1e-3 * values.var() and err < err_c  # the basis size was used

@@ -30,8 +30,12 @@ def test_report_from_existing_results(tmp_path):
             measured=f"measured {i}",
             mode="reduced",
             runs={"r": "abc"},
+            elapsed_s=10.0 * (i + 1),
         )
         finish(res, folder, uri)
+        assert res.mlflow_run_id is not None
+        res.recordings = {"the recording": f"{name}.rrd"}  # the page lists it (not written here)
+        res.save(folder)
         assert (folder / "table.md").read_text().startswith("### tab")
     index = build_report(out, mode="full", from_existing=True)
     text = index.read_text()
@@ -39,9 +43,13 @@ def test_report_from_existing_results(tmp_path):
     for i, name in enumerate(EXPERIMENTS):
         page = (out / f"{name}.md").read_text()
         assert f"| claim {i} | measured {i} |" in page
+        assert f"`rerun {(out / name).as_posix()}/{name}.rrd`" in page
+        assert "reduced mode" in page.split("\n\n")[1]  # which mode produced the page
         for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", page):
             assert (out / link).is_file()
         assert f"]({name}.md)" in text
+        assert f"| reduced | {10 * (i + 1)} s |" in text
+    assert f"{sum(10 * (i + 1) for i in range(len(EXPERIMENTS)))} s" in text
 
 
 def test_experiment_results_are_logged_to_mlflow(tmp_path):

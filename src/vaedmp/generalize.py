@@ -483,7 +483,13 @@ def generate_samples(
             for s, (a, b) in enumerate(zip(picks["i"], picks["j"]))
         ],
         limits=demos.joint_limits,
-        meta={"kind": "sample", "sigma": sigma, "seed": seed, "lam": picks["lam"].tolist()},
+        meta={
+            "kind": "sample",
+            "sigma": sigma,
+            "seed": seed,
+            "lam": picks["lam"].tolist(),
+            "demo": [int(i) for i in picks["i"]],
+        },
     )
 
 

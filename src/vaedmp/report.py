@@ -7,6 +7,7 @@ pages from the ``result.json`` files already there.
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from collections.abc import Sequence
@@ -15,6 +16,13 @@ from pathlib import Path
 from vaedmp.errors import VaedmpError
 
 REGENERATE = "vaedmp report --mode {mode} --out {out}"
+#: experiments that reuse another experiment's model in a report run: {name: (source, role)}
+#: (smoothness and postures analyse the same 2D VAE-DMP as the latent-space experiment)
+SHARED_RUNS = {"smoothness": ("latent", "vae_dmp_2d"), "postures": ("latent", "vae_dmp_2d")}
+MODE_TEXT = {
+    "full": "full mode (the paper's network sizes, trained to convergence on 2 CPU cores)",
+    "reduced": "reduced mode (tiny sizes, 2 epochs: shows the pipeline, not the accuracy)",
+}
 
 
 def experiment_page(result, folder: Path) -> str:
@@ -22,8 +30,9 @@ def experiment_page(result, folder: Path) -> str:
     lines = [
         f"# {result.title}",
         "",
-        f"Mode: **{result.mode}** · wall time {result.elapsed_s:.0f} s · "
-        f"regenerate: `vaedmp experiment {result.name} --mode {result.mode}`",
+        f"Produced in **{MODE_TEXT.get(result.mode, result.mode)}** · wall time "
+        f"{result.elapsed_s:.0f} s · regenerate: "
+        f"`vaedmp experiment {result.name} --mode {result.mode}`",
         "",
         "| the paper | measured here |",
         "|---|---|",
@@ -35,6 +44,16 @@ def experiment_page(result, folder: Path) -> str:
     lines += ["## Figures", ""]
     for caption, name in result.figures.items():
         lines += [f"![{caption}]({folder.name}/{name})", "", f"*{caption}*", ""]
+    if result.recordings:
+        lines += ["## Rerun recordings", ""]
+        for caption, name in result.recordings.items():
+            lines += [f"- {caption}: `rerun {folder.as_posix()}/{name}`"]
+        lines += [
+            "",
+            "(the `.rrd` files are written by the command above and logged to the experiment's "
+            "MLflow run; they are not committed)",
+            "",
+        ]
     if result.notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in result.notes] + [""]
     if result.runs:
@@ -61,6 +80,7 @@ def build_report(
     from vaedmp.experiments.common import ExperimentResult, check_mode
 
     check_mode(mode)
+    t0 = time.perf_counter()
     out = Path(out_dir)
     names = list(only or EXPERIMENTS)
     results = {}
@@ -73,7 +93,23 @@ def build_report(
                 )
             results[name] = ExperimentResult.load(out / name)
         else:
-            results[name] = run_experiment(name, mode=mode, out_dir=out, tracking_uri=tracking_uri)
+            runs = None
+            src = SHARED_RUNS.get(name)
+            if src and src[0] not in results and (out / src[0] / "result.json").is_file():
+                earlier = ExperimentResult.load(out / src[0])  # from an earlier report run
+                if earlier.mode == mode:
+                    results[src[0]] = earlier
+            if src and src[0] in results and src[1] in results[src[0]].runs:
+                runs = {src[1]: results[src[0]].runs[src[1]]}
+            results[name] = run_experiment(
+                name, mode=mode, runs=runs, out_dir=out, tracking_uri=tracking_uri
+            )
+            if runs:
+                results[name].notes.append(
+                    f"Reuses the {src[1]} model trained by the {src[0]} experiment "
+                    f"(run {runs[src[1]]}); its training time is counted there."
+                )
+                results[name].save(out / name)
     # pages for every result present (also ones run earlier, when --only narrows the run)
     for name in EXPERIMENTS:
         if name not in results and (out / name / "result.json").is_file():
@@ -95,17 +131,29 @@ def build_report(
         f"{platform.machine()} with Python {platform.python_version()} from the embedded data "
         "(DeepMimic clips in pybullet_data; the KUKA KR5 set by IK).",
         "",
-        "| experiment | paper | the paper says | measured here | wall time |",
-        "|---|---|---|---|---|",
+        "| experiment | paper | the paper says | measured here | mode | wall time |",
+        "|---|---|---|---|---|---|",
     ]
     for name, (_, figs) in EXPERIMENTS.items():
         if name in results:
             r = results[name]
             lines.append(
-                f"| [{r.title}]({name}.md) | {figs} | {r.claim} | {r.measured} | "
+                f"| [{r.title}]({name}.md) | {figs} | {r.claim} | {r.measured} | {r.mode} | "
                 f"{r.elapsed_s:.0f} s |"
             )
+    total = sum(r.elapsed_s for r in results.values())
     lines += [
+        "",
+        f"Sum of the experiments' wall times: {total:.0f} s ({total / 60:.1f} min)"
+        + (
+            ""
+            if from_existing
+            else f"; the last `vaedmp report` call ({', '.join(names)}) took "
+            f"{time.perf_counter() - t0:.0f} s"
+        )
+        + f" on {os.cpu_count()} CPU core(s), torch with one thread per training run.",
+        "Each experiment's own command (`vaedmp experiment NAME --mode MODE`) is on its page; "
+        "its Rerun recordings open with the `rerun` command listed there.",
         "",
         "Reduced mode trains for a few epochs at small sizes (for tests); its numbers "
         "show the pipeline, not the paper's accuracy. Full mode uses the paper's sizes.",

@@ -2,6 +2,16 @@
 
 ``run_experiment(name, mode=..., runs=..., out_dir=..., tracking_uri=..., config=...)`` is the
 plain-Python entry point; ``vaedmp experiment NAME`` the command.
+
+- ``mode``: ``"reduced"`` (tiny sizes, 2 epochs: seconds, for tests) or ``"full"`` (the paper's
+  sizes; every experiment runs within 20 minutes on 2 CPU cores, see reports/index.md).
+- ``config`` (``-c``): a run config (YAML path or dict) applied to *every* model the experiment
+  trains (VAE-DMP, VAE-DMP single, AE-DMP, VAE): its model sizes, data and trainer sections
+  replace the mode's defaults; the experiment keeps its design (family, latent size, movement
+  types, seeds). See :func:`vaedmp.experiments.common.run_config`.
+- ``runs``: ``{role: MLflow run id}`` (or ``{"*": id}``) to reuse trained models.
+- Outputs in ``out_dir/<name>/``: PNG figures, ``table.md``, ``result.json`` and the Rerun
+  recording(s) ``<name>*.rrd``, all logged to the MLflow experiment ``experiment-<name>``.
 """
 
 from __future__ import annotations

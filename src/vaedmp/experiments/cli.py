@@ -18,7 +18,15 @@ def register(sub) -> None:
         "into the report folder and log them to MLflow.",
     )
     p.add_argument("name", choices=EXPERIMENT_NAMES)
-    p.add_argument("-c", "--config", help="base run config (YAML) for the VAE-DMP models")
+    p.add_argument(
+        "-c",
+        "--config",
+        help="run config (YAML, e.g. configs/humanoid_5d.yaml) applied to every model the "
+        "experiment trains (VAE-DMP, VAE-DMP single, AE-DMP, VAE): its model sizes (keys a "
+        "family does not take are dropped), data and trainer sections replace the mode's "
+        "defaults; the experiment keeps its design (family, latent size, movement types, "
+        "seeds). The closed-form joint-space DMP takes its n_basis.",
+    )
     p.add_argument(
         "--run",
         action="append",
@@ -156,7 +164,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         meta={**out.meta, "run_id": args.run},
     )
     if args.rrd:
-        _write_rrd(args.rrd, out, demos)
+        _write_rrd(args.rrd, out, demos, model, args.run)
     v = out.violations
     print(
         f"wrote {path}: {out.x.shape[0]} trajectories x {out.x.shape[1]} steps x "
@@ -166,26 +174,33 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_rrd(path: str, out, demos) -> None:
-    """A Rerun recording of the generated trajectories (poses where the data has a pose spec)."""
-    import numpy as np
-    import rerun as rr
+def reference_indices(out) -> list[int]:
+    """The demonstration each generated trajectory is compared with in the recording: the
+    movement sent to the new goal, the switch's target B, or a sample's first source."""
+    meta = out.meta
+    m = out.x.shape[0]
+    if meta.get("kind") == "switch":
+        return [int(meta["demo_b"])] * m
+    ref = meta.get("demo", 0)
+    return [int(i) for i in ref] if isinstance(ref, list) else [int(ref)] * m
 
-    rec = rr.RecordingStream("vaedmp-generate")
-    rec.save(path)
-    for m in range(out.x.shape[0]):
-        pts = None
-        if demos.pose is not None:
-            from vaedmp.data.pose import joint_positions
 
-            pts = joint_positions(demos.pose, out.x[m])
-        for t in range(out.x.shape[1]):
-            rec.set_time("time", duration=float(out.times[t]))
-            for j, name in enumerate(out.joint_names):
-                rec.log(f"trajectory_{m}/joints/{name}", rr.Scalars(float(out.x[m, t, j])))
-            if pts is not None:
-                rec.log(f"trajectory_{m}/pose", rr.Points3D(np.asarray(pts[t])))
-    rec.flush()
+def _write_rrd(path: str, out, demos, model, run_id: str) -> None:
+    """The generated trajectories against their reference demonstrations (the recording
+    module's comparison layout: poses, latent, joints, error)."""
+    from vaedmp.viz.recording import MethodTrack, is_joint_space, write_recording
+
+    idx = reference_indices(out)
+    track = MethodTrack("generated", out.x, z=None if is_joint_space(model) else out.z)
+    write_recording(
+        path,
+        demos.subset(idx),
+        [track],
+        metadata={"run_id": run_id, "labels": list(out.labels), **out.meta},
+        application_id="vaedmp-generate",
+        demo_ids=list(range(len(idx))),
+        classes=demos.classes,
+    )
 
 
 def cmd_report(args: argparse.Namespace) -> int:

@@ -39,6 +39,8 @@ class ExperimentResult:
         runs: {role: MLflow run id} of the models used.
         elapsed_s: wall time of the experiment.
         notes: extra remarks (data substitutions, choices).
+        mlflow_run_id: the experiment's own MLflow run (metrics, figures, tables, recordings).
+        recordings: {caption: path of a Rerun .rrd, relative to the experiment's folder}.
     """
 
     name: str
@@ -53,6 +55,7 @@ class ExperimentResult:
     elapsed_s: float = 0.0
     notes: list[str] = field(default_factory=list)
     mlflow_run_id: str | None = None
+    recordings: dict[str, str] = field(default_factory=dict)
 
     def save(self, folder: str | Path) -> Path:
         path = Path(folder) / "result.json"
@@ -87,20 +90,34 @@ class Timer:
 
 
 # ------------------------------------------------------------------------------ configs
-#: the trainer settings per mode (reduced: seconds; full: the sizes the report was made with)
+#: the trainer settings per mode (reduced: seconds; full: the settings that train well on the
+#: embedded clips, as in configs/humanoid_5d.yaml and the quickstart)
 TRAINER = {
     "reduced": {"max_epochs": 2, "anneal_epochs": 1, "check_val_every_n_epoch": 100},
-    "full": {"max_epochs": 60, "anneal_epochs": 20, "check_val_every_n_epoch": 1000},
+    "full": {"max_epochs": 150, "lr": 2e-3, "anneal_epochs": 30, "check_val_every_n_epoch": 1000},
 }
 #: model sizes per mode for the humanoid (paper: 200 hidden units, h = 10, K = 50, 70 steps)
 HUMANOID_MODEL = {
-    "reduced": {"hidden": 16, "h": 3, "n_basis": 8},
+    "reduced": {"hidden": 16, "h": 2, "n_basis": 6, "g_hidden": 8},
     "full": {"hidden": 200, "h": 10, "n_basis": 50},
 }
 HUMANOID_DATA = {
-    "reduced": {"n_steps": 24, "l_sub": 6, "stride": 3, "batch_size": 64},
+    "reduced": {"n_steps": 20, "l_sub": 5, "stride": 3, "batch_size": 64},
     "full": {"n_steps": 70, "l_sub": 10, "stride": 1, "batch_size": 64},
 }
+#: DeepMimic options per mode: reduced mode uses the three movement types in few clips
+HUMANOID_OPTIONS = {
+    "reduced": {"windows": 1, "classes": ["walking", "jogging", "kicking"]},
+    "full": {"windows": 3},
+}
+#: keys an experiment fixes whatever the -c config says (the experiment's design)
+FIXED_KEYS = ("family", "latent_dim", "goal_scaling")
+
+
+def _family_keys(family: str) -> set[str]:
+    from vaedmp.models.factory import config_keys
+
+    return set(config_keys(family))
 
 
 def run_config(
@@ -117,58 +134,70 @@ def run_config(
 ) -> dict[str, Any]:
     """A run configuration dict for :func:`vaedmp.train.api.train`.
 
-    ``base`` (a YAML path or a dict, the ``-c`` option) gives the starting point; the experiment's
-    own settings for ``mode`` are applied on top, then ``model``/``data``/``trainer``.
+    Layers, later wins: the mode's defaults (:data:`HUMANOID_MODEL`, :data:`HUMANOID_DATA`,
+    :data:`TRAINER`); then ``base`` (a YAML path or a dict: the ``-c`` option), which applies
+    to *every* model the experiment trains (model sizes, data and trainer sections; model keys
+    the family does not take are dropped, e.g. ``h`` for the plain VAE); then the experiment's
+    own design (``model``/``data``/``trainer``: family, latent size, movement types, seed).
+    Tracking is always the experiment's (``experiment-<name>``, no per-run recording).
     """
     from vaedmp.train.config import load_config
 
+    check_mode(mode)
+    b: dict[str, Any] = {}
     if base is not None:
-        cfg = load_config(base, check_model_keys=False).to_dict()
-    else:
-        cfg = {}
-    cfg["name"] = f"experiment-{name}"
-    cfg["seed"] = int(seed)
-    m = dict(cfg.get("model") or {})
-    if base is None or "family" not in m:
-        m["family"] = family
-    elif family != m["family"]:
-        m = {"family": family}
-    if m["family"] != "joint_dmp" and base is None:
-        m.update(HUMANOID_MODEL[mode])
-        if m["family"] in ("vae_dmp", "vae_dmp_single"):
-            m["noise_hidden"] = m["hidden"]
-            if mode == "reduced":
-                m["g_hidden"] = 8
-    if m["family"] == "joint_dmp":
-        m = {
-            k: v
-            for k, v in m.items()
-            if k in ("family", "n_basis", "alpha", "beta", "reg", "basis", "goal_scaling", "eta")
-        }
+        b = load_config(base, check_model_keys=False).to_dict()
+    keys = _family_keys(family)
+    m: dict[str, Any] = dict(HUMANOID_MODEL[mode])
+    m.update({k: v for k, v in (b.get("model") or {}).items() if k not in FIXED_KEYS})
     m.update(model or {})
-    d = dict(cfg.get("data") or {})
-    if base is None:
-        d.update(HUMANOID_DATA[mode])
+    if family in ("vae_dmp", "vae_dmp_single") and "noise_hidden" not in m and "hidden" in m:
+        m["noise_hidden"] = m["hidden"]
+    m = {"family": family, **{k: v for k, v in m.items() if k in keys}}
+    d = dict(HUMANOID_DATA[mode])
+    d.update(b.get("data") or {})
     d.update(data or {})
     d["seed"] = int(seed)
-    t = dict(cfg.get("trainer") or {})
-    t.update(TRAINER[mode])
-    t.update({"num_threads": t.get("num_threads")})
-    if m["family"] == "joint_dmp":  # closed form: Lightning refuses clipping without an optimiser
-        t["grad_clip"] = None
-        t["max_epochs"] = 1
+    t = dict(TRAINER[mode])
+    t.update(b.get("trainer") or {})
+    if family == "joint_dmp":  # closed form: Lightning refuses clipping without an optimiser
+        t.update(grad_clip=None, max_epochs=1, anneal_epochs=0)
     t.update(trainer or {})
-    tr = dict(cfg.get("tracking") or {})
-    tr.update(
-        {
+    return {
+        "name": f"experiment-{name}",
+        "seed": int(seed),
+        "model": m,
+        "data": d,
+        "trainer": t,
+        "tracking": {
             "uri": tracking_uri,
             "experiment": f"experiment-{name}",
             "record": False,
             "log_checkpoint": False,
-        }
+        },
+    }
+
+
+def humanoid_data(mode: str, classes: Sequence[str] | None = None, **extra: Any) -> dict:
+    """The data section of a DeepMimic experiment: all frames train (val_fraction 0)."""
+    opts = dict(HUMANOID_OPTIONS[mode])
+    if classes is not None:
+        opts["classes"] = list(classes)
+    return {"source": "deepmimic", "val_fraction": 0.0, "options": opts, **extra}
+
+
+def joint_dmp_for(demos: Any, cfg: Mapping[str, Any], **kwargs: Any):
+    """The joint-space DMP baseline fitted in closed form (eq. 4-5) to ``demos`` (all of them),
+    with the basis size of the run config ``cfg`` (the same K as the latent DMP)."""
+    from vaedmp.models.factory import build_model
+
+    n_basis = int(cfg["model"].get("n_basis", HUMANOID_MODEL["full"]["n_basis"]))
+    dmp = build_model(
+        "joint_dmp", n_dims=demos.n_dims, n_steps=demos.n_steps, n_basis=n_basis, **kwargs
     )
-    cfg.update(model=m, data=d, trainer=t, tracking=tr)
-    return cfg
+    dmp.fit_closed_form(as_tensor(demos.normalised(), dmp))
+    dmp.eval()
+    return dmp
 
 
 @dataclass
@@ -257,6 +286,11 @@ def experiment_dir(out_dir: str | Path, name: str) -> Path:
     return path
 
 
+def recording_path(folder: Path, name: str) -> Path:
+    """``<out>/<name>/<name>.rrd``: where an experiment writes its Rerun recording."""
+    return folder / f"{name}.rrd"
+
+
 def finish(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> ExperimentResult:
     """Write table.md and result.json, then log figures, tables and metrics to MLflow."""
     text = []
@@ -292,6 +326,8 @@ def log_result(result: ExperimentResult, folder: Path, tracking_uri: str | None)
         tracking.log_params(cl, rid, params)
         for f in result.figures.values():
             tracking.log_file(cl, rid, folder / f, "figures")
+        for f in result.recordings.values():
+            tracking.log_file(cl, rid, folder / f, "recordings")
         tracking.log_file(cl, rid, folder / "table.md")
         cl.set_terminated(rid)
         return rid

@@ -24,14 +24,18 @@ CLAIM = (
     "strays from the line and is likely to push joints out of range (Fig. 12)."
 )
 ROLES = ("vae_dmp_kuka",)
+#: the robot's sizes per mode (full: the paper's d -> 100 -> 2 -> 100 -> d, h = 5, l_sub = 10;
+#: trainer as configs/robot.yaml); a -c config replaces all of them
 SIZES = {
     "reduced": {
-        "model": {"hidden": 16, "h": 3, "n_basis": 10, "g_hidden": 8, "noise_hidden": 16},
-        "data": {"l_sub": 10, "stride": 3},
+        "model": {"hidden": 16, "h": 2, "n_basis": 10, "g_hidden": 8, "noise_hidden": 16},
+        "data": {"n_steps": 30, "l_sub": 6, "stride": 3, "batch_size": 32},
+        "trainer": {"max_epochs": 2, "anneal_epochs": 1},
     },
     "full": {
         "model": {"hidden": 100, "h": 5, "n_basis": 50, "noise_hidden": 100},
-        "data": {"l_sub": 10, "stride": 1},
+        "data": {"n_steps": 76, "l_sub": 10, "stride": 1, "batch_size": 32},
+        "trainer": {"max_epochs": 300, "lr": 1e-3, "anneal_epochs": 100},
     },
 }
 
@@ -52,26 +56,20 @@ def run(
 ) -> C.ExperimentResult:
     from vaedmp import generalize as G
     from vaedmp.data.kuka import kr5_fk
-    from vaedmp.models.factory import build_model
     from vaedmp.viz import plots
 
     C.check_mode(mode)
     timer = C.Timer()
     folder = C.experiment_dir(out_dir, NAME)
     size = SIZES[mode]
-    model = {"latent_dim": 2, "goal_scaling": "delta", **size["model"]}
+    design = {"latent_dim": 2, "goal_scaling": "delta"}
+    own = {} if config is not None else size  # -c replaces the robot's default sizes
     cfg = C.run_config(
         NAME,
         mode,
-        model=model,
-        data={
-            "source": "kuka",
-            "n_steps": 76,
-            "val_fraction": 0.0,
-            "batch_size": 32,
-            "options": {},
-            **size["data"],
-        },
+        model={**own.get("model", {}), **design},
+        data={"source": "kuka", "val_fraction": 0.0, "options": {}, **own.get("data", {})},
+        trainer=own.get("trainer"),
         base=config,
         tracking_uri=tracking_uri,
     )
@@ -90,19 +88,13 @@ def run(
         d.extras.update({k: full.extras[k] for k in ("test_joints", "test_ee_path")})
         d.meta.setdefault("test_goals", full.meta["test_goals"])
     tests = d.meta["test_goals"]
-    dmp = build_model(
-        "joint_dmp",
-        n_dims=d.n_dims,
-        n_steps=d.n_steps,
-        goal_scaling="delta",
-        n_basis=size["model"]["n_basis"],
-    )
     d1 = d.subset([0])
-    dmp.fit_closed_form(C.as_tensor(d1.normalised(), dmp))
+    dmp = C.joint_dmp_for(d1, cfg, goal_scaling="delta")
     p0 = d.extras["ee_path"][0, 0]
     metrics: dict[str, float] = {}
     rows = []
     figures = {}
+    recordings = {}
     f = plots.end_effector_paths(
         folder / "fig11_dataset.png",
         d.extras["ee_path"],
@@ -117,6 +109,7 @@ def run(
         optimal = d.extras["test_ee_path"][k]  # (T, 3)
         curves = {f"optimal (IK) to {name}": d.extras["test_joints"][k]}
         paths = {}
+        arms = {}
         for method, m, demos in (("VAE-DMP", tr.model, d), ("joint-space DMP", dmp, d1)):
             g = G.generate_goal(m, demos, q_goal, movement=0)
             q = g.x[0]  # (T, 6)
@@ -147,6 +140,21 @@ def run(
             )
             curves[method] = q
             paths[method] = ee
+            arms[method] = q
+        from vaedmp.viz.recording import write_goal_change_recording
+
+        rrd = write_goal_change_recording(
+            folder / f"{NAME}_{name}.rrd",
+            methods=arms,
+            optimal=d.extras["test_joints"][k],
+            dt=d.dt,
+            demos=d.values,
+            goal=optimal[-1],
+            joint_limits=d.joint_limits,
+            joint_names=d.joint_names,
+            metadata={"experiment": NAME, "goal_name": name, "run": tr.run_id},
+        )
+        recordings[f"KR5 arms of both methods to {name} with the optimal straight line"] = rrd.name
         f = plots.end_effector_paths(
             folder / f"fig12_paths_{name}.png",
             d.extras["ee_path"],
@@ -181,7 +189,10 @@ def run(
         f"To {p7}: VAE-DMP deviates at most {C.fmt(metrics[f'{p7}/VAE-DMP/max_dev_m'], 3)} m "
         f"(mean {C.fmt(metrics[f'{p7}/VAE-DMP/mean_dev_m'], 3)} m) from the straight line, the "
         f"joint-space DMP {C.fmt(metrics[f'{p7}/joint-space_DMP/max_dev_m'], 3)} m (mean "
-        f"{C.fmt(metrics[f'{p7}/joint-space_DMP/mean_dev_m'], 3)} m); steps outside the joint "
+        f"{C.fmt(metrics[f'{p7}/joint-space_DMP/mean_dev_m'], 3)} m); the tool ends "
+        f"{C.fmt(metrics[f'{p7}/VAE-DMP/final_error_m'], 3)} m (VAE-DMP) and "
+        f"{C.fmt(metrics[f'{p7}/joint-space_DMP/final_error_m'], 3)} m (joint-space DMP) from "
+        f"{p7}; steps outside the joint "
         f"limits: VAE-DMP {int(metrics[f'{p7}/VAE-DMP/limit_violation_steps'])}, joint-space DMP "
         f"{int(metrics[f'{p7}/joint-space_DMP/limit_violation_steps'])}."
     )
@@ -195,6 +206,7 @@ def run(
         measured=measured,
         mode=mode,
         runs={"vae_dmp_kuka": tr.run_id},
+        recordings=recordings,
         elapsed_s=timer.elapsed,
         notes=[
             "Data: KR5 straight tool lines by seeded IK (vaedmp.data.kuka), 76 steps.",

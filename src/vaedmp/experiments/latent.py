@@ -23,10 +23,7 @@ CLAIM = (
     "form one cluster disjoint from the others (Fig. 5-7)."
 )
 ROLES = ("vae_dmp_2d", "vae_2d", "vae_dmp_3d")
-SIZES = {
-    "reduced": {"windows": 1, "classes": ["walking", "jogging", "kicking"]},
-    "full": {"windows": 2, "classes": None},
-}
+SIZES = {"reduced": {"classes": None}, "full": {"classes": None}}
 
 
 def silhouette(z: np.ndarray, labels: list[str]) -> float:
@@ -68,10 +65,7 @@ def run(
     timer = C.Timer()
     size = SIZES[mode]
     folder = C.experiment_dir(out_dir, NAME)
-    opts: dict[str, Any] = {"windows": size["windows"]}
-    if size["classes"]:
-        opts["classes"] = size["classes"]
-    data = {"source": "deepmimic", "val_fraction": 0.0, "options": opts}
+    data = C.humanoid_data(mode, size["classes"])
     used: dict[str, str] = {}
     trained = {}
     for role, family, d in (
@@ -79,20 +73,15 @@ def run(
         ("vae_2d", "vae", 2),
         ("vae_dmp_3d", "vae_dmp", 3),
     ):
-        model = {"latent_dim": d}
-        if family == "vae":
-            model = {"latent_dim": d, "hidden": C.HUMANOID_MODEL[mode]["hidden"]}
         cfg = C.run_config(
             NAME,
             mode,
             family=family,
-            model=model,
+            model={"latent_dim": d},
             data=data,
-            base=config if family == "vae_dmp" else None,
+            base=config,
             tracking_uri=tracking_uri,
         )
-        if family == "vae":
-            cfg["model"] = {"family": "vae", **model}
         trained[role] = C.train_or_load(
             cfg,
             run_id=C.pick_run(runs, role),
@@ -145,6 +134,16 @@ def run(
         title=f"3D VAE-DMP, {int(walk.sum())} walking demonstrations",
     )
     figures["Fig. 7: the 3D latent space with the extra walking demonstrations"] = f.name
+    from vaedmp.experiments.learning import one_per_class
+    from vaedmp.viz.recording import record_models
+
+    rrd = record_models(
+        C.recording_path(folder, NAME),
+        demos,
+        {"VAE-DMP 2D": trained["vae_dmp_2d"].model, "VAE 2D": trained["vae_2d"].model},
+        indices=one_per_class(demos.labels),
+        metadata={"experiment": NAME, "runs": used},
+    )
     rows = [
         [
             "VAE-DMP 2D",
@@ -185,6 +184,10 @@ def run(
         measured=measured,
         mode=mode,
         runs=used,
+        recordings={
+            "VAE-DMP 2D and the VAE 2D: latent trajectories and movements, one demonstration "
+            "per movement type": rrd.name
+        },
         elapsed_s=timer.elapsed,
         notes=[
             "Latent points are the encoder means of every frame (after g).",

@@ -9,6 +9,7 @@ frames reconstructs).
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +27,8 @@ CLAIM = (
 ROLES = ("vae_dmp_<d>d_s<seed>", "single_<family>_<class>_s<seed>")
 
 SIZES = {
-    "reduced": {"dims": (2,), "seeds": (0,), "classes": ["walking", "jogging"], "windows": 1},
-    "full": {"dims": (2, 3, 5, 7), "seeds": (0, 1, 2), "classes": None, "windows": 2},
+    "reduced": {"dims": (2,), "seeds": (0,), "classes": ["walking", "jogging"]},
+    "full": {"dims": (2, 3, 5, 7), "seeds": (0, 1, 2), "classes": None},
 }
 
 
@@ -52,6 +53,46 @@ def _errors(model, demos) -> dict[str, np.ndarray]:
     return errors_per_demo(model, demos)
 
 
+def claim_check(mean_of, dims, per_class: tuple[int, int]) -> str:
+    """One sentence: does the largest-latent VAE-DMP beat AE-DMP single, as the paper says?"""
+    big = [f"VAE-DMP {d}D" for d in dims if d >= 5] or [f"VAE-DMP {max(dims)}D"]
+    ae = mean_of("AE-DMP single 5D")
+    parts = []
+    for m in big:
+        ratio = mean_of(m) / max(ae, 1e-30)
+        word = "lower" if ratio < 1 else "higher"
+        parts.append(f"{m} is {ratio:.2f}x AE-DMP single ({word})")
+    ok = all(mean_of(m) < ae for m in big)
+    return "; ".join(parts) + (
+        ": the paper's ordering (VAE-DMP 5/7D below AE-DMP single) is reproduced."
+        if ok
+        else ": the paper's ordering (VAE-DMP 5/7D below AE-DMP single) is NOT reproduced "
+        "on these clips (errors on the training demonstrations; the single models see "
+        "1-18 demonstrations each)."
+    )
+
+
+def one_per_class(labels: list[str]) -> list[int]:
+    """The index of the first demonstration of each movement type, in class order."""
+    first: dict[str, int] = {}
+    for i, c in enumerate(labels):
+        first.setdefault(c, i)
+    return [first[c] for c in sorted(first)]
+
+
+def record(folder: Path, demos, models: dict[str, Any], runs: dict[str, str]) -> Path:
+    """``<folder>/learning.rrd``: each model's generated movements (record_models)."""
+    from vaedmp.viz.recording import record_models
+
+    return record_models(
+        C.recording_path(folder, NAME),
+        demos,
+        models,
+        indices=one_per_class(demos.labels),
+        metadata={"experiment": NAME, "runs": runs},
+    )
+
+
 def run(
     mode: str = "reduced",
     runs: dict[str, str] | None = None,
@@ -59,20 +100,18 @@ def run(
     tracking_uri: str | None = None,
     config: Any = None,
 ) -> C.ExperimentResult:
-    from vaedmp.models.factory import build_model
     from vaedmp.viz import plots
 
     C.check_mode(mode)
     timer = C.Timer()
     size = SIZES[mode]
     folder = C.experiment_dir(out_dir, NAME)
-    data = {"source": "deepmimic", "val_fraction": 0.0, "options": {"windows": size["windows"]}}
-    if size["classes"]:
-        data["options"]["classes"] = size["classes"]
+    data = C.humanoid_data(mode, size["classes"])
     # per method -> class -> path -> list over seeds of (mean over demos, sd over demos)
     stats: dict[str, dict[str, dict[str, list[tuple[float, float]]]]] = {}
     used: dict[str, str] = {}
     demos_all = None
+    shown: dict[str, Any] = {}  # the models of the first seed, for the recording
 
     def add(method: str, labels: list[str], errs: dict[str, np.ndarray]) -> None:
         lab = np.asarray(labels)
@@ -104,6 +143,8 @@ def run(
             )
             used[role] = tr.run_id
             demos_all = tr.demos
+            if seed == size["seeds"][0]:
+                shown[f"VAE-DMP {d}D"] = tr.model
             add(f"VAE-DMP {d}D", tr.demos.labels, _errors(tr.model, tr.demos))
         assert demos_all is not None
         for c in demos_all.classes:
@@ -114,9 +155,8 @@ def run(
                 role = f"single_{family}_{c}_s{seed}"
                 opts = dict(data["options"], classes=[c])
                 model = {"latent_dim": 5}
-                if family == "vae_dmp_single":
-                    model["hidden"] = 120 if mode == "full" else C.HUMANOID_MODEL[mode]["hidden"]
-                    model["noise_hidden"] = model["hidden"]
+                if family == "vae_dmp_single" and mode == "full":
+                    model.update(hidden=120, noise_hidden=120)  # the paper's single models
                 cfg = C.run_config(
                     NAME,
                     mode,
@@ -124,6 +164,7 @@ def run(
                     model=model,
                     data=dict(data, options=opts),
                     seed=seed,
+                    base=config,
                     tracking_uri=tracking_uri,
                 )
                 tr = C.train_or_load(
@@ -137,14 +178,13 @@ def run(
                 add(label, tr.demos.labels, _errors(tr.model, tr.demos))
     # the joint-space DMP (closed form, deterministic: one fit)
     assert demos_all is not None
-    dmp = build_model(
-        "joint_dmp",
-        n_dims=demos_all.n_dims,
-        n_steps=demos_all.n_steps,
-        n_basis=C.HUMANOID_MODEL[mode]["n_basis"],
-    )
-    dmp.fit_closed_form(C.as_tensor(demos_all.normalised(), dmp))
+    dmp = C.joint_dmp_for(demos_all, cfg)
     add("joint-space DMP", demos_all.labels, _errors(dmp, demos_all))
+    shown["joint-space DMP"] = dmp
+    recordings = {
+        "generated movements of every model (first seed) against the demonstrations, one "
+        "demonstration per movement type": record(folder, demos_all, shown, used).name
+    }
     # PCA references
     pca = {d: pca_errors(demos_all.normalised(), d, demos_all.scale) for d in size["dims"]}
     lab = np.asarray(demos_all.labels)
@@ -245,6 +285,7 @@ def run(
         return metrics[m.replace(" ", "_") + "/recon_mse"]
 
     best = min(methods, key=mean_of)
+    counts = Counter(demos_all.labels)
     vae = [m for m in methods if m.startswith("VAE-DMP") and "single" not in m]
     measured = (
         f"Lowest mean reconstruction MSE: {best} ({C.fmt(mean_of(best))} rad²). "
@@ -252,7 +293,8 @@ def run(
         + f"; AE-DMP single 5D: {C.fmt(mean_of('AE-DMP single 5D'))}; "
         f"joint-space DMP: {C.fmt(mean_of('joint-space DMP'))} rad². "
         f"{len(size['seeds'])} seed(s), {demos_all.n_demos} demonstrations of "
-        f"{len(classes)} movement types."
+        f"{len(classes)} movement types. "
+        + claim_check(mean_of, size["dims"], (min(counts.values()), max(counts.values())))
     )
     result = C.ExperimentResult(
         name=NAME,
@@ -264,6 +306,7 @@ def run(
         measured=measured,
         mode=mode,
         runs=used,
+        recordings=recordings,
         elapsed_s=timer.elapsed,
         notes=[
             "Data: DeepMimic humanoid clips (pybullet_data), not the paper's CMU subjects; "

@@ -21,10 +21,7 @@ CLAIM = (
     "nonsensical postures appear (Fig. 9)."
 )
 ROLES = ("vae_dmp_2d",)
-SIZES = {
-    "reduced": {"grid": 3, "classes": ["walking", "jogging", "kicking"], "windows": 1},
-    "full": {"grid": 7, "classes": None, "windows": 2},
-}
+SIZES = {"reduced": {"grid": 3}, "full": {"grid": 7}}
 
 
 def prior_density(z: np.ndarray) -> np.ndarray:
@@ -64,14 +61,11 @@ def run(
     timer = C.Timer()
     size = SIZES[mode]
     folder = C.experiment_dir(out_dir, NAME)
-    opts: dict[str, Any] = {"windows": size["windows"]}
-    if size["classes"]:
-        opts["classes"] = size["classes"]
     cfg = C.run_config(
         NAME,
         mode,
         model={"latent_dim": 2},
-        data={"source": "deepmimic", "val_fraction": 0.0, "options": opts},
+        data=C.humanoid_data(mode),
         base=config,
         tracking_uri=tracking_uri,
     )
@@ -93,7 +87,22 @@ def run(
         pg["density"],
         title="Decoded postures within ±1σ of the prior (numbers: prior density)",
     )
-    z = encoded(tr.model, tr.demos).reshape(-1, 2)
+    z_demos = encoded(tr.model, tr.demos)  # (N, T, 2)
+    z = z_demos.reshape(-1, 2)
+    from vaedmp.viz.recording import write_latent_grid_recording
+
+    rrd = write_latent_grid_recording(
+        C.recording_path(folder, NAME),
+        grid_z=pg["grid"],
+        postures=pg["values"],
+        density=pg["density"],
+        pose=tr.demos.pose,
+        z_demos=z_demos,
+        labels=tr.demos.labels,
+        classes=tr.demos.classes,
+        spacing=1.2 * (n - 1) / 2,  # postures 1.2 m apart on the ground
+        metadata={"experiment": NAME, "run": tr.run_id, "sigma": 1.0},
+    )
     inside = float(np.mean(np.all(np.abs(z) <= 1.0, axis=-1)))
     d = tr.demos
     lim = d.joint_limits
@@ -144,6 +153,7 @@ def run(
         measured=measured,
         mode=mode,
         runs={"vae_dmp_2d": tr.run_id},
+        recordings={"decoded postures on the latent grid with their prior density": rrd.name},
         elapsed_s=timer.elapsed,
         notes=[
             "The decoder's input is the latent after the transition g; the grid is laid over "

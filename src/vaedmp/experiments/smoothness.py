@@ -23,10 +23,7 @@ CLAIM = (
     "the latent space is smooth, with no discontinuities or large jumps (Fig. 8)."
 )
 ROLES = ("vae_dmp_2d",)
-SIZES = {
-    "reduced": {"grid": 24, "classes": ["walking", "jogging", "kicking"], "windows": 1},
-    "full": {"grid": 120, "classes": None, "windows": 2},
-}
+SIZES = {"reduced": {"grid": 24}, "full": {"grid": 120}}
 
 
 def decoder_jacobian_norms(model, grid: np.ndarray, scale: np.ndarray) -> dict[str, np.ndarray]:
@@ -84,14 +81,11 @@ def run(
     timer = C.Timer()
     size = SIZES[mode]
     folder = C.experiment_dir(out_dir, NAME)
-    opts: dict[str, Any] = {"windows": size["windows"]}
-    if size["classes"]:
-        opts["classes"] = size["classes"]
     cfg = C.run_config(
         NAME,
         mode,
         model={"latent_dim": 2},
-        data={"source": "deepmimic", "val_fraction": 0.0, "options": opts},
+        data=C.humanoid_data(mode),
         base=config,
         tracking_uri=tracking_uri,
     )
@@ -140,6 +134,21 @@ def run(
         cbar_label="‖dx/dz‖_F (rad per latent unit)",
         title=f"‖dx/dz‖ on a {n}×{n} grid, 2D VAE-DMP",
     )
+    from vaedmp.experiments.learning import one_per_class
+    from vaedmp.viz.recording import record_models
+
+    rrd = record_models(
+        C.recording_path(folder, NAME),
+        tr.demos,
+        {"VAE-DMP 2D": tr.model},
+        indices=one_per_class(tr.demos.labels),
+        metadata={
+            "experiment": NAME,
+            "run": tr.run_id,
+            "frobenius_min": metrics["frobenius/min"],
+            "frobenius_max": metrics["frobenius/max"],
+        },
+    )
     rows = [
         [
             "Frobenius ‖dx/dz‖_F (grid)",
@@ -177,6 +186,7 @@ def run(
         measured=measured,
         mode=mode,
         runs={"vae_dmp_2d": tr.run_id},
+        recordings={"the 2D VAE-DMP's latent trajectories and movements": rrd.name},
         elapsed_s=timer.elapsed,
         notes=[
             "The grid covers the encoded demonstrations' bounding box widened by 15% per side.",

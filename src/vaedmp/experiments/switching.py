@@ -23,7 +23,6 @@ CLAIM = (
     "the goal also switches, but the trajectory after the switch is 'quite random' (sec. II-F)."
 )
 ROLES = ("vae_dmp_5d",)
-SIZES = {"reduced": {"windows": 1}, "full": {"windows": 3}}
 PAPER_WINDOW = (20, 38)  # at T = 70
 
 
@@ -51,18 +50,16 @@ def run(
     movement_b: str = "jogging",
 ) -> C.ExperimentResult:
     from vaedmp import generalize as G
-    from vaedmp.models.factory import build_model
     from vaedmp.viz import plots
 
     C.check_mode(mode)
     timer = C.Timer()
     folder = C.experiment_dir(out_dir, NAME)
-    opts = {"windows": SIZES[mode]["windows"], "classes": [movement_a, movement_b]}
     cfg = C.run_config(
         NAME,
         mode,
         model={"latent_dim": 5},
-        data={"source": "deepmimic", "val_fraction": 0.0, "options": opts},
+        data=C.humanoid_data(mode, [movement_a, movement_b]),
         base=config,
         tracking_uri=tracking_uri,
     )
@@ -76,10 +73,7 @@ def run(
     d = tr.demos
     start, end = window_for(d.n_steps)
     ka, kb = G.movement_index(d, movement_a), G.movement_index(d, movement_b)
-    dmp = build_model(
-        "joint_dmp", n_dims=d.n_dims, n_steps=d.n_steps, n_basis=C.HUMANOID_MODEL[mode]["n_basis"]
-    )
-    dmp.fit_closed_form(C.as_tensor(d.normalised(), dmp))
+    dmp = C.joint_dmp_for(d, cfg)
     out: dict[str, Any] = {}
     for method, model in (("VAE-DMP", tr.model), ("joint-space DMP", dmp)):
         for sm in ("blend", "goal_only"):
@@ -160,7 +154,14 @@ def run(
         "joint DMP switched": out[("joint-space DMP", "blend")].x[0][:, j],
         "joint DMP goal only": out[("joint-space DMP", "goal_only")].x[0][:, j],
     }
-    jl = {k: np.stack([v, v], -1) for k, v in jd.items()}
+    # no latent space: the left panel is the phase plane of the two most varying joints
+    j2 = max((i for i in range(d.n_dims) if i != j), key=lambda i: float(d.values[..., i].std()))
+    jl = {
+        f"{movement_a} (demo)": d.values[ka][:, [j, j2]],
+        f"{movement_b} (demo)": d.values[kb][:, [j, j2]],
+        "joint DMP switched": out[("joint-space DMP", "blend")].x[0][:, [j, j2]],
+        "joint DMP goal only": out[("joint-space DMP", "goal_only")].x[0][:, [j, j2]],
+    }
     f2 = plots.switching(
         folder / "fig10_switching_joint_dmp.png",
         d.times,
@@ -169,7 +170,29 @@ def run(
         jl,
         jd,
         joint_name=d.joint_names[j],
-        title=f"joint-space DMP: {movement_a} → {movement_b}",
+        title=f"joint-space DMP: {movement_a} → {movement_b}, steps {start}-{end}",
+        plane=(
+            f"{d.joint_names[j]} (rad)",
+            f"{d.joint_names[j2]} (rad)",
+            "joint space: two joints",
+        ),
+    )
+    from vaedmp.viz.recording import write_switching_recording
+
+    eta_b = np.concatenate([[0.0], G.eta_ramp(d.n_steps, start, end).double().numpy()])  # (T,)
+    rrd = write_switching_recording(
+        C.recording_path(folder, NAME),
+        x_switch=vz.x[0],
+        z_switch=vz.z[0],
+        x_refs={movement_a: d.values[ka], movement_b: d.values[kb]},
+        z_refs={movement_a: z_demo[0], movement_b: z_demo[1]},
+        eta=np.stack([1.0 - eta_b, eta_b], -1),
+        dt=d.dt,
+        joint_names=d.joint_names,
+        pose=d.pose,
+        joints=[d.joint_names[j]],
+        switch_window=(start, end),
+        metadata={"experiment": NAME, "run": tr.run_id, "mode": "blend (weights + goals)"},
     )
     v_b = metrics["VAE-DMP/blend/mse_to_target_after"]
     v_g = metrics["VAE-DMP/goal_only/mse_to_target_after"]
@@ -196,6 +219,10 @@ def run(
         measured=measured,
         mode=mode,
         runs={"vae_dmp_5d": tr.run_id},
+        recordings={
+            f"VAE-DMP switching {movement_a} → {movement_b} (weights + goals), with the "
+            "two demonstrations and eta": rrd.name
+        },
         elapsed_s=timer.elapsed,
         notes=[
             f"Window scaled from the paper's 20-38 of 70 steps to {start}-{end} of {d.n_steps}.",

@@ -56,7 +56,7 @@ def error_bars(
     """
     mean, sd = np.asarray(mean, float), np.asarray(sd, float)
     n_m, n_c = len(methods), len(movements)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * n_c + 2), 4.0))
+    fig, ax = plt.subplots(figsize=(max(7.0, 1.6 * n_c + 4), 4.5))
     width = 0.8 / max(n_m, 1)
     xs = np.arange(n_c)
     cmap = plt.get_cmap("viridis")
@@ -73,24 +73,27 @@ def error_bars(
             edgecolor="black",
             linewidth=0.4,
         )
-    styles = ["--", ":", "-."]
-    for k, (name, vals) in enumerate((reference or {}).items()):
+    styles = ["--", ":", "-.", (0, (6, 2, 1, 2, 1, 2))]
+    refs = list((reference or {}).items())
+    reds = plt.get_cmap("autumn")
+    for k, (name, vals) in enumerate(refs):
         vals = np.asarray(vals, float)
         for c in range(n_c):
             ax.hlines(
                 vals[c],
                 xs[c] - 0.45,
                 xs[c] + 0.45,
-                colors="red",
-                linestyles=styles[k % 3],
+                colors=[reds(0.75 * k / max(len(refs) - 1, 1))],
+                linestyles=[styles[k % len(styles)]],
                 linewidth=1.2,
                 label=name if c == 0 else None,
             )
     ax.set_xticks(xs, list(movements), rotation=20)
     ax.set_ylabel(ylabel)
     ax.set_yscale("log")
-    ax.set_title(title)
-    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(title, fontsize=10)
+    ax.grid(axis="y", which="major", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     return _save(fig, path)
 
 
@@ -248,13 +251,13 @@ def postures(
                 grid[i, j, 1] - 0.45 * step,
                 f"{density[i, j]:.3f}",
                 ha="center",
-                fontsize=6,
-                color="gray",
+                fontsize=8,
+                color="0.35",
             )
     ax.set_xlabel("$z_1$")
     ax.set_ylabel("$z_2$")
     ax.set_aspect("equal")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=11)
     return _save(fig, path)
 
 
@@ -268,6 +271,7 @@ def switching(
     *,
     joint_name: str = "",
     title: str = "",
+    plane: tuple[str, str, str] = ("$z_1$", "$z_2$", "latent space"),
 ) -> Path:
     """Movement switching in latent space and in one joint over time (Fig. 10).
 
@@ -275,6 +279,8 @@ def switching(
         times: (T,) seconds.
         latent: {name: (T, Z >= 2)} latent trajectories (demo A, demo B, switched, goal only).
         joint: {name: (T,)} one joint's angle (radians) for the same curves.
+        plane: x label, y label and title of the left panel (a joint-space DMP has no latent
+            space: pass two joints' angles in ``latent`` and name them here).
     """
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     styles = {
@@ -288,9 +294,9 @@ def switching(
         axes[0].plot(z[:, 0], z[:, 1], ls, color=col, label=name, lw=1.3)
         if k >= 2:
             axes[0].plot(z[start : end + 1, 0], z[start : end + 1, 1], "o", color=col, ms=3)
-    axes[0].set_xlabel("$z_1$")
-    axes[0].set_ylabel("$z_2$")
-    axes[0].set_title("latent space")
+    axes[0].set_xlabel(plane[0])
+    axes[0].set_ylabel(plane[1])
+    axes[0].set_title(plane[2])
     axes[0].legend(fontsize=7)
     for k, (name, q) in enumerate(joint.items()):
         col, ls = styles.get(k, (None, "-"))
@@ -330,8 +336,19 @@ def end_effector_paths(
             lw=1,
             label="demonstrations" if n == 0 else None,
         )
-    for name, p in (optimal or {}).items():
-        ax.plot(p[:, 0], p[:, 1], "k--", lw=1.2, label=name)
+    for n in range(demos.shape[0]):
+        ax.annotate(
+            f"p{n + 1}",
+            demos[n, -1, :2],
+            fontsize=8,
+            color="0.4",
+            xytext=(3, 3),
+            textcoords="offset points",
+        )
+    ostyles = ["--", ":", "-."]
+    for k, (name, p) in enumerate((optimal or {}).items()):
+        ax.plot(p[:, 0], p[:, 1], color="black", ls=ostyles[k % 3], lw=1.3, label=name)
+        ax.plot(p[-1, 0], p[-1, 1], "o", color="black", ms=4)
     for name, p in paths.items():
         ax.plot(p[:, 0], p[:, 1], "-", lw=1.6, label=name)
         ax.plot(p[-1, 0], p[-1, 1], "x", color="black")

@@ -212,16 +212,17 @@ class Trained:
 
 def train_or_load(
     config: Mapping[str, Any],
+    role: str,
     *,
-    run_id: str | None = None,
+    runs: Mapping[str, str] | None = None,
     tracking_uri: str | None = None,
-    run_name: str | None = None,
-    tags: Mapping[str, str] | None = None,
     out_dir: str | Path = "outputs",
 ) -> Trained:
-    """Train ``config`` with :func:`vaedmp.train.api.train`, or load ``run_id`` instead."""
+    """Train the model of ``role`` (MLflow run name and tag ``vaedmp.role``) with
+    :func:`vaedmp.train.api.train`, or load the run that ``runs`` gives for it instead."""
     from vaedmp.train import api
 
+    run_id = pick_run(runs, role)
     if run_id:
         loaded = api.load_run(run_id, tracking_uri=tracking_uri)
         loaded.model.eval()
@@ -229,8 +230,8 @@ def train_or_load(
     res = api.train(
         dict(config),
         tracking_uri=tracking_uri,
-        run_name=run_name,
-        tags=dict(tags or {}),
+        run_name=role,
+        tags={"vaedmp.role": role},
         progress=False,
         out_dir=str(out_dir),
     )

@@ -73,13 +73,7 @@ def run(
         base=config,
         tracking_uri=tracking_uri,
     )
-    tr = C.train_or_load(
-        cfg,
-        run_id=C.pick_run(runs, "vae_dmp_kuka"),
-        tracking_uri=tracking_uri,
-        run_name="vae_dmp_kuka",
-        tags={"vaedmp.role": "vae_dmp_kuka"},
-    )
+    tr = C.train_or_load(cfg, "vae_dmp_kuka", runs=runs, tracking_uri=tracking_uri)
     d = tr.demos
     if "test_joints" not in d.extras:
         from vaedmp.data.sources import load_demonstrations

@@ -82,13 +82,7 @@ def run(
             base=config,
             tracking_uri=tracking_uri,
         )
-        trained[role] = C.train_or_load(
-            cfg,
-            run_id=C.pick_run(runs, role),
-            tracking_uri=tracking_uri,
-            run_name=role,
-            tags={"vaedmp.role": role},
-        )
+        trained[role] = C.train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri)
         used[role] = trained[role].run_id
     demos = trained["vae_dmp_2d"].demos
     z_dmp = encoded(trained["vae_dmp_2d"].model, demos)

@@ -134,13 +134,7 @@ def run(
                 base=config,
                 tracking_uri=tracking_uri,
             )
-            tr = C.train_or_load(
-                cfg,
-                run_id=C.pick_run(runs, role),
-                tracking_uri=tracking_uri,
-                run_name=role,
-                tags={"vaedmp.role": role},
-            )
+            tr = C.train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri)
             used[role] = tr.run_id
             demos_all = tr.demos
             if seed == size["seeds"][0]:
@@ -167,13 +161,7 @@ def run(
                     base=config,
                     tracking_uri=tracking_uri,
                 )
-                tr = C.train_or_load(
-                    cfg,
-                    run_id=C.pick_run(runs, role),
-                    tracking_uri=tracking_uri,
-                    run_name=role,
-                    tags={"vaedmp.role": role},
-                )
+                tr = C.train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri)
                 used[role] = tr.run_id
                 add(label, tr.demos.labels, _errors(tr.model, tr.demos))
     # the joint-space DMP (closed form, deterministic: one fit)

@@ -89,13 +89,7 @@ def run(
         base=config,
         tracking_uri=tracking_uri,
     )
-    tr = C.train_or_load(
-        cfg,
-        run_id=C.pick_run(runs, "vae_dmp_2d"),
-        tracking_uri=tracking_uri,
-        run_name="vae_dmp_2d",
-        tags={"vaedmp.role": "vae_dmp_2d"},
-    )
+    tr = C.train_or_load(cfg, "vae_dmp_2d", runs=runs, tracking_uri=tracking_uri)
     if tr.model.latent_dim != 2:
         from vaedmp.errors import VaedmpError
 

@@ -63,13 +63,7 @@ def run(
         base=config,
         tracking_uri=tracking_uri,
     )
-    tr = C.train_or_load(
-        cfg,
-        run_id=C.pick_run(runs, "vae_dmp_5d"),
-        tracking_uri=tracking_uri,
-        run_name="vae_dmp_5d",
-        tags={"vaedmp.role": "vae_dmp_5d"},
-    )
+    tr = C.train_or_load(cfg, "vae_dmp_5d", runs=runs, tracking_uri=tracking_uri)
     d = tr.demos
     start, end = window_for(d.n_steps)
     ka, kb = G.movement_index(d, movement_a), G.movement_index(d, movement_b)

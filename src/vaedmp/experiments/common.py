@@ -239,6 +239,27 @@ def train_or_load(
     return Trained(res.model, res.demos, res.run_id, res.config)
 
 
+def humanoid_vae_dmp_2d(
+    name: str,
+    mode: str,
+    *,
+    runs: Mapping[str, str] | None = None,
+    config: Any = None,
+    tracking_uri: str | None = None,
+) -> Trained:
+    """The 2D VAE-DMP on every humanoid movement type (Fig. 5, 8, 9), trained for experiment
+    ``name`` or loaded from the run ``runs`` gives for the role ``vae_dmp_2d``."""
+    cfg = run_config(
+        name,
+        mode,
+        model={"latent_dim": 2},
+        data=humanoid_data(mode),
+        base=config,
+        tracking_uri=tracking_uri,
+    )
+    return train_or_load(cfg, "vae_dmp_2d", runs=runs, tracking_uri=tracking_uri)
+
+
 def pick_run(runs: Mapping[str, str] | None, role: str) -> str | None:
     """The run id given for ``role`` (or under ``"*"`` for every role)."""
     if not runs:

@@ -81,15 +81,7 @@ def run(
     timer = C.Timer()
     size = SIZES[mode]
     folder = C.experiment_dir(out_dir, NAME)
-    cfg = C.run_config(
-        NAME,
-        mode,
-        model={"latent_dim": 2},
-        data=C.humanoid_data(mode),
-        base=config,
-        tracking_uri=tracking_uri,
-    )
-    tr = C.train_or_load(cfg, "vae_dmp_2d", runs=runs, tracking_uri=tracking_uri)
+    tr = C.humanoid_vae_dmp_2d(NAME, mode, runs=runs, config=config, tracking_uri=tracking_uri)
     if tr.model.latent_dim != 2:
         from vaedmp.errors import VaedmpError
 

@@ -70,6 +70,10 @@ def quickstart(
     uri = tracking_uri or f"sqlite:///{out / 'mlflow.db'}"
     n_epochs = DEFAULT_EPOCHS if epochs is None else int(epochs)
     say = _printer()
+    # the quickstart prints its own progress lines: keep Lightning's start-up notices out of them
+    import logging
+
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     say(
         f"quickstart: VAE-DMP, AE-DMP and a joint-space DMP on the DeepMimic humanoid clips "
         f"({n_epochs} epochs, latent size {LATENT_DIM})"

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
 from vaedmp.train.api import build_datamodule, train
 from vaedmp.train.config import load_config
 
@@ -20,7 +18,6 @@ def test_tiny_config_trains_on_the_embedded_clips(mlflow_uri, tmp_path):
     assert res.metrics["val/recon_mse"] > 0 and res.checkpoint_path.is_file()
 
 
-@pytest.mark.slow
 def test_quickstart_runs_and_records(tmp_path, capsys):
     from vaedmp.train.quickstart import quickstart
 

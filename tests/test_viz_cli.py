@@ -157,7 +157,6 @@ def test_stop_process_group_kills_children_too(tmp_path):
     assert group_members(group) == [] and not alive(child)
 
 
-@pytest.mark.slow
 def test_record_command_on_a_trained_run(tmp_path, mlflow_uri, capsys):
     from rerun.chunk import RrdReader
 

@@ -7,6 +7,7 @@ Shapes: N demonstrations, B batch, T steps, D joints, Z latent dims, K basis fun
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -30,11 +31,12 @@ class Rollout:
     z: Tensor
 
 
-class MovementModel(nn.Module):
+class MovementModel(nn.Module, ABC):
     """Base class: a plain nn.Module with a config dataclass in ``self.config``.
 
-    Subclasses set ``family`` and implement the methods below. A model that has no dynamics
-    (the plain VAE) raises :class:`VaedmpError` from the DMP methods.
+    Subclasses set ``family`` and implement every abstract method below (a class that misses
+    one cannot be instantiated). A model that has no dynamics (the plain VAE) raises
+    :class:`VaedmpError` from the DMP methods.
     """
 
     family: ClassVar[str] = ""
@@ -49,50 +51,58 @@ class MovementModel(nn.Module):
         return asdict(self.config)
 
     # -- training ------------------------------------------------------------------------
+    @abstractmethod
     def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
         """Scalar loss to minimise and its named terms (logged as ``train/<name>``).
 
         ``c`` is the annealing weight of eq. (21).
         """
-        raise NotImplementedError(type(self).__name__)
+        ...
 
     def fit_closed_form(self, demos: Tensor) -> None:
         """Fit in one shot (only for ``trainable = False`` models). demos: (N, T, D)."""
         raise VaedmpError(f"{self.family} is trained by gradient steps, not in closed form")
 
     # -- the two evaluation paths --------------------------------------------------------
+    @abstractmethod
     def reconstruct(self, demos: Tensor) -> Tensor:
         """(N, T, D) -> (N, T, D): the paper's training path over whole demonstrations
         (transition with the noise inferred from x_{t+1}, z_t, its mean; no sampling)."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
+    @abstractmethod
     def generate(self, demos: Tensor) -> Rollout:
         """(N, T, D) -> Rollout: eps = 0, the whole movement rolled out from the encoded start,
         goal and forcing weights of each demonstration -- what a robot would execute."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
     # -- latent space --------------------------------------------------------------------
+    @abstractmethod
     def encode(self, x: Tensor) -> Tensor:
         """(..., D) -> (..., Z) latent means (after the transition network g where there is one)."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
+    @abstractmethod
     def decode(self, z: Tensor) -> Tensor:
         """(..., Z) -> (..., D) decoded means."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
     @property
-    def latent_dim(self) -> int:
-        raise NotImplementedError(type(self).__name__)
+    @abstractmethod
+    def latent_dim(self) -> int: ...
 
     # -- the DMP in latent space (for generalisation: goals, switching, sampling) ---------
+    @abstractmethod
     def forcing_weights(self, demos: Tensor) -> Tensor:
         """(N, T, D) -> (N, K, Z) forcing weights w (MLP_w of eq. 22, or fitted weights)."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
+    @abstractmethod
     def initial_state(self, demos: Tensor) -> tuple[Tensor, Tensor]:
         """(N, T, D) -> z0, z_dot0 each (N, Z), from the first two frames (sec. II-C4)."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
+    @abstractmethod
     def rollout_latent(
         self,
         z0: Tensor,
@@ -108,7 +118,7 @@ class MovementModel(nn.Module):
         """Latent DMP rollout with zero noise; ``w`` may be (N, K, Z) or per step (N, T-1, K, Z)
         and ``z_goal`` (N, Z) or per step (N, T-1, Z) (movement switching, eq. 23).
         Returns z: (N, n_steps, Z)."""
-        raise NotImplementedError(type(self).__name__)
+        ...
 
     def _no_dynamics(self) -> VaedmpError:
         return VaedmpError(f"the {self.family} model has no dynamics: it cannot generate movements")

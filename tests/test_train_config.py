@@ -12,6 +12,7 @@ from vaedmp.train.callbacks import anneal_c
 from vaedmp.train.config import flatten_config, load_config
 
 CONFIGS = sorted((Path(__file__).parents[1] / "configs").glob("*.yaml"))
+CONFIG_DIR = Path(__file__).parents[1] / "configs"
 
 
 def test_yaml_and_overrides(tmp_path):
@@ -129,3 +130,14 @@ def test_the_expected_configs_exist():
         "vae",
         "tiny",
     } <= names
+
+
+def test_another_data_source_drops_the_old_sources_options():
+    """Any config can take its data from a file: DeepMimic's clip options must not follow
+    ``--data.source demos.npz`` to the array reader (it would reject them)."""
+    cfg = load_config(CONFIG_DIR / "tiny.yaml", ["data.source=demos.npz"])
+    assert cfg.data.source == "demos.npz" and cfg.data.options == {}
+    kept = load_config(CONFIG_DIR / "tiny.yaml", ["data.source=demos.csv", "data.options.dt=0.02"])
+    assert kept.data.options == {"dt": 0.02}
+    same = load_config(CONFIG_DIR / "tiny.yaml", ["data.n_steps=30"])
+    assert same.data.options == load_config(CONFIG_DIR / "tiny.yaml").data.options != {}

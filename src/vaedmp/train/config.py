@@ -221,12 +221,27 @@ def load_config(
     else:
         where = str(config)
         raw = _read_yaml(Path(config))
+    _drop_options_of_another_source(raw, overrides)
     for item in overrides:
         _apply_override(raw, item)
     cfg = from_dict(raw, where=where)
     if check_model_keys:
         check_model_config(cfg.model)
     return cfg
+
+
+def _drop_options_of_another_source(
+    raw: dict[str, Any], overrides: list[str] | tuple[str, ...]
+) -> None:
+    """``--data.source other`` on a config written for another source: the config's
+    ``data.options`` belong to the old source's reader (e.g. DeepMimic clips), so they are
+    dropped before the overrides apply (options given in the overrides are kept)."""
+    data = raw.get("data")
+    if not isinstance(data, dict):
+        return
+    sources = [value for key, value in map(parse_override, overrides) if key == ["data", "source"]]
+    if sources and sources[-1] != data.get("source"):
+        data.pop("options", None)
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:

@@ -241,15 +241,7 @@ def _read_npz(path: Path) -> dict:
             keys = list(z.files)
             if not keys:
                 raise DataError("the .npz file holds no arrays; expected a 'values' array", path)
-            parts: dict = {"values": _pick_values(keys, lambda k: z[k], path)}
-            for k in ("labels", "joint_names"):
-                if k in keys:
-                    parts[k] = _strings(z[k])
-            if "dt" in keys:
-                parts["dt"] = _scalar(z["dt"], "dt", path)
-            if "joint_limits" in keys:
-                parts["joint_limits"] = np.asarray(z["joint_limits"], dtype=np.float64)
-            return parts
+            return _keyed_parts(keys, lambda k: z[k], path)
     except DataError:
         raise
     except ValueError as exc:
@@ -262,6 +254,20 @@ def _read_npz(path: Path) -> dict:
         raise DataError(f"not a readable .npz file ({exc})", path) from exc
     except Exception as exc:  # noqa: BLE001 - zipfile/OSError/...: any unreadable file
         raise DataError(f"not a readable .npz file ({type(exc).__name__}: {exc})", path) from exc
+
+
+def _keyed_parts(keys: list[str], get, path: Path) -> dict:
+    """``values`` and the optional ``labels``, ``joint_names``, ``dt``, ``joint_limits`` of a
+    file that maps names to arrays (.npz and .mat alike)."""
+    parts: dict = {"values": _pick_values(keys, get, path)}
+    for k in ("labels", "joint_names"):
+        if k in keys:
+            parts[k] = _strings(get(k))
+    if "dt" in keys:
+        parts["dt"] = _scalar(get("dt"), "dt", path)
+    if "joint_limits" in keys:
+        parts["joint_limits"] = np.asarray(get("joint_limits"), dtype=np.float64)
+    return parts
 
 
 def _read_npy(path: Path) -> list[np.ndarray]:
@@ -282,15 +288,7 @@ def _read_mat(path: Path) -> dict:
     keys = [k for k in m if not k.startswith("__")]
     if not keys:
         raise DataError("the .mat file holds no variables; expected a 'values' array", path)
-    parts: dict = {"values": _pick_values(keys, lambda k: m[k], path)}
-    for k in ("labels", "joint_names"):
-        if k in keys:
-            parts[k] = _strings(m[k])
-    if "dt" in keys:
-        parts["dt"] = _scalar(m["dt"], "dt", path)
-    if "joint_limits" in keys:
-        parts["joint_limits"] = np.asarray(m["joint_limits"], dtype=np.float64)
-    return parts
+    return _keyed_parts(keys, lambda k: m[k], path)
 
 
 def _read_csv(path: Path) -> dict:

@@ -1,6 +1,6 @@
 """Overhead of the Rerun recordings (issue 6: at most 5 % of the quickstart's wall time).
 
-Runs the real quickstart (``vaedmp.train.quickstart.quickstart``: VAE-DMP, AE-DMP and the
+Runs the real quickstart (``vaedmp.train.quickstart.quickstart``: VAE-DMP, the AE-DMP twin and the
 joint-space DMP on the DeepMimic clips, MLflow, one recording per training run and the
 quickstart's comparison recording) and times every call of
 :func:`vaedmp.viz.recording.record_models` inside it (running the models and writing the file),

@@ -16,7 +16,9 @@ data:
   val_fraction: 0.2
   options: {classes: [walking], windows: 3}
 trainer:
-  max_epochs: 150
+  max_epochs: 300   # the cap; training stops earlier once converged
+  plateau_tol: 1.0e-3
+  plateau_patience: 10
   lr: 0.002
   anneal_epochs: 30
-  check_val_every_n_epoch: 10
+  check_val_every_n_epoch: 2

@@ -18,7 +18,9 @@ data:
   split: time
   val_fraction: 0.2
 trainer:
-  max_epochs: 300
+  max_epochs: 600   # the cap; training stops earlier once converged
+  plateau_tol: 1.0e-3
+  plateau_patience: 10
   lr: 0.001
   anneal_epochs: 100
-  check_val_every_n_epoch: 20
+  check_val_every_n_epoch: 2

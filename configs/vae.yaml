@@ -14,7 +14,9 @@ data:
   val_fraction: 0.2
   options: {windows: 3}
 trainer:
-  max_epochs: 100
+  max_epochs: 300   # the cap; training stops earlier once converged
+  plateau_tol: 1.0e-3
+  plateau_patience: 10
   lr: 0.001
   anneal_epochs: 20
-  check_val_every_n_epoch: 10
+  check_val_every_n_epoch: 2

@@ -13,6 +13,7 @@ from vaedmp.data.datamodule import (
     MotionDataModule,
     SubsequenceIndex,
     split_by_demo,
+    split_leave_one_out,
     subsequence_count,
 )
 from vaedmp.errors import ConfigError, DataError
@@ -133,3 +134,31 @@ def test_bad_arguments_raise_config_errors(tiny_demos):
         MotionDataModule(demos=tiny_demos, val_fraction=1.0)
     with pytest.raises(ConfigError, match="data.stride"):
         MotionDataModule(demos=tiny_demos, stride=0)
+
+
+def test_leave_one_out_holds_out_one_demo_of_each_type_with_two_or_more():
+    labels = ["a"] * 4 + ["b"] * 2 + ["c"]  # c has one demonstration: it stays in training
+    train, val = split_leave_one_out(labels, seed=0)
+    assert sorted([labels[i] for i in val]) == ["a", "b"]
+    assert sorted(np.concatenate([train, val]).tolist()) == list(range(len(labels)))
+    assert 6 in train
+    assert not set(train) & set(val)
+    # seeded: the same seed the same choice, and over seeds the held-out "a" changes
+    assert split_leave_one_out(labels, seed=0)[1].tolist() == val.tolist()
+    chosen = {int(split_leave_one_out(labels, seed=s)[1][0]) for s in range(20)}
+    assert len(chosen) > 1
+
+
+def test_leave_one_out_data_module_validates_on_the_held_out_demos(tiny_demos):
+    dm = MotionDataModule(
+        source="tiny",
+        n_steps=None,
+        l_sub=5,
+        split="leave_one_out",
+        val_fraction=0.0,
+        demos=tiny_demos,
+    ).setup()
+    assert len(dm.val_index) == len(tiny_demos.classes)
+    assert sorted(dm.demos_val.labels) == sorted(tiny_demos.classes)
+    val_demos = {int(i) for b in dm.val_dataloader() for i in b.demo_index}
+    assert val_demos == set(dm.val_index.tolist())

@@ -68,11 +68,76 @@ def test_generate_switch_goal_sample(run, tmp_path):
         (["--goal", "0.1,0.2"], "expected D = 28"),
         (["--goal", ",".join(["9.0"] * 28)], "outside its limits"),
         (["--goal", "a,b"], "comma-separated"),
+        (["--goal", "0.1,0.2", "--goal-mode", "fly"], "one of ['encode', 'invert', 'task']"),
+        (["--goal", "0.8,0.8,0.3", "--goal-mode", "task"], "needs a forward kinematics"),
+        (["--goal", "0.1,0.2", "--goal-mode", "invert"], "expected D = 28"),
+        (["--sample", "2", "--settle"], "apply to it only"),
     ],
 )
 def test_generate_bad_input_exit_2_nothing_written(run, tmp_path, capsys, args, message):
     assert _gen(run, tmp_path, *args) == 2
-    assert message in capsys.readouterr().err
+    _one_line_error(capsys.readouterr().err, message)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _one_line_error(err: str, message: str) -> None:
+    """The error is one line ``vaedmp generate: error: ...`` naming ``message``, no traceback
+    (MLflow's artifact download may draw a progress bar with carriage returns before it)."""
+    lines = [ln for ln in err.replace("\r", "\n").splitlines() if "error" in ln.lower()]
+    assert len(lines) == 1 and lines[0].startswith("vaedmp generate: error: "), err
+    assert message in lines[0] and "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def kr5_run(tmp_path_factory):
+    """A joint-space DMP of the KR5 set (20 steps) in a SQLite store: a source with FK."""
+    from vaedmp.experiments import common as C
+    from vaedmp.train.api import train
+
+    tmp = tmp_path_factory.mktemp("mlflow-kr5")
+    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    cfg = C.run_config(
+        "cli-kr5",
+        "reduced",
+        family="joint_dmp",
+        model={"goal_scaling": "delta"},
+        data={"source": "kuka", "n_steps": 20, "val_fraction": 0.0, "options": {}},
+        tracking_uri=uri,
+    )
+    res = train(cfg, tracking_uri=uri, progress=False, out_dir=str(tmp / "out"))
+    return res.run_id, uri, res.demos
+
+
+def test_generate_task_goal_on_the_kr5(kr5_run, tmp_path, capsys):
+    from vaedmp.data.kuka import kr5_fk
+    from vaedmp.generalize import read_trajectories
+
+    _, _, demos = kr5_run
+    goal = [0.7, 0.5, 0.3]
+    args = ["--goal", ",".join(map(str, goal)), "--goal-mode", "task", "--settle"]
+    assert _gen(kr5_run, tmp_path, *args, "--rrd", str(tmp_path / "t.rrd"), out="t.npz") == 0
+    assert (tmp_path / "t.rrd").stat().st_size > 1000  # the recording takes the longer movement
+    assert "goal mode task" in capsys.readouterr().out
+    t = read_trajectories(tmp_path / "t.npz")
+    n = t["x"].shape[1]
+    assert n > demos.n_steps and t["meta"]["settle"]["settled"]
+    np.testing.assert_allclose(t["times"], np.arange(n) * demos.dt)  # time stamps continue
+    assert np.linalg.norm(kr5_fk(t["x"][0, -1])[0, -1] - goal) < 0.01
+    assert t["meta"]["goal_mode"] == "task" and t["meta"]["goal"] == [goal]
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--goal", "0.8,0.8", "--goal-mode", "task"], "expected 3"),
+        (["--goal", "0.8,0.8,0.3,0.0", "--goal-mode", "task"], "expected 3"),
+        (["--goal", "0.8,0.8,0.3", "--goal-mode", "invert"], "expected D = 6"),
+        (["--goal", "0.8,0.8,0.3", "--goal-mode", "Task"], "one of ['encode', 'invert', 'task']"),
+    ],
+)
+def test_generate_bad_task_goal_exit_2_nothing_written(kr5_run, tmp_path, capsys, args, message):
+    assert _gen(kr5_run, tmp_path, *args) == 2
+    _one_line_error(capsys.readouterr().err, message)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from vaedmp.errors import VaedmpError
 from vaedmp.experiments import common as C
 from vaedmp.experiments.goal_changing import line_deviation
 from vaedmp.experiments.latent import silhouette, spacing_cv
@@ -119,7 +120,9 @@ def test_run_config_base_applies_to_every_trained_family(tmp_path):
         cfg = C.run_config("x", "full", family=family, model={"latent_dim": 2}, base=base)
         m = cfg["model"]
         assert m["family"] == family and m["latent_dim"] == 2 and m["hidden"] == 33
-        assert ("h" in m) == (family != "vae")  # keys the family does not take are dropped
+        assert ("h" in m) == (
+            family not in ("vae", "ae_dmp")
+        )  # keys the family does not take are dropped
         assert cfg["data"]["n_steps"] == 31 and cfg["trainer"]["max_epochs"] == 3
         assert cfg["trainer"]["lr"] == 0.01 and cfg["tracking"]["experiment"] == "experiment-x"
         load_config(cfg)
@@ -149,3 +152,128 @@ def test_joint_dmp_for_uses_the_config_basis_and_reconstructs():
     err = ((demos.to_original(C.to_numpy(x)) - values) ** 2).mean()
     err_c = ((demos.to_original(C.to_numpy(xc)) - values) ** 2).mean()
     assert err < 1e-3 * values.var() and err < err_c  # the basis size was used
+
+
+def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monkeypatch):
+    """Two runs trained side by side in worker processes give the weights of the same runs
+    trained in this process, and come back with their MLflow run ids and demonstrations."""
+    monkeypatch.chdir(tmp_path)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    jobs = []
+    for seed in (0, 1):
+        cfg = C.run_config(
+            "learning",
+            "reduced",
+            model={"latent_dim": 2},
+            seed=seed,
+            tracking_uri=uri,
+            data=C.humanoid_data("reduced", ["walking", "jogging"]),
+        )
+        jobs.append((cfg, f"vae_dmp_2d_s{seed}"))
+    par = C.train_all(jobs, tracking_uri=uri, workers=2, out_dir=tmp_path / "p")
+    seq = C.train_all(jobs, tracking_uri=uri, workers=1, out_dir=tmp_path / "s")
+    assert set(par) == set(seq) == {"vae_dmp_2d_s0", "vae_dmp_2d_s1"}
+    for role in par:
+        assert par[role].run_id != seq[role].run_id
+        a, b = par[role].model.state_dict(), seq[role].model.state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert par[role].demos.content_hash() == seq[role].demos.content_hash()
+    # different seeds give different models
+    w0 = par["vae_dmp_2d_s0"].model.state_dict()
+    w1 = par["vae_dmp_2d_s1"].model.state_dict()
+    assert not all(torch.equal(w0[k], w1[k]) for k in w0)
+    # a role given in runs is loaded, not trained again
+    again = C.train_all(
+        jobs,
+        runs={"vae_dmp_2d_s0": par["vae_dmp_2d_s0"].run_id},
+        workers=2,
+        tracking_uri=uri,
+        out_dir=tmp_path / "q",
+    )
+    assert again["vae_dmp_2d_s0"].run_id == par["vae_dmp_2d_s0"].run_id
+
+
+def test_train_all_rejects_duplicate_roles():
+    cfg = C.run_config("learning", "reduced")
+    with pytest.raises(VaedmpError, match="its own role"):
+        C.train_all([(cfg, "a"), (cfg, "a")])
+
+
+def test_train_all_workers_end_with_a_killed_parent(tmp_path):
+    """kill -9 of the experiment process takes its training workers with it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    script = tmp_path / "job.py"
+    script.write_text(
+        "from vaedmp.experiments import common as C\n"
+        "if __name__ == '__main__':\n"
+        f"    uri = 'sqlite:///{tmp_path / 'mlflow.db'}'\n"
+        "    jobs = [(C.run_config('learning', 'reduced', seed=s, tracking_uri=uri,"
+        " trainer={'max_epochs': 100000}), f'r{s}') for s in (0, 1)]\n"
+        "    C.train_all(jobs, tracking_uri=uri, workers=2)\n"
+    )
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        workers: list[psutil.Process] = []
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.5)
+            kids = psutil.Process(parent.pid).children(recursive=True)
+            workers = [k for k in kids if "spawn_main" in " ".join(k.cmdline())]
+        assert len(workers) == 2, "the two training workers did not start"
+        while time.monotonic() < deadline and min(w.cpu_times().user for w in workers) < 5:
+            time.sleep(0.5)  # both are training (imports done, initializer run)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=10)
+
+        def running(p: psutil.Process) -> bool:
+            try:
+                return p.status() != psutil.STATUS_ZOMBIE
+            except psutil.NoSuchProcess:
+                return False
+
+        end = time.monotonic() + 20
+        while time.monotonic() < end and any(running(w) for w in workers):
+            time.sleep(0.2)
+        alive = [w.pid for w in workers if running(w)]
+        assert not alive, f"workers outlived their parent: {alive}"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        for k in psutil.Process().children(recursive=True):
+            k.kill()
+
+
+@pytest.mark.parametrize("mode", ["reduced", "full"])
+def test_runs_shared_in_a_report_have_the_same_config(mode):
+    """A report run hands one experiment's model to another: only where both would train the
+    very same model (model, data, trainer and seed sections equal)."""
+    import importlib
+
+    from vaedmp.experiments import EXPERIMENTS
+    from vaedmp.report import SHARED_RUNS
+
+    def configs(name):
+        module = importlib.import_module(EXPERIMENTS[name][0])
+        if hasattr(module, "job_configs"):
+            return module.job_configs(mode)
+        return {}
+
+    checked = 0
+    for name, pairs in SHARED_RUNS.items():
+        mine = configs(name)
+        for source, source_role, role in pairs:
+            theirs = configs(source)
+            if role not in mine or source_role not in theirs:  # not in this mode, or taken as given
+                continue
+            a, b = theirs[source_role], mine[role]
+            for key in ("seed", "model", "data", "trainer"):
+                assert a[key] == b[key], (name, role, source, source_role, key)
+            checked += 1
+    assert checked >= (3 if mode == "reduced" else 7)

@@ -161,3 +161,37 @@ def test_export_bad_input_writes_nothing(tmp_path):
     with pytest.raises(VaedmpError, match="joint names"):
         G.export_trajectories(tmp_path / "o.csv", np.arange(3.0), np.zeros((1, 3, 2)), ["a"])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_change_goal_modes_on_the_pure_functions(fitted):
+    """encode is the default and the paper's; invert starts at the encoding (for the joint-space
+    DMP decode is the identity: nothing to improve); a bad mode names the modes."""
+    m, d, x = fitted
+    goal = torch.tensor(d.to_normalised(np.array([[0.3, -0.4, 0.6]] * 4)), dtype=x.dtype)
+    enc = G.change_goal(m, x, goal)
+    assert torch.equal(G.change_goal(m, x, goal, goal_mode="encode").x, enc.x)
+    inv = G.change_goal_detailed(m, x, goal, goal_mode="invert", steps=20)
+    assert torch.allclose(inv.rollout.x, enc.x, atol=1e-6)
+    assert (inv.goal.loss <= inv.goal.loss_init).all() and float(inv.goal.loss_init.max()) < 1e-12
+    with pytest.raises(VaedmpError, match=r"one of \['encode', 'invert', 'task'\]"):
+        G.change_goal(m, x, goal, goal_mode="nearest")
+    with pytest.raises(VaedmpError, match="forward kinematics"):
+        G.change_goal(m, x, goal, goal_mode="task")
+
+
+def test_settled_rollout_continues_the_plain_one(fitted):
+    m, d, x = fitted
+    goal = torch.tensor(d.to_normalised(np.array([[0.3, -0.4, 0.6]] * 4)), dtype=x.dtype)
+    plain = G.change_goal(m, x, goal)
+    res = G.change_goal_detailed(m, x, goal, settle=True, settle_tol=1e-3, settle_max_steps=200)
+    n = res.rollout.x.shape[1]
+    assert n == res.settle["steps"] > 40 and res.settle["settled"]
+    torch.testing.assert_close(res.rollout.x[:, :40], plain.x, atol=1e-5, rtol=0)
+    speed = (res.rollout.z[:, -1] - res.rollout.z[:, -2]).norm(dim=-1).max() / m.dt
+    assert float(speed) < 1e-3
+    # the settled end is closer to the goal than the end at T
+    err_settled = (res.rollout.x[:, -1] - goal).abs().max()
+    assert err_settled <= (plain.x[:, -1] - goal).abs().max() + 1e-6
+    out = G.generate_goal(m, d, [0.3, -0.4, 0.6], settle=True, settle_tol=1e-3)
+    np.testing.assert_allclose(out.times, np.arange(out.x.shape[1]) * d.dt)
+    assert out.meta["settle"]["steps"] == out.x.shape[1]

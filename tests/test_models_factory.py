@@ -16,6 +16,7 @@ FAMILY_OF = {
     "vae_dmp": "vae_dmp",
     "vae_dmp_single": "vae_dmp",
     "ae_dmp": "ae_dmp",
+    "ae_dmp_twin": "ae_dmp_twin",
     "vae": "vae",
     "joint_dmp": "joint_dmp",
 }
@@ -77,9 +78,18 @@ def test_bad_value_is_named():
     assert info.value.key == "latent_dim"
 
 
-def test_config_keys_are_the_dataclass_fields():
-    m = build_model("ae_dmp", **DATA)
-    assert config_keys("ae_dmp") == [f.name for f in dataclasses.fields(m.config)]
+@pytest.mark.parametrize("family", ["ae_dmp", "ae_dmp_twin"])
+def test_config_keys_are_the_dataclass_fields(family):
+    m = build_model(family, **DATA)
+    assert config_keys(family) == [f.name for f in dataclasses.fields(m.config)]
+
+
+def test_ae_dmp_is_ref_5_and_the_twin_has_mlp_w():
+    """``ae_dmp`` is the paper's baseline [5] (no MLP_w, a w per model), ``ae_dmp_twin`` the
+    ablation with VAE-DMP's MLP_w."""
+    ae, twin = build_model("ae_dmp", **DATA), build_model("ae_dmp_twin", **DATA)
+    assert not hasattr(ae, "mlp_w") and hasattr(twin, "mlp_w")
+    assert "h" not in config_keys("ae_dmp") and "h" in config_keys("ae_dmp_twin")
 
 
 def test_checkpoint_as_state_dict_plus_config(tmp_path):

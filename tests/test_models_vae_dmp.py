@@ -406,3 +406,25 @@ def test_float64_model_gives_the_float32_results():
     assert r64.dtype == torch.float64 and torch.isfinite(loss)
     torch.testing.assert_close(r64.float(), r32, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(rec64.float(), rec32, atol=1e-4, rtol=1e-4)
+
+
+def test_one_frame_subsequences_train_only_the_frame_path():
+    """l_sub = 1 (the ablation): eq. (14) alone; the latent DMP parts get no gradient."""
+    m = small_model()
+    batch = random_batch(sinusoids(), b=16, l_sub=1, gen=torch.Generator().manual_seed(0))
+    loss, terms = m.loss(batch, 1.0)
+    assert torch.isfinite(loss)
+    assert float(terms["loglik_trans"]) == 0.0
+    loss.backward()
+    assert (
+        m.encoder.mean.weight.grad is not None and m.decoder.mean.last.weight.grad.abs().sum() > 0
+    )
+    for part in (m.mlp_w, m.noise_net):
+        assert all(p.grad is None for p in part.parameters())
+    assert m.w_eps.grad is None
+    # the same frames in a 2-step subsequence do train the DMP path
+    m.zero_grad()
+    m.loss(random_batch(sinusoids(), b=16, l_sub=2, gen=torch.Generator().manual_seed(0)))[
+        0
+    ].backward()
+    assert m.mlp_w.g2.weight.grad.abs().sum() > 0

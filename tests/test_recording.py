@@ -169,6 +169,17 @@ def test_static_metadata_and_colours(compare_rrd, deepmimic):
         assert (rgba >> 24, (rgba >> 16) & 255, (rgba >> 8) & 255) == R.class_color(cls)
 
 
+def test_every_family_has_a_display_name_and_its_own_colour():
+    from vaedmp.models.factory import FAMILIES
+
+    for family in FAMILIES:
+        assert R.slug(R.FAMILY_NAMES[family]) in R.METHOD_COLORS, family
+    # AE-DMP [5] and the AE-DMP twin (VAE-DMP without noise) are told apart
+    assert R.FAMILY_NAMES["ae_dmp"] == "AE-DMP" and R.FAMILY_NAMES["ae_dmp_twin"] == "AE-DMP twin"
+    assert R.method_color("ae_dmp_twin") == R.method_color("AE-DMP twin")
+    assert R.method_color("ae_dmp_twin") != R.method_color("ae_dmp")
+
+
 def test_demonstrations_are_spread_apart(compare_rrd):
     path, _, idx = compare_rrd
     t0 = column(path, f"/pose/vae-dmp/d{idx[0]}", "Transform3D:translation", static=True)[0][2][0]
@@ -215,12 +226,14 @@ def test_record_models_runs_each_model(tmp_path):
     models = {
         "vae_dmp": build_model("vae_dmp", n_dims=28, n_steps=30, latent_dim=2),
         "VAE": build_model("vae", n_dims=28, n_steps=30, latent_dim=3),
+        "ae_dmp": build_model("ae_dmp", n_dims=28, n_steps=30, hidden=32, hidden2=16),
         "DMP": dmp,
     }
     path = R.record_models(tmp_path / "m.rrd", d, models, metadata={"run_id": "r"}, indices=[1, 4])
     verify(path)
     ents = entities(path)
     assert "/latent/vae-dmp/d4/now" in ents and "/latent/vae/d1/now" in ents
+    assert "/latent/ae-dmp/d4/now" in ents  # AE-DMP [5], shown by its family's display name
     assert not any(e.startswith("/latent/dmp") for e in ents)
     with torch.no_grad():
         x = torch.as_tensor(d.normalised()[[1, 4]], dtype=torch.float32)

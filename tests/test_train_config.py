@@ -126,6 +126,7 @@ def test_the_expected_configs_exist():
         "humanoid_single",
         "robot",
         "ae_dmp",
+        "ae_dmp_twin",
         "dmp",
         "vae",
         "tiny",

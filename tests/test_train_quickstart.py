@@ -22,9 +22,10 @@ def test_quickstart_runs_and_records(tmp_path, capsys):
     from vaedmp.train.quickstart import quickstart
 
     results = quickstart(epochs=2, out=tmp_path / "qs", progress=False)
-    assert set(results) == {"VAE-DMP", "AE-DMP", "DMP"}
+    assert set(results) == {"VAE-DMP", "AE-DMP twin", "DMP"}
     out = capsys.readouterr().out
     assert "mlflow ui --backend-store-uri sqlite:///" in out and "rerun " in out
+    assert "AE-DMP twin" in out and "not the paper's AE-DMP [5]" in out
     assert (tmp_path / "qs" / "quickstart.rrd").is_file()
     for m in results.values():
         assert m["val/recon_mse"] > 0

@@ -16,11 +16,29 @@ from pathlib import Path
 from vaedmp.errors import VaedmpError
 
 REGENERATE = "vaedmp report --mode {mode} --out {out}"
-#: experiments that reuse another experiment's model in a report run: {name: (source, role)}
-#: (smoothness and postures analyse the same 2D VAE-DMP as the latent-space experiment)
-SHARED_RUNS = {"smoothness": ("latent", "vae_dmp_2d"), "postures": ("latent", "vae_dmp_2d")}
+#: experiments that reuse another experiment's models in a report run:
+#: {name: [(source experiment, its role, the role here)]}. The configs of each pair are the same
+#: by construction (tests/test_experiments_parts.py checks it): the latent experiment's 2D and 3D
+#: VAE-DMP are the learning experiment's seed-0 models, smoothness and postures analyse that 2D
+#: model, the ablations compare against the learning experiment's VAE-DMP 5D and reuse its 2D
+#: models and the latent experiment's VAE for the per-seed latent figures.
+SHARED_RUNS: dict[str, list[tuple[str, str, str]]] = {
+    "latent": [
+        ("learning", "vae_dmp_2d_s0", "vae_dmp_2d"),
+        ("learning", "vae_dmp_3d_s0", "vae_dmp_3d"),
+    ],
+    "smoothness": [("latent", "vae_dmp_2d", "vae_dmp_2d")],
+    "postures": [("latent", "vae_dmp_2d", "vae_dmp_2d")],
+    "ablations": [
+        ("learning", "vae_dmp_5d_s0", "vae_dmp_5d_s0"),
+        ("learning", "vae_dmp_5d_s1", "vae_dmp_5d_s1"),
+        ("learning", "vae_dmp_2d_s0", "vae_dmp_2d"),
+        ("learning", "vae_dmp_2d_s1", "vae_dmp_2d_s1"),
+        ("latent", "vae_2d", "vae_2d"),
+    ],
+}
 MODE_TEXT = {
-    "full": "full mode (the paper's network sizes, trained to convergence on 2 CPU cores)",
+    "full": "full mode (the paper's network sizes, 2 CPU cores)",
     "reduced": "reduced mode (tiny sizes, 2 epochs: shows the pipeline, not the accuracy)",
 }
 
@@ -33,6 +51,8 @@ def experiment_page(result, folder: Path) -> str:
         f"Produced in **{MODE_TEXT.get(result.mode, result.mode)}** · wall time "
         f"{result.elapsed_s:.0f} s · regenerate: "
         f"`vaedmp experiment {result.name} --mode {result.mode}`",
+        "",
+        f"Convergence: {result.convergence_summary()}.",
         "",
         "| the paper | measured here |",
         "|---|---|",
@@ -93,21 +113,22 @@ def build_report(
                 )
             results[name] = ExperimentResult.load(out / name)
         else:
-            runs = None
-            src = SHARED_RUNS.get(name)
-            if src and src[0] not in results and (out / src[0] / "result.json").is_file():
-                earlier = ExperimentResult.load(out / src[0])  # from an earlier report run
-                if earlier.mode == mode:
-                    results[src[0]] = earlier
-            if src and src[0] in results and src[1] in results[src[0]].runs:
-                runs = {src[1]: results[src[0]].runs[src[1]]}
+            runs: dict[str, str] = {}
+            for source, source_role, role in SHARED_RUNS.get(name, []):
+                if source not in results and (out / source / "result.json").is_file():
+                    earlier = ExperimentResult.load(out / source)  # from an earlier report run
+                    if earlier.mode == mode:
+                        results[source] = earlier
+                if source in results and source_role in results[source].runs:
+                    runs[role] = results[source].runs[source_role]
             results[name] = run_experiment(
-                name, mode=mode, runs=runs, out_dir=out, tracking_uri=tracking_uri
+                name, mode=mode, runs=runs or None, out_dir=out, tracking_uri=tracking_uri
             )
             if runs:
+                shared = ", ".join(f"{role} (run {rid})" for role, rid in runs.items())
                 results[name].notes.append(
-                    f"Reuses the {src[1]} model trained by the {src[0]} experiment "
-                    f"(run {runs[src[1]]}); its training time is counted there."
+                    f"Reuses models trained by earlier experiments of this report: {shared}; "
+                    "their training time is counted there."
                 )
                 results[name].save(out / name)
     # pages for every result present (also ones run earlier, when --only narrows the run)

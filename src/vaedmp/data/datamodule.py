@@ -31,7 +31,8 @@ from vaedmp.data.batch import Batch
 from vaedmp.data.demos import Demonstrations
 from vaedmp.errors import ConfigError, DataError
 
-Split = Literal["demo", "time"]
+Split = Literal["demo", "time", "leave_one_out"]
+SPLITS = ("demo", "time", "leave_one_out")
 
 
 # ---------------------------------------------------------------------------------- index
@@ -225,6 +226,21 @@ def split_by_demo(
     return np.array(sorted(train), dtype=np.int64), np.array(sorted(val), dtype=np.int64)
 
 
+def split_leave_one_out(labels: list[str], seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """One demonstration of every movement type with two or more held out (seeded choice)
+    -> (train, val) sorted index arrays: generalisation to an unseen demonstration of a known
+    movement type."""
+    rng = np.random.default_rng(seed)
+    labels_arr = np.asarray(labels)
+    val = []
+    for c in sorted(set(labels)):
+        idx = np.flatnonzero(labels_arr == c)
+        if len(idx) >= 2:
+            val.append(int(idx[rng.integers(len(idx))]))
+    train = sorted(set(range(len(labels))) - set(val))
+    return np.array(train, dtype=np.int64), np.array(sorted(val), dtype=np.int64)
+
+
 def time_cut(n_steps: int, l_sub: int, val_fraction: float) -> int:
     """The first validation step T_cut of a split by time: training windows lie in [0, T_cut),
     validation windows in [T_cut, T); both parts must hold at least one window of l_sub steps."""
@@ -248,7 +264,9 @@ class MotionDataModule:
         l_sub: subsequence length L (sec. II-D).
         stride: steps between the starts of two subsequences.
         batch_size: B.
-        split: ``"demo"`` (whole demonstrations held out, stratified by label) or ``"time"``
+        split: ``"demo"`` (whole demonstrations held out, stratified by label),
+            ``"leave_one_out"`` (one demonstration of each movement type held out; ignores
+            ``val_fraction``) or ``"time"``
             (the last ``val_fraction`` of every demonstration held out).
         val_fraction: share of demonstrations (or steps) for validation; 0 disables validation.
         seed: seed of the split and of the per-epoch shuffling.
@@ -273,8 +291,8 @@ class MotionDataModule:
         options: Mapping[str, Any] | None = None,
         demos: Demonstrations | None = None,
     ):
-        if split not in ("demo", "time"):
-            raise ConfigError("data.split", split, "'demo' or 'time'")
+        if split not in SPLITS:
+            raise ConfigError("data.split", split, "'demo', 'time' or 'leave_one_out'")
         if not 0.0 <= float(val_fraction) < 1.0:
             raise ConfigError("data.val_fraction", val_fraction, "a number in [0, 1)")
         if int(l_sub) < 1:
@@ -315,8 +333,11 @@ class MotionDataModule:
                 f"l_sub={self.l_sub}; lower data.l_sub or raise data.n_steps",
                 raw.name,
             )
-        if self.split == "demo":
-            train_idx, val_idx = split_by_demo(raw.labels, self.val_fraction, self.seed)
+        if self.split in ("demo", "leave_one_out"):
+            if self.split == "demo":
+                train_idx, val_idx = split_by_demo(raw.labels, self.val_fraction, self.seed)
+            else:
+                train_idx, val_idx = split_leave_one_out(raw.labels, self.seed)
             t_cut = t
             train_frames = raw.values[train_idx]  # (N_train, T, D)
         else:
@@ -341,7 +362,7 @@ class MotionDataModule:
             values, labels, SubsequenceIndex.build(train_idx, self.l_sub, self.stride, 0, t_cut)
         )
         if len(val_idx):
-            t_begin = 0 if self.split == "demo" else t_cut
+            t_begin = t_cut if self.split == "time" else 0
             self.val_set = SubsequenceDataset(
                 values, labels, SubsequenceIndex.build(val_idx, self.l_sub, self.stride, t_begin, t)
             )

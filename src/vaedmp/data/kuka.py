@@ -12,7 +12,8 @@ Timing: the paper gives no step duration; this module uses ``KR5_DT`` = 0.04 s (
 over 76 steps, ~0.3-0.4 m/s tool speed).
 
 Forward kinematics (:func:`kr5_fk`) is a plain numpy standard-DH chain (no roboticstoolbox import):
-it gives the positions of the base and of the six link frames, (T, 7, 3), in metres.
+it gives the positions of the base and of the six link frames, (T, 7, 3), in metres;
+:func:`kr5_fk_torch` is the same chain in torch, differentiable (task-space goal changing).
 
 Shapes: T steps, N demonstrations, 6 joints.
 """
@@ -21,11 +22,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vaedmp.data.demos import Demonstrations
 from vaedmp.errors import DataError
+
+if TYPE_CHECKING:  # torch is imported inside kr5_fk_torch only
+    from torch import Tensor
 
 #: seconds between two steps (not given in the paper; 76 steps = 3 s)
 KR5_DT = 0.04
@@ -120,6 +125,42 @@ def kr5_fk(values: np.ndarray) -> np.ndarray:
         (T, 7, 3) positions in metres, in the order of :data:`KR5_POINTS` (the last is the tool).
     """
     return kr5_fk_frames(values)[..., :3, 3]
+
+
+def kr5_fk_torch(values: Tensor) -> Tensor:
+    """Differentiable torch version of :func:`kr5_fk` (the same DH table :data:`KR5_DH`).
+
+    Args:
+        values: (..., 6) joint angles in radians, any float dtype and device; batch dims allowed.
+
+    Returns:
+        (..., 7, 3) positions in metres of the base and the six link frames (the last is the
+        tool), in the dtype and on the device of ``values``; gradients flow to ``values``.
+    """
+    import torch
+
+    if not isinstance(values, torch.Tensor) or values.shape[-1:] != (6,):
+        shape = tuple(values.shape) if hasattr(values, "shape") else type(values).__name__
+        raise DataError(f"KR5 joint values must be a (..., 6) tensor, got shape {shape}", "kr5")
+    q = values
+    dh = torch.as_tensor(KR5_DH, dtype=q.dtype, device=q.device)  # (6, 3) d, a, alpha
+    d, a = dh[:, 0], dh[:, 1]
+    ca, sa = torch.cos(dh[:, 2]), torch.sin(dh[:, 2])
+    ct, st = torch.cos(q), torch.sin(q)  # (..., 6)
+    zero, one = torch.zeros_like(ct), torch.ones_like(ct)
+    rows = (
+        (ct, -st * ca, st * sa, a * ct),
+        (st, ct * ca, -ct * sa, a * st),
+        (zero, zero + sa, zero + ca, zero + d),
+        (zero, zero, zero, one),
+    )  # Rz(theta) Tz(d) Tx(a) Rx(alpha) of every joint
+    links = torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)  # (..., 6, 4, 4)
+    frame = links[..., 0, :, :]
+    points = [torch.zeros_like(frame[..., :3, 3]), frame[..., :3, 3]]
+    for j in range(1, 6):
+        frame = frame @ links[..., j, :, :]
+        points.append(frame[..., :3, 3])
+    return torch.stack(points, dim=-2)  # (..., 7, 3)
 
 
 def line_points(

@@ -6,7 +6,15 @@ import argparse
 import re
 import sys
 
-EXPERIMENT_NAMES = ("learning", "latent", "smoothness", "postures", "switching", "goal_changing")
+EXPERIMENT_NAMES = (
+    "learning",
+    "latent",
+    "smoothness",
+    "postures",
+    "switching",
+    "goal_changing",
+    "ablations",
+)
 SWITCH_RE = re.compile(r"^(?P<a>[^:@]+):(?P<b>[^:@]+)@(?P<s>-?\d+)-(?P<e>-?\d+)$")
 
 
@@ -48,10 +56,29 @@ def register(sub) -> None:
     )
     g.add_argument("--run", required=True, metavar="RUN_ID")
     what = g.add_mutually_exclusive_group(required=True)
-    what.add_argument("--goal", metavar="V1,V2,...", help="new goal in radians, D values")
+    what.add_argument(
+        "--goal",
+        metavar="V1,V2,...",
+        help="new goal: D joint values in radians, or with --goal-mode task the tool position "
+        "x,y,z in metres",
+    )
     what.add_argument("--switch", metavar="A:B@START-END", help="switch movement A to B")
     what.add_argument("--sample", type=int, metavar="N", help="N latent samples")
     g.add_argument("--movement", default="0", help="movement (or demonstration index) for --goal")
+    g.add_argument(
+        "--goal-mode",
+        default="encode",
+        metavar="MODE",
+        help="--goal: how the latent goal is found: encode (the paper's: encode the joint goal), "
+        "invert (invert the decoder at the joint goal) or task (a Cartesian tool goal, for "
+        "sources with forward kinematics: the KUKA KR5); default encode",
+    )
+    g.add_argument(
+        "--settle",
+        action="store_true",
+        help="--goal: extend the movement past its duration until the latent state has settled "
+        "at its goal (at most three times the duration; time stamps continue)",
+    )
     g.add_argument("--goal-only", action="store_true", help="--switch: blend the goals only")
     g.add_argument("--sigma", type=float, default=0.1, help="--sample: goal perturbation")
     g.add_argument("--seed", type=int, default=0)
@@ -125,7 +152,9 @@ def parse_goal(text: str):
     try:
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError as exc:
-        raise ConfigError("--goal", text, "comma-separated numbers (radians)") from exc
+        raise ConfigError(
+            "--goal", text, "comma-separated numbers (radians, or metres for --goal-mode task)"
+        ) from exc
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
@@ -138,6 +167,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
         raise ConfigError("--rrd", args.rrd, "a file name ending in .rrd")
     switch = parse_switch(args.switch) if args.switch else None
     goal = parse_goal(args.goal) if args.goal is not None else None
+    goal_mode = G.check_goal_mode(args.goal_mode)
+    if goal is None and (goal_mode != "encode" or args.settle):
+        from vaedmp.errors import ConfigError
+
+        given = f"--goal-mode {goal_mode}" if goal_mode != "encode" else "--settle"
+        raise ConfigError("--goal-mode/--settle", given, "--goal (they apply to it only)")
     if args.sample is not None and args.sample < 1:
         from vaedmp.errors import ConfigError
 
@@ -152,7 +187,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
             model, demos, a, b, s, e, mode="goal_only" if args.goal_only else "blend"
         )
     elif goal is not None:
-        out = G.generate_goal(model, demos, goal, movement=args.movement)
+        out = G.generate_goal(
+            model, demos, goal, movement=args.movement, goal_mode=goal_mode, settle=args.settle
+        )
     else:
         out = G.generate_samples(model, demos, args.sample, sigma=args.sigma, seed=args.seed)
     G.export_trajectories(
@@ -166,10 +203,18 @@ def cmd_generate(args: argparse.Namespace) -> int:
     if args.rrd:
         _write_rrd(args.rrd, out, demos, model, args.run)
     v = out.violations
+    extra = ""
+    if out.meta.get("kind") == "goal":
+        unit = " m (tool)" if out.meta["goal_mode"] == "task" else " (normalised joints)"
+        res = max(out.meta["goal_residual"])
+        extra = f"; goal mode {out.meta['goal_mode']}: decode(z_goal) {res:.3g}{unit} from the goal"
+        if out.meta.get("settle"):
+            st = out.meta["settle"]
+            extra += f"; settled: {st['settled']} after {st['extra_steps']} extra step(s)"
     print(
         f"wrote {path}: {out.x.shape[0]} trajectories x {out.x.shape[1]} steps x "
         f"{out.x.shape[2]} joints (radians), dt = {demos.dt:.4g} s; "
-        f"{v['steps']} step(s) outside the joint limits"
+        f"{v['steps']} step(s) outside the joint limits{extra}"
     )
     return 0
 
@@ -192,9 +237,18 @@ def _write_rrd(path: str, out, demos, model, run_id: str) -> None:
 
     idx = reference_indices(out)
     track = MethodTrack("generated", out.x, z=None if is_joint_space(model) else out.z)
+    ref = demos.subset(idx)
+    n = out.x.shape[1]
+    if n > ref.n_steps:  # a settled movement runs past T: the references hold their last frame
+        from dataclasses import replace
+
+        import numpy as np
+
+        held = np.concatenate([ref.values, np.repeat(ref.values[:, -1:], n - ref.n_steps, 1)], 1)
+        ref = replace(ref, values=held, extras={}, mean=ref.mean, scale=ref.scale)
     write_recording(
         path,
-        demos.subset(idx),
+        ref,
         [track],
         metadata={"run_id": run_id, "labels": list(out.labels), **out.meta},
         application_id="vaedmp-generate",

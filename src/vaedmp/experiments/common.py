@@ -41,6 +41,8 @@ class ExperimentResult:
         notes: extra remarks (data substitutions, choices).
         mlflow_run_id: the experiment's own MLflow run (metrics, figures, tables, recordings).
         recordings: {caption: path of a Rerun .rrd, relative to the experiment's folder}.
+        convergence: {role: {"converged": True/False/None, "epochs": int, "criterion": str}}
+            of every trained run in ``runs`` (read back from MLflow by :func:`finish`).
     """
 
     name: str
@@ -56,6 +58,23 @@ class ExperimentResult:
     notes: list[str] = field(default_factory=list)
     mlflow_run_id: str | None = None
     recordings: dict[str, str] = field(default_factory=dict)
+    convergence: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def convergence_summary(self) -> str:
+        """One sentence: how many of the experiment's trained runs met the plateau criterion."""
+        rec = [c for c in self.convergence.values() if c.get("converged") is not None]
+        if not rec:
+            return "no run checked for convergence (fixed epoch budgets)"
+        ok = sum(bool(c["converged"]) for c in rec)
+        epochs = [int(c.get("epochs", 0)) for c in rec]
+        criterion = next((c.get("criterion") for c in rec if c.get("criterion")), "")
+        text = (
+            f"{ok} of {len(rec)} trained runs converged ({criterion}); epochs used "
+            f"{min(epochs)}-{max(epochs)}"
+        )
+        if ok < len(rec):
+            text += f"; {len(rec) - ok} stopped at the epoch cap without converging"
+        return text
 
     def save(self, folder: str | Path) -> Path:
         path = Path(folder) / "result.json"
@@ -91,14 +110,24 @@ class Timer:
 
 # ------------------------------------------------------------------------------ configs
 #: the trainer settings per mode (reduced: seconds; full: the settings that train well on the
-#: embedded clips, as in configs/humanoid_5d.yaml and the quickstart)
+#: embedded clips, as in configs/humanoid_5d.yaml): full mode trains to convergence by the
+#: plateau criterion (relative change of the training loss between two 10-epoch windows below
+#: 1e-3, see vaedmp.train.callbacks.PlateauStopping), with max_epochs as the cap that keeps the
+#: report within its time budget on 2 cores; every page says how many runs converged
 TRAINER = {
     "reduced": {"max_epochs": 2, "anneal_epochs": 1, "check_val_every_n_epoch": 100},
-    "full": {"max_epochs": 150, "lr": 2e-3, "anneal_epochs": 30, "check_val_every_n_epoch": 1000},
+    "full": {
+        "max_epochs": 300,
+        "lr": 2e-3,
+        "anneal_epochs": 30,
+        "check_val_every_n_epoch": 1000,
+        "plateau_tol": 1e-3,
+        "plateau_patience": 10,
+    },
 }
 #: model sizes per mode for the humanoid (paper: 200 hidden units, h = 10, K = 50, 70 steps)
 HUMANOID_MODEL = {
-    "reduced": {"hidden": 16, "h": 2, "n_basis": 6, "g_hidden": 8},
+    "reduced": {"hidden": 16, "hidden2": 8, "h": 2, "n_basis": 6, "g_hidden": 8},
     "full": {"hidden": 200, "h": 10, "n_basis": 50},
 }
 HUMANOID_DATA = {
@@ -208,6 +237,7 @@ class Trained:
     demos: Any
     run_id: str
     config: Any = None
+    convergence: dict[str, Any] = field(default_factory=dict)
 
 
 def train_or_load(
@@ -224,9 +254,7 @@ def train_or_load(
 
     run_id = pick_run(runs, role)
     if run_id:
-        loaded = api.load_run(run_id, tracking_uri=tracking_uri)
-        loaded.model.eval()
-        return Trained(loaded.model, loaded.demos, loaded.run_id, loaded.config)
+        return load_trained(run_id, tracking_uri)
     res = api.train(
         dict(config),
         tracking_uri=tracking_uri,
@@ -236,7 +264,137 @@ def train_or_load(
         out_dir=str(out_dir),
     )
     res.model.eval()
-    return Trained(res.model, res.demos, res.run_id, res.config)
+    return Trained(res.model, res.demos, res.run_id, res.config, res.convergence)
+
+
+def load_trained(run_id: str, tracking_uri: str | None = None) -> Trained:
+    """A finished run read back from MLflow as a :class:`Trained` (eval mode)."""
+    from vaedmp.train import api
+
+    loaded = api.load_run(run_id, tracking_uri=tracking_uri)
+    loaded.model.eval()
+    return Trained(loaded.model, loaded.demos, loaded.run_id, loaded.config, loaded.convergence)
+
+
+def default_workers() -> int:
+    """Training processes an experiment runs at once: ``VAEDMP_WORKERS`` or min(2, cores).
+
+    Each process trains with one torch thread (the fastest setting for these small models), so
+    on 2 cores two runs side by side take about the time of one.
+    """
+    import os
+
+    env = os.environ.get("VAEDMP_WORKERS")
+    if env:
+        try:
+            n = int(env)
+        except ValueError as exc:
+            raise ConfigError("VAEDMP_WORKERS", env, "a positive integer") from exc
+        if n < 1:
+            raise ConfigError("VAEDMP_WORKERS", env, "a positive integer")
+        return n
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _train_job(
+    config: dict[str, Any], role: str, tracking_uri: str, out_dir: str
+) -> tuple[str, dict[str, Any], float]:
+    """One training run in a worker process: (MLflow run id, convergence record, wall s)."""
+    from vaedmp.train import api
+
+    t0 = time.perf_counter()
+    res = api.train(
+        dict(config),
+        tracking_uri=tracking_uri,
+        run_name=role,
+        tags={"vaedmp.role": role},
+        progress=False,
+        out_dir=out_dir,
+    )
+    return res.run_id, res.convergence, time.perf_counter() - t0
+
+
+def _worker_init(parent_pid: int) -> None:
+    """A worker process ends with its parent (Linux: PR_SET_PDEATHSIG), so a killed experiment
+    leaves no training process behind; a parent already gone before this ran ends it too."""
+    import os
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1: PDEATHSIG
+        except OSError:
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _done_line(k: int, n: int, role: str, convergence: dict[str, Any], wall: float) -> str:
+    word = {True: "converged", False: "not converged (epoch cap)", None: "fixed epochs"}
+    state = word[convergence.get("converged")]
+    return f"  run {k}/{n} {role}: {convergence.get('epochs', 0)} epochs, {state} ({wall:.0f} s)"
+
+
+def train_all(
+    jobs: Sequence[tuple[Mapping[str, Any], str]],
+    *,
+    runs: Mapping[str, str] | None = None,
+    tracking_uri: str | None = None,
+    workers: int | None = None,
+    out_dir: str | Path = "outputs",
+) -> dict[str, Trained]:
+    """Train (or load) the run of every ``(config, role)`` job; returns {role: Trained}.
+
+    Roles that ``runs`` names are loaded. The others are trained in ``workers`` processes
+    (:func:`default_workers`), in the order given (put the longest first), each one an
+    ordinary :func:`vaedmp.train.api.train` run, then read back from MLflow. The tracking store
+    and the experiments are created here first, so that the workers never race to create them.
+    """
+    from vaedmp.train import tracking
+
+    roles = [role for _, role in jobs]
+    if len(set(roles)) != len(roles):
+        raise VaedmpError("train_all: every job needs its own role")
+    todo = [(dict(cfg), role) for cfg, role in jobs if not pick_run(runs, role)]
+    n = default_workers() if workers is None else int(workers)
+    out: dict[str, Trained] = {}
+    if n <= 1 or len(todo) <= 1:
+        for cfg, role in jobs:
+            out[role] = train_or_load(
+                cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir
+            )
+        return out
+    uri = tracking.resolve_uri(tracking_uri)
+    cl = tracking.client(uri)
+    for name in {str(cfg["tracking"].get("experiment") or cfg["name"]) for cfg, _ in todo}:
+        tracking.experiment_id(cl, name)
+    import multiprocessing as mp
+    import os
+    import sys
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ids: dict[str, str] = {}
+    with ProcessPoolExecutor(
+        max_workers=n,
+        mp_context=mp.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    ) as pool:
+        futures = {
+            pool.submit(_train_job, cfg, role, uri, str(out_dir)): role for cfg, role in todo
+        }
+        for k, fut in enumerate(as_completed(futures), start=1):
+            run_id, convergence, wall = fut.result()
+            ids[futures[fut]] = run_id
+            print(_done_line(k, len(todo), futures[fut], convergence, wall), file=sys.stderr)
+    for _, role in jobs:
+        rid = ids.get(role) or pick_run(runs, role)
+        assert rid is not None
+        out[role] = load_trained(rid, uri)
+    return out
 
 
 def humanoid_vae_dmp_2d(
@@ -319,9 +477,27 @@ def finish(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> 
     for title, table in result.tables.items():
         text += [f"### {title}", "", table, ""]
     (folder / "table.md").write_text("\n".join(text))
+    result.convergence = runs_convergence(result.runs, tracking_uri)
     result.mlflow_run_id = log_result(result, folder, tracking_uri)
     result.save(folder)
     return result
+
+
+def runs_convergence(runs: Mapping[str, str], tracking_uri: str | None) -> dict[str, dict]:
+    """{role: convergence record} of the given runs, read from their MLflow tags and metrics."""
+    from vaedmp.train import tracking
+    from vaedmp.train.api import run_convergence
+
+    if not runs:
+        return {}
+    cl = tracking.client(tracking.resolve_uri(tracking_uri))
+    out = {}
+    for role, rid in runs.items():
+        try:
+            out[role] = run_convergence(tracking.get_run(cl, rid))
+        except VaedmpError:  # a run of another tracking store: nothing known about it here
+            out[role] = {"converged": None, "epochs": 0, "criterion": None, "change": None}
+    return out
 
 
 def log_result(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> str | None:

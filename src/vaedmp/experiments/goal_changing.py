@@ -5,10 +5,19 @@ fitted to x^1 only; both with the forcing term scaled by (z_goal - z0) / (g - y0
 "delta", sec. III-B). New goals p6 (inside the demonstrations' fan) and p7 (beyond it) with the
 forcing term f^1 of x^1: end-effector paths against the optimal straight line (max and mean
 deviation), joint trajectories against the joint limits, limit violations counted.
+
+VAE-DMP finds its latent goal in three ways (``vaedmp.generalize.GOAL_MODES``): ``encode`` (the
+paper's: the encoding of the IK joint goal), ``invert`` (the decoder inverted at the IK joint
+goal, started at the encoding) and ``task`` (the Cartesian goal itself: FK(decode(z)) fitted to
+it, started at the best demonstration goal). ``invert`` and ``task`` roll out until the latent
+state has settled (``settle=True``); their unsettled numbers are kept as metrics. The targets
+(set for the full mode): final tool error <= 1 cm, maximum deviation from the line <= half the
+joint-space DMP's, no step outside the joint limits.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +56,101 @@ def line_deviation(path: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarr
     return np.linalg.norm(path - (p0 + s[:, None] * d), axis=-1)
 
 
+#: VAE-DMP's goal modes in the table (label, goal mode, settle): the paper's encoding over T
+#: steps; the two searches rolled out until the latent state has settled
+VAE_MODES = (
+    ("VAE-DMP encode (paper)", "encode", False),
+    ("VAE-DMP invert", "invert", True),
+    ("VAE-DMP task", "task", True),
+)
+JOINT = "joint-space DMP"
+#: the targets (full mode): final tool error (m) and the share of the joint-space DMP's deviation
+TARGET_FINAL_M = 0.01
+TARGET_DEV_SHARE = 0.5
+
+
+#: the metric name of each method: ``<goal>/VAE-DMP/<goal mode>/...``, ``<goal>/joint-space_DMP/...``
+METRIC_NAMES = {
+    **{label: f"VAE-DMP/{mode}" for label, mode, _ in VAE_MODES},
+    JOINT: "joint-space_DMP",
+}
+
+
+def metric_key(goal: str, method: str) -> str:
+    """The metric prefix of a goal and a method (a label of the table): ``p7/VAE-DMP/task``."""
+    return f"{goal}/{METRIC_NAMES[method]}"
+
+
+def hold_to(q: np.ndarray, n: int) -> np.ndarray:
+    """(T, D) -> (n, D), n >= T: the trajectory followed by its last frame held (for drawing
+    trajectories of different lengths on one time axis)."""
+    return np.concatenate([q, np.repeat(q[-1:], n - q.shape[0], axis=0)], axis=0)
+
+
+def path_metrics(
+    q: np.ndarray, p0: np.ndarray, p_goal: np.ndarray, limits: np.ndarray | None
+) -> dict[str, Any]:
+    """Tool-path numbers of a (T, 6) joint trajectory sent to ``p_goal``: max / mean distance to
+    the segment p0 -> p_goal, final tool error (m), limit violations."""
+    from vaedmp import generalize as G
+    from vaedmp.data.kuka import kr5_fk
+
+    ee = kr5_fk(q)[:, -1]  # (T, 3)
+    dev = line_deviation(ee, p0, p_goal)
+    viol = G.limit_violations(q, limits)
+    return {
+        "ee": ee,
+        "max_dev_m": float(dev.max()),
+        "mean_dev_m": float(dev.mean()),
+        "final_error_m": float(np.linalg.norm(ee[-1] - p_goal)),
+        "limit_violation_steps": int(viol["steps"]),
+        "max_excess_rad": float(viol["max_excess"]),
+        "per_joint": viol["per_joint"],
+    }
+
+
+def targets_met(m: Mapping[str, float], joint_max_dev: float) -> dict[str, bool]:
+    """Which of the three targets a method's metrics meet."""
+    return {
+        "final": m["final_error_m"] <= TARGET_FINAL_M,
+        "deviation": m["max_dev_m"] <= TARGET_DEV_SHARE * joint_max_dev,
+        "limits": m["limit_violation_steps"] == 0,
+    }
+
+
+def describe_targets(
+    metrics: Mapping[str, float], goals: list[str], methods: list[str]
+) -> tuple[str, str]:
+    """(the measured paragraph's target sentences, the best non-paper method)."""
+    parts, score = [], {}
+    for method in methods:
+        per_goal, met_all, n_met, err = [], True, 0, 0.0
+        for g in goals:
+            k, kj = metric_key(g, method), metric_key(g, JOINT)
+            half = TARGET_DEV_SHARE * metrics[f"{kj}/max_dev_m"]
+            fin, dev = metrics[f"{k}/final_error_m"], metrics[f"{k}/max_dev_m"]
+            lim = int(metrics[f"{k}/limit_violation_steps"])
+            ok = targets_met(
+                {"final_error_m": fin, "max_dev_m": dev, "limit_violation_steps": lim},
+                metrics[f"{kj}/max_dev_m"],
+            )
+            n_met += sum(ok.values())
+            err += fin
+            met_all = met_all and all(ok.values())
+            word = {key: "meets" if v else "misses" for key, v in ok.items()}
+            per_goal.append(
+                f"{g}: final error {C.fmt(fin, 4)} m ({word['final']}), max deviation "
+                f"{C.fmt(dev, 3)} m ({word['deviation']} <= {C.fmt(half, 3)} m), {lim} limit "
+                f"step(s) ({word['limits']})"
+            )
+        score[method] = (n_met, -err)
+        verdict = "meets every target" if met_all else "does not meet every target"
+        parts.append(f"{method} {verdict}: " + "; ".join(per_goal) + ".")
+    searched = [m for m in methods if "(paper)" not in m]
+    best = max(searched, key=lambda m: score[m]) if searched else methods[0]
+    return " ".join(parts), best
+
+
 def run(
     mode: str = "reduced",
     runs: dict[str, str] | None = None,
@@ -55,7 +159,6 @@ def run(
     config: Any = None,
 ) -> C.ExperimentResult:
     from vaedmp import generalize as G
-    from vaedmp.data.kuka import kr5_fk
     from vaedmp.viz import plots
 
     C.check_mode(mode)
@@ -101,75 +204,107 @@ def run(
         k = info["index"]
         q_goal = d.extras["test_joints"][k, -1]  # (6,) the IK solution at the new goal
         optimal = d.extras["test_ee_path"][k]  # (T, 3)
-        curves = {f"optimal (IK) to {name}": d.extras["test_joints"][k]}
-        paths = {}
-        arms = {}
-        for method, m, demos in (("VAE-DMP", tr.model, d), ("joint-space DMP", dmp, d1)):
-            g = G.generate_goal(m, demos, q_goal, movement=0)
-            q = g.x[0]  # (T, 6)
-            ee = kr5_fk(q)[:, -1]  # (T, 3)
-            dev = line_deviation(ee, p0, optimal[-1])
-            viol = G.limit_violations(q, d.joint_limits)
-            key = f"{name}/{method.replace(' ', '_')}"
+        p_goal = optimal[-1]  # (3,) the new Cartesian goal
+        arms: dict[str, np.ndarray] = {}
+        paths: dict[str, np.ndarray] = {}
+        runs_of: list[tuple[str, Any, Any, np.ndarray, dict[str, Any]]] = [
+            (label, tr.model, d, p_goal if mode == "task" else q_goal, {"goal_mode": mode})
+            for label, mode, _ in VAE_MODES
+        ]
+        runs_of.append((JOINT, dmp, d1, q_goal, {}))
+        for label, m, demos, goal, kw in runs_of:
+            settle = any(lab == label and st for lab, _, st in VAE_MODES)
+            g = G.generate_goal(m, demos, goal, movement=0, settle=settle, **kw)
+            q = g.x[0]  # (T', 6), T' > T where the rollout settled past T
+            pm = path_metrics(q, p0, p_goal, d.joint_limits)
+            key = metric_key(name, label)
             metrics.update(
                 {
-                    f"{key}/max_dev_m": float(dev.max()),
-                    f"{key}/mean_dev_m": float(dev.mean()),
-                    f"{key}/final_error_m": float(np.linalg.norm(ee[-1] - optimal[-1])),
-                    f"{key}/limit_violation_steps": viol["steps"],
-                    f"{key}/max_excess_rad": viol["max_excess"],
+                    f"{key}/{f}": pm[f]
+                    for f in (
+                        "max_dev_m",
+                        "mean_dev_m",
+                        "final_error_m",
+                        "limit_violation_steps",
+                        "max_excess_rad",
+                    )
                 }
             )
-            joints_out = [d.joint_names[j] for j, c in enumerate(viol["per_joint"]) if c]
+            metrics[f"{key}/steps"] = q.shape[0]
+            if kw:  # decode(z_goal) to the goal: tool metres (task), normalised radians (else)
+                unit = "m" if kw["goal_mode"] == "task" else "rad"
+                metrics[f"{key}/goal_residual_{unit}"] = float(g.meta["goal_residual"][0])
+            if settle:  # the first T steps are the unsettled rollout: what settling adds
+                pp = path_metrics(q[: d.n_steps], p0, p_goal, d.joint_limits)
+                for f in ("final_error_m", "max_dev_m", "limit_violation_steps"):
+                    metrics[f"{key}/unsettled_{f}"] = pp[f]
+            joints_out = [d.joint_names[j] for j, c in enumerate(pm["per_joint"]) if c]
             rows.append(
                 [
                     name,
-                    method,
-                    C.fmt(float(dev.max()), 3),
-                    C.fmt(float(dev.mean()), 3),
-                    C.fmt(metrics[f"{key}/final_error_m"], 3),
-                    viol["steps"],
+                    label,
+                    "task (x, y, z)" if kw.get("goal_mode") == "task" else "joints (IK)",
+                    f"{q.shape[0]}" + (" (settled)" if settle else ""),
+                    C.fmt(pm["max_dev_m"], 3),
+                    C.fmt(pm["mean_dev_m"], 3),
+                    C.fmt(pm["final_error_m"], 3),
+                    pm["limit_violation_steps"],
                     ", ".join(joints_out) or "none",
                 ]
             )
-            curves[method] = q
-            paths[method] = ee
-            arms[method] = q
+            arms[label] = q
+            paths[label] = pm["ee"]
+        n_max = max(q.shape[0] for q in arms.values())
+        held = {lab: hold_to(q, n_max) for lab, q in arms.items()}
+        q_opt = d.extras["test_joints"][k]  # (T, 6)
         from vaedmp.viz.recording import write_goal_change_recording
 
         rrd = write_goal_change_recording(
             folder / f"{NAME}_{name}.rrd",
-            methods=arms,
-            optimal=d.extras["test_joints"][k],
+            methods=held,
+            optimal=hold_to(q_opt, n_max),
             dt=d.dt,
-            demos=d.values,
-            goal=optimal[-1],
+            demos=np.stack([hold_to(v, n_max) for v in d.values]),
+            goal=p_goal,
             joint_limits=d.joint_limits,
             joint_names=d.joint_names,
-            metadata={"experiment": NAME, "goal_name": name, "run": tr.run_id},
+            metadata={
+                "experiment": NAME,
+                "goal_name": name,
+                "run": tr.run_id,
+                "steps": {lab: int(q.shape[0]) for lab, q in arms.items()},
+                "note": "shorter trajectories hold their last configuration",
+            },
         )
-        recordings[f"KR5 arms of both methods to {name} with the optimal straight line"] = rrd.name
+        recordings[
+            f"KR5 arms to {name}: VAE-DMP encode / invert / task and the joint-space DMP, with "
+            "the optimal straight line"
+        ] = rrd.name
         f = plots.end_effector_paths(
             folder / f"fig12_paths_{name}.png",
             d.extras["ee_path"],
             paths,
             optimal={"optimal straight line": optimal},
-            title=f"goal changed to {name} = {tuple(info['xy'])}",
+            title=f"goal changed to {name} = {tuple(info['xy'])}: goal modes side by side",
         )
-        figures[f"Fig. 12: tool paths for the new goal {name}"] = f.name
+        figures[f"Fig. 12: tool paths for the new goal {name}, every goal mode"] = f.name
+        times = np.arange(n_max) * d.dt
+        curves = {f"optimal (IK) to {name}": hold_to(q_opt, n_max), **held}
         f = plots.joint_trajectories(
             folder / f"fig12_joints_{name}.png",
-            d.times,
+            times,
             curves,
             d.joint_names,
             limits=d.joint_limits,
-            title=f"joint trajectories to {name} (red: joint limits)",
+            title=f"joint trajectories to {name} (red: joint limits; ends held)",
         )
         figures[f"Fig. 12: joint trajectories for {name} with the joint limits"] = f.name
     table = C.markdown_table(
         [
             "goal",
             "method",
+            "goal given as",
+            "steps",
             "max deviation from the line (m)",
             "mean deviation (m)",
             "final position error (m)",
@@ -178,22 +313,50 @@ def run(
         ],
         rows,
     )
-    p7 = "p7" if "p7" in tests else list(tests)[-1]
+    goals = list(tests)
+    p7 = "p7" if "p7" in tests else goals[-1]
+    vae = [label for label, _, _ in VAE_MODES]
+    target_text, best = describe_targets(metrics, goals, vae)
+    kj = metric_key(p7, JOINT)
+
+    def unsettled(label: str, g: str) -> str:
+        k = metric_key(g, label)
+        return (
+            f"{C.fmt(metrics[f'{k}/unsettled_final_error_m'], 3)} m over T steps -> "
+            f"{C.fmt(metrics[f'{k}/final_error_m'], 3)} m settled"
+        )
+
+    settled = [label for label, _, st in VAE_MODES if st]
     measured = (
-        f"To {p7}: VAE-DMP deviates at most {C.fmt(metrics[f'{p7}/VAE-DMP/max_dev_m'], 3)} m "
-        f"(mean {C.fmt(metrics[f'{p7}/VAE-DMP/mean_dev_m'], 3)} m) from the straight line, the "
-        f"joint-space DMP {C.fmt(metrics[f'{p7}/joint-space_DMP/max_dev_m'], 3)} m (mean "
-        f"{C.fmt(metrics[f'{p7}/joint-space_DMP/mean_dev_m'], 3)} m); the tool ends "
-        f"{C.fmt(metrics[f'{p7}/VAE-DMP/final_error_m'], 3)} m (VAE-DMP) and "
-        f"{C.fmt(metrics[f'{p7}/joint-space_DMP/final_error_m'], 3)} m (joint-space DMP) from "
-        f"{p7}; steps outside the joint "
-        f"limits: VAE-DMP {int(metrics[f'{p7}/VAE-DMP/limit_violation_steps'])}, joint-space DMP "
-        f"{int(metrics[f'{p7}/joint-space_DMP/limit_violation_steps'])}."
+        f"To {p7} the joint-space DMP deviates at most {C.fmt(metrics[f'{kj}/max_dev_m'], 3)} m "
+        f"(mean {C.fmt(metrics[f'{kj}/mean_dev_m'], 3)} m) from the straight line, ends "
+        f"{C.fmt(metrics[f'{kj}/final_error_m'], 3)} m from {p7} and has "
+        f"{int(metrics[f'{kj}/limit_violation_steps'])} step(s) outside the joint limits. "
+        f"Targets ({'set for the full mode; ' if mode != 'full' else ''}final tool error <= "
+        f"{TARGET_FINAL_M} m, max deviation <= half the joint-space DMP's, 0 limit steps): "
+        f"{target_text} Best non-paper mode: {best}"
+        + (
+            " (the tool of decode(z_goal) itself, the closest the search found and where the "
+            "settled movement ends, lies "
+            + ", ".join(
+                f"{C.fmt(metrics[metric_key(g, best) + '/goal_residual_m'], 4)} m from {g}"
+                for g in goals
+            )
+            + ")"
+            if best.endswith("task")
+            else ""
+        )
+        + ". Settling (rolling out until the latent "
+        "speed is below its tolerance) is used for "
+        + ", ".join(settled)
+        + ": final error "
+        + "; ".join(f"{lab} {g} {unsettled(lab, g)}" for lab in settled for g in goals)
+        + "."
     )
     result = C.ExperimentResult(
         name=NAME,
         title=TITLE,
-        tables={"New goals p6, p7 (forcing term f^1)": table},
+        tables={"New goals p6, p7 (forcing term f^1), every goal mode": table},
         figures=figures,
         metrics=metrics,
         claim=CLAIM,
@@ -204,8 +367,17 @@ def run(
         elapsed_s=timer.elapsed,
         notes=[
             "Data: KR5 straight tool lines by seeded IK (vaedmp.data.kuka), 76 steps.",
-            "The new joint-space goal is the IK solution at the new tool position; both "
-            "methods start from x^1 with its forcing weights (f^1).",
+            "Every method starts from x^1 with its forcing weights (f^1). The joint-space DMP and "
+            "VAE-DMP encode / invert get the IK solution at the new tool position as their "
+            "goal; VAE-DMP task gets the Cartesian goal (x, y, z) and needs no IK.",
+            "encode: z_goal = encode(q_goal) (the paper's, sec. II-G); invert: argmin_z "
+            "||decode(z) - q_goal||^2 from the encoding (Adam, 300 steps, normalised units); "
+            "task: argmin_z ||FK(decode(z)) - p||^2 + a joint-limit penalty, started at the best "
+            "of the demonstrations' encoded goals (differentiable KR5 FK, Adam, 300 steps).",
+            "invert and task roll out until the latent speed stays below 0.01 (latent units per "
+            "movement duration), at most 2 (T - 1) extra steps (time stamps continue); the steps "
+            "column gives each trajectory's length. In the figures and recordings shorter "
+            "trajectories hold their last configuration.",
             "Deviation: distance of each tool position to the segment p0 -> new goal.",
         ],
     )

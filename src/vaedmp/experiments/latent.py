@@ -52,6 +52,30 @@ def spacing_cv(z: np.ndarray) -> float:
     return float(np.mean(steps.std(1) / (steps.mean(1) + 1e-12)))
 
 
+def job_configs(
+    mode: str, config: Any = None, tracking_uri: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """{role: run config}: VAE-DMP 2D, the plain VAE 2D and VAE-DMP 3D on every movement type
+    (the VAE-DMP runs are those of the learning experiment's seed 0: a report run reuses them)."""
+    data = C.humanoid_data(mode, SIZES[mode]["classes"])
+    out = {}
+    for role, family, d in (
+        ("vae_dmp_2d", "vae_dmp", 2),
+        ("vae_2d", "vae", 2),
+        ("vae_dmp_3d", "vae_dmp", 3),
+    ):
+        out[role] = C.run_config(
+            NAME,
+            mode,
+            family=family,
+            model={"latent_dim": d},
+            data=data,
+            base=config,
+            tracking_uri=tracking_uri,
+        )
+    return out
+
+
 def run(
     mode: str = "reduced",
     runs: dict[str, str] | None = None,
@@ -63,27 +87,12 @@ def run(
 
     C.check_mode(mode)
     timer = C.Timer()
-    size = SIZES[mode]
     folder = C.experiment_dir(out_dir, NAME)
-    data = C.humanoid_data(mode, size["classes"])
-    used: dict[str, str] = {}
-    trained = {}
-    for role, family, d in (
-        ("vae_dmp_2d", "vae_dmp", 2),
-        ("vae_2d", "vae", 2),
-        ("vae_dmp_3d", "vae_dmp", 3),
-    ):
-        cfg = C.run_config(
-            NAME,
-            mode,
-            family=family,
-            model={"latent_dim": d},
-            data=data,
-            base=config,
-            tracking_uri=tracking_uri,
-        )
-        trained[role] = C.train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri)
-        used[role] = trained[role].run_id
+    jobs = [(cfg, role) for role, cfg in job_configs(mode, config, tracking_uri).items()]
+    trained = C.train_all(
+        jobs, runs=runs, tracking_uri=tracking_uri, workers=1 if mode == "reduced" else None
+    )
+    used = {role: tr.run_id for role, tr in trained.items()}
     demos = trained["vae_dmp_2d"].demos
     z_dmp = encoded(trained["vae_dmp_2d"].model, demos)
     z_vae = encoded(trained["vae_2d"].model, trained["vae_2d"].demos)
@@ -166,7 +175,8 @@ def run(
             if "silhouette/vae_dmp_3d_walking_vs_rest" in metrics
             else ""
         )
-        + "."
+        + ". One seed here; the verdict over three seeds, with the step spacing, is on the "
+        "ablations page."
     )
     result = C.ExperimentResult(
         name=NAME,

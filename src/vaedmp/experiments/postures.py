@@ -127,7 +127,14 @@ def run(
         f"{n}×{n} postures decoded within ±1σ; {100 * in_limits:.0f}% inside the joint limits; "
         f"RMS distance to the nearest demonstrated frame {C.fmt(metrics['nearest_demo_rms/mean'], 3)}"
         f" rad on average (max {C.fmt(metrics['nearest_demo_rms/max'], 3)}); "
-        f"{100 * inside:.0f}% of the encoded demonstration frames lie within ±1σ."
+        f"{100 * inside:.0f}% of the encoded demonstration frames lie within ±1σ. "
+        + (
+            "Viable postures within ±1σ: **reproduced** (every decoded posture inside the "
+            "joint limits)."
+            if in_limits >= 1.0
+            else f"Viable postures within ±1σ: **not reproduced** ({100 * (1 - in_limits):.0f}% "
+            "of the decoded postures leave the joint limits)."
+        )
     )
     result = C.ExperimentResult(
         name=NAME,

@@ -194,8 +194,12 @@ def run(
         f"After the switch (steps {end}-{d.n_steps - 1}) the VAE-DMP trajectory is "
         f"{C.fmt(v_b)} rad² from the {movement_b} demonstration with weights + goals and "
         f"{C.fmt(v_g)} rad² with the goal only "
-        f"({'goal only follows the target less well, as the paper says' if v_g > v_b else 'goal only is not worse here'}); "
-        f"joint-space DMP: {C.fmt(metrics['joint-space_DMP/blend/mse_to_target_after'])} / "
+        + (
+            "(goal only follows the target less well, as the paper says: **reproduced**); "
+            if v_g > v_b
+            else "(goal only is not worse here: **not reproduced**); "
+        )
+        + f"joint-space DMP: {C.fmt(metrics['joint-space_DMP/blend/mse_to_target_after'])} / "
         f"{C.fmt(metrics['joint-space_DMP/goal_only/mse_to_target_after'])} rad². Largest step "
         f"of the switched VAE-DMP trajectory {C.fmt(metrics['VAE-DMP/blend/max_step'], 3)} rad vs "
         f"{C.fmt(demo_step, 3)} rad in the demonstrations."

@@ -5,6 +5,7 @@ Build them with :func:`vaedmp.models.factory.build_model` (``family`` one of
 Nothing is imported here, so ``import vaedmp.models`` stays free of torch until a model is built.
 
 Modules: ``base`` (interface), ``components`` (shared networks and the latent-DMP part),
-``vae_dmp`` (VAE-DMP), ``ae_dmp`` (AE-DMP), ``vae`` (plain VAE), ``joint_dmp`` (joint-space DMP),
-``factory`` (build_model, config_keys).
+``vae_dmp`` (VAE-DMP), ``ae_dmp`` (AE-DMP, ref. [5]), ``ae_dmp_twin`` (VAE-DMP without its noise,
+an ablation), ``vae`` (plain VAE), ``joint_dmp`` (joint-space DMP), ``factory`` (build_model,
+config_keys).
 """

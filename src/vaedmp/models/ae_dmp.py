@@ -1,68 +1,196 @@
-"""AE-DMP (Chen et al. 2015, the paper's ref. [5]): the same latent DMP in a deterministic autoencoder.
+"""AE-DMP (the paper's ref. [5]; Chen, Bayer, Urban, van der Smagt, Humanoids 2015): a DMP
+embedded in the feature layer of a deep denoising autoencoder -- the "AE-DMP single" of Fig. 4.
 
-No noise, no KL, no transition network: the encoder is z = MLP(x) (d -> hidden -> d'), the decoder
-x = MLP(z) (d' -> hidden -> d). The latent DMP has no state-dependent control, so its path over a
-subsequence is the closed-form rollout of ``dmp.core`` from the encoded first state.
+What [5] fixes, as the VAE-DMP paper reports it: a deep *denoising* autoencoder finds a feature
+(latent) space; the DMP lives in the feature layer and the whole is trained as one network, by
+back-propagation through the DMP; for several movements a sparsity penalty on the feature-layer
+neurons separates them; in Fig. 4 one autoencoder is trained per movement type (5-D features).
+There is no encoder noise, no KL term, no inferred transition noise and no MLP_w: the DMP's
+forcing weights of the one movement are parameters of the network.
 
-Loss on B subsequences (B, L, D), squared errors summed over D, mean over batch and steps::
+Network (ReLU hidden layers, identity feature and output layers)::
 
-    loss = frame_weight * SE(decode(encode(x_t)), x_t) + dmp_weight * SE(decode(z_dmp_t), x_t)
+    encoder  x (D) -> hidden -> hidden2 -> z (Z)      decoder  z (Z) -> hidden2 -> hidden -> x (D)
 
-The annealing weight ``c`` of eq. (21) has no role here (there is no noise term) and is ignored.
+Loss on a batch (B subsequences x (B, L, D) cut from U distinct demonstrations (U, T, D)),
+squared errors summed over D and averaged over the rest::
 
-Shapes: B batch, L subsequence steps, T demonstration steps, D joints, Z latent, K basis.
+    loss = frame_weight * SE(decode(encode(corrupt(x_t))), x_t)           (denoising frame path)
+         + dmp_weight   * SE(decode(z_dmp_t), x_t), t = 2..T, per demo     (DMP path, whole movement)
+         + sparsity     * mean |encode(corrupt(x_t))|                       (feature-layer L1)
+
+with z_dmp the zero-noise closed-form rollout (``dmp.core.rollout``) from z_1 = encode(x_1),
+z_dot_1 = (encode(x_2) - encode(x_1)) / dt and goal encode(x_T), forcing f = Phi (w_scale w).
+The annealing weight ``c`` of eq. (21) has no role here (no noise term) and is ignored.
+
+For the deterministic ablation with VAE-DMP's MLP_w and l_sub training see
+:mod:`vaedmp.models.ae_dmp_twin`.
+
+Shapes: B batch, L subsequence steps, U distinct demonstrations, T demonstration steps, D joints,
+Z latent (feature) dims, K basis functions.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from vaedmp.data.batch import Batch
 from vaedmp.dmp import core
+from vaedmp.errors import ConfigError, DataError
+from vaedmp.models.base import Rollout
 from vaedmp.models.components import (
     MLP,
     LatentDMPModel,
     LatentDMPSettings,
+    check_choice,
+    check_int,
     check_last_dim,
     check_positive,
 )
 
 
 @dataclass
-class AEDMPConfig(LatentDMPSettings):
-    """AE-DMP hyper-parameters (the latent-DMP fields of :class:`LatentDMPSettings`) and:
+class AEDMPConfig:
+    """AE-DMP [5] hyper-parameters (no MLP_w, so no ``h``; no velocity network).
 
     Attributes:
-        frame_weight: weight of the frame path (encode, decode every frame).
-        dmp_weight: weight of the DMP path (closed-form latent rollout, decoded).
+        n_dims: D, the joints of the data (data-linked).
+        n_steps: T, the demonstration length (data-linked); dt = 1 / (n_steps - 1).
+        latent_dim: Z, the width of the feature layer that holds the DMP (5 in Fig. 4).
+        hidden: units of the first hidden layer of the encoder (the last of the decoder).
+        hidden2: units of the second hidden layer of the encoder (the first of the decoder).
+        n_basis, alpha, beta, tau, basis, width, goal_scaling, eta: the latent DMP, as in
+            :class:`~vaedmp.models.components.LatentDMPSettings`.
+        w_scale: the DMP's forcing weights are ``w_scale`` times the parameter ``w``; None gives
+            alpha beta, so that ``w`` is in units of feature-layer position and O(1).
+        corruption: std of the additive Gaussian corruption of the encoder input in training
+            (normalised data units); 0 turns it off.
+        mask_fraction: share of input values set to 0 (the joint mean) in training (masking
+            noise, applied before the Gaussian noise); 0 turns it off.
+        sparsity: weight of the L1 penalty mean |z| on the feature-layer activations.
+        frame_weight: weight of the (denoising) frame path.
+        dmp_weight: weight of the DMP path.
     """
 
+    #: the initial velocity is always the two-state estimate (read by LatentDMPModel)
+    init_velocity: ClassVar[str] = "two_states"
+    init_frames: ClassVar[int] = 2
+
+    n_dims: int
+    n_steps: int
+    latent_dim: int = 5
+    hidden: int = 200
+    hidden2: int = 100
+    n_basis: int = 50
+    alpha: float = 25.0
+    beta: float | None = None
+    tau: float = 1.0
+    basis: str = "time"
+    width: float = 1.0
+    goal_scaling: str = "none"
+    eta: float = 1e-3
+    w_scale: float | None = None
+    corruption: float = 0.1
+    mask_fraction: float = 0.0
+    sparsity: float = 0.0
     frame_weight: float = 1.0
     dmp_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        super().__post_init__()
+        check_int("n_dims", self.n_dims, 1)
+        check_int("n_steps", self.n_steps, 3)
+        check_int("latent_dim", self.latent_dim, 1)
+        check_int("hidden", self.hidden, 1)
+        check_int("hidden2", self.hidden2, 1)
+        check_int("n_basis", self.n_basis, 1)
+        check_positive("alpha", self.alpha)
+        if self.beta is not None:
+            check_positive("beta", self.beta)
+        check_positive("tau", self.tau)
+        check_choice("basis", self.basis, ("time", "phase"))
+        check_positive("width", self.width)
+        check_choice("goal_scaling", self.goal_scaling, ("none", "delta", "normalised"))
+        check_positive("eta", self.eta)
+        if self.w_scale is not None:
+            check_positive("w_scale", self.w_scale)
+        check_positive("corruption", self.corruption, allow_zero=True)
+        check_positive("mask_fraction", self.mask_fraction, allow_zero=True)
+        if not self.mask_fraction < 1.0:
+            raise ConfigError("mask_fraction", self.mask_fraction, "a share in [0, 1)")
+        check_positive("sparsity", self.sparsity, allow_zero=True)
         check_positive("frame_weight", self.frame_weight, allow_zero=True)
         check_positive("dmp_weight", self.dmp_weight, allow_zero=True)
+        radius = core.spectral_radius(self.dmp_config(), self.dt)
+        if not radius < 1.0:
+            raise ConfigError(
+                "n_steps",
+                self.n_steps,
+                f"enough steps for a stable latent DMP at alpha = {self.alpha}, tau = {self.tau} "
+                f"(dt = 1/(n_steps - 1) gives spectral radius {radius:.3g} >= 1; use more steps "
+                "or a smaller alpha)",
+            )
+
+    # the latent DMP is configured exactly as in the other latent-DMP families
+    dmp_config = LatentDMPSettings.dmp_config
+    dt = LatentDMPSettings.dt
 
 
 class AEDMP(LatentDMPModel):
-    """Deterministic autoencoder with a DMP in its latent space."""
+    """AE-DMP [5]: a deep denoising autoencoder with one movement's DMP in its feature layer.
+
+    Choices where [5] (as the VAE-DMP paper reports it) leaves things open, with the reasons:
+
+    * Layer sizes D -> 200 -> 100 -> Z (mirrored decoder), ReLU, identity feature layer: [5] is
+      a *deep* autoencoder; 200 is VAE-DMP's width (sec. III-A) and a narrower second layer
+      tapers towards the 5-D features; the identity feature layer lets the DMP move freely.
+    * Corruption: additive Gaussian noise of std ``corruption`` = 0.1 (normalised units) on the
+      encoder input, masking (``mask_fraction``) available but off by default; joint angles are
+      real-valued, for which Gaussian corruption is the usual denoising choice, and 0.1 is small
+      against the joints' ranges. Only in training mode (``self.training``): ``encode``,
+      ``generate``, ``reconstruct`` and the eval-mode loss are deterministic.
+    * The corruption acts on the frame path only; the DMP path encodes the clean x_1, x_2, x_T:
+      the two-state initial velocity (z_2 - z_1) / dt would amplify input noise by 1 / dt =
+      T - 1, and a movement is generated from clean frames. The frame path trains the shared
+      encoder as a denoiser.
+    * Sparsity: an L1 penalty ``sparsity * mean |z|`` on the frame path's feature-layer
+      activations, default 0: [5] adds a sparsity penalty only to separate several movements,
+      and Fig. 4's "AE-DMP single" holds one; L1 because the feature layer is linear (a KL to a
+      target firing rate needs sigmoid units). With an identity feature layer the decoder can
+      undo a smaller feature scale, so keep the weight small if you use it.
+    * Initial velocity: the two-state estimate from the first two encoded frames (sec. II-C4);
+      [5] has no velocity network.
+    * Whole-movement training: the DMP path rolls out every distinct demonstration of the batch
+      (``batch.demo`` deduplicated by ``demo_index``) over all T steps, as [5] predates
+      l_sub-subsequence training; the frame path uses the batch's frames (``configs/ae_dmp.yaml``
+      sets l_sub = n_steps, so these are the whole movements too). Step 1 of the DMP path is
+      decode(encode(x_1)), the frame path's job, and is left out of its error.
+    * One w per model: ``w`` (K, Z) is an ``nn.Parameter``, the same for every demonstration (one
+      movement per autoencoder, Fig. 4), started at 0 (no forcing: the attractor's path from
+      start to goal) and scaled by ``w_scale`` = alpha beta so that it is O(1).
+    * Start z_1 = encode(x_1) and goal encode(x_T) of each demonstration, as in VAE-DMP.
+    """
 
     family = "ae_dmp"
 
     def __init__(self, config: AEDMPConfig):
         super().__init__()
-        self.config = config
-        self.encoder = MLP(config.n_dims, [config.hidden], config.latent_dim)
-        self.decoder = MLP(config.latent_dim, [config.hidden], config.n_dims)
-        self._build_dynamics(config)
+        self.config = config  # type: ignore[assignment]
+        c = config
+        self.encoder = MLP(c.n_dims, [c.hidden, c.hidden2], c.latent_dim)
+        self.decoder = MLP(c.latent_dim, [c.hidden2, c.hidden], c.n_dims)
+        self.dmp = c.dmp_config()
+        self.dt = c.dt
+        self.w_scale = self.dmp.alpha * self.dmp.beta_ if c.w_scale is None else float(c.w_scale)
+        self.w = nn.Parameter(torch.zeros(c.n_basis, c.latent_dim))  # (K, Z), one movement
+        self.velocity_encoder = None  # LatentDMPModel._velocity: the two-state estimate
 
+    # -- autoencoder ------------------------------------------------------------------------
     def encode(self, x: Tensor) -> Tensor:
-        """(..., D) -> (..., Z)."""
+        """(..., D) -> (..., Z), deterministic (the corruption is applied in :meth:`loss` only)."""
         check_last_dim(x, self.config.n_dims, "D joints")
         return self.encoder(x)
 
@@ -71,36 +199,76 @@ class AEDMP(LatentDMPModel):
         check_last_dim(z, self.config.latent_dim, "Z latent dims")
         return self.decoder(z)
 
+    def corrupt(self, x: Tensor) -> Tensor:
+        """The denoising corruption of an encoder input (training mode only; else x itself)."""
+        c = self.config
+        if not self.training:
+            return x
+        if c.mask_fraction > 0:
+            x = x * (torch.rand_like(x) >= c.mask_fraction).to(x.dtype)
+        if c.corruption > 0:
+            x = x + c.corruption * torch.randn_like(x)
+        return x
+
+    # -- the DMP in the feature layer --------------------------------------------------------
+    def forcing_weights(self, demos: Tensor) -> Tensor:
+        """(N, T, D) -> (N, K, Z): ``w_scale * w``, the same for every demonstration."""
+        self._check_demos(demos)
+        return (self.w_scale * self.w).expand(demos.shape[0], -1, -1)
+
+    @staticmethod
+    def distinct_demos(batch: Batch) -> Tensor:
+        """(U, T, D) the distinct demonstrations of a batch (by ``demo_index``)."""
+        unique, inverse = torch.unique(batch.demo_index, return_inverse=True)
+        if unique.numel() == batch.demo_index.numel():
+            return batch.demo
+        first = torch.zeros(unique.numel(), dtype=torch.long, device=inverse.device)
+        first.scatter_(0, inverse, torch.arange(inverse.numel(), device=inverse.device))
+        return batch.demo[first]
+
+    # -- training ----------------------------------------------------------------------------
     def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
-        """Frame path + DMP path squared errors; ``c`` is ignored (no noise term to anneal).
+        """Denoising frame path + whole-movement DMP path + feature-layer L1; ``c`` is ignored.
 
         Returns:
-            loss (scalar) and detached terms: se_frame, se_dmp (summed over D), recon_mse
-            (DMP path, per element), recon_mse_enc (frame path, per element).
+            loss (scalar) and detached terms: se_frame, se_dmp (summed over D), sparsity_penalty
+            (mean |z| of the frame path), recon_mse (DMP path, per element), recon_mse_enc
+            (frame path, per element).
         """
+        cfg = self.config
         x = batch.x  # (B, L, D)
         self._check_subsequence(x)
-        z = self.encode(x)  # (B, L, Z)
+        z = self.encode(self.corrupt(x))  # (B, L, Z)
         x_frame = self.decode(z)  # (B, L, D)
-        ends = self.encode(torch.stack([batch.x_start, batch.x_goal], dim=1))  # (B, 2, Z)
-        z_start, z_goal = ends[:, 0], ends[:, 1]  # (B, Z) each
-        w = self.batch_weights(batch)  # (B, K, Z)
-        phi = self.basis_at(batch.t[:, :-1])  # (B, L-1, K)
-        f = core.forcing(phi, w) * core.goal_scale(self.dmp, z_goal, z_start)[:, None]
-        z_dmp, _ = core.rollout(self.dmp, self.dt, z[:, 0], self._velocity(x, z), z_goal, f)
-        x_dmp = self.decode(z_dmp)  # (B, L, D)
-        se_frame = ((x_frame - x) ** 2).sum(-1).mean()
-        se_dmp = ((x_dmp[:, 1:] - x[:, 1:]) ** 2).sum(-1).mean()
-        loss = self.config.frame_weight * se_frame + self.config.dmp_weight * se_dmp
+        demos = self.distinct_demos(batch)  # (U, T, D)
+        if demos.shape[1] != cfg.n_steps:
+            raise DataError(
+                f"AE-DMP rolls out whole demonstrations of n_steps = {cfg.n_steps} steps, "
+                f"got batch.demo of shape {tuple(batch.demo.shape)}"
+            )
+        x_dmp = self.generate(demos).x  # (U, T, D), clean encodings, with gradients
+        err_frame = (x_frame - x) ** 2
+        err_dmp = (x_dmp[:, 1:] - demos[:, 1:]) ** 2
+        se_frame = err_frame.sum(-1).mean()
+        se_dmp = err_dmp.sum(-1).mean()
+        penalty = z.abs().mean()
+        loss = cfg.frame_weight * se_frame + cfg.dmp_weight * se_dmp + cfg.sparsity * penalty
         terms = {
             "se_frame": se_frame.detach(),
             "se_dmp": se_dmp.detach(),
-            "recon_mse": ((x_dmp[:, 1:] - x[:, 1:]) ** 2).mean().detach(),
-            "recon_mse_enc": ((x_frame - x) ** 2).mean().detach(),
+            "sparsity_penalty": penalty.detach(),
+            "recon_mse": err_dmp.mean().detach(),
+            "recon_mse_enc": err_frame.mean().detach(),
         }
         return loss, terms
 
+    def generate(self, demos: Tensor) -> Rollout:
+        """(N, T, D) -> Rollout: the zero-noise closed-form rollout from the encoded start
+        encode(x_1), the two-state initial velocity and the goal encode(x_T) of each
+        demonstration, with the model's one set of forcing weights ``w_scale * w``."""
+        return super().generate(demos)
+
     def reconstruct(self, demos: Tensor) -> Tensor:
-        """(N, T, D) -> (N, T, D): the training path over whole demonstrations, which without noise
-        is the closed-form latent DMP rollout, i.e. ``generate(demos).x``."""
+        """(N, T, D) -> (N, T, D): without a noise path the training path over whole
+        demonstrations is the closed-form DMP rollout, i.e. ``generate(demos).x``."""
         return self.generate(demos).x

@@ -238,7 +238,7 @@ class VelocityEncoder(nn.Module):
 # ---------------------------------------------------------------------------- shared config
 @dataclass
 class LatentDMPSettings:
-    """Config fields shared by the latent-DMP families (VAE-DMP, AE-DMP).
+    """Config fields shared by the latent-DMP families with MLP_w (VAE-DMP, the AE-DMP twin).
 
     Attributes:
         n_dims: D, the joints of the data (data-linked).
@@ -337,7 +337,8 @@ class LatentDMPModel(MovementModel):
     """What VAE-DMP and AE-DMP share: the latent DMP, MLP_w, initial state and rollouts.
 
     Subclasses build ``self.mlp_w`` (via :meth:`_build_dynamics`) and implement
-    :meth:`encode` (means after g) and :meth:`decode`.
+    :meth:`encode` (means after g) and :meth:`decode`. AE-DMP [5] has no MLP_w: it builds
+    ``dmp``, ``dt`` and ``velocity_encoder`` itself and overrides :meth:`forcing_weights`.
     """
 
     config: LatentDMPSettings
@@ -386,7 +387,8 @@ class LatentDMPModel(MovementModel):
 
     @property
     def _dtype(self) -> torch.dtype:
-        return self.mlp_w.g2.weight.dtype
+        """The dtype of the model's parameters (the first one; a model need not have MLP_w)."""
+        return next(self.parameters()).dtype
 
     def forcing_weights(self, demos: Tensor) -> Tensor:
         """(N, T, D) -> (N, K, Z) forcing weights w = MLP_w(x_{1:n}) (eq. 22)."""

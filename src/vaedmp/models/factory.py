@@ -1,8 +1,10 @@
 """build_model(family, **kwargs): one visible match over the model families.
 
 Families: ``"vae_dmp"`` (sec. II-C..E), ``"vae_dmp_single"`` (the same VAEDMP configured for one
-movement type: the paper's 120 hidden units unless given, sec. III-A1), ``"ae_dmp"`` (ref. [5]),
-``"vae"`` (frame-wise, Fig. 6) and ``"joint_dmp"`` (the joint-space baseline). Every module is
+movement type: the paper's 120 hidden units unless given, sec. III-A1), ``"ae_dmp"`` (ref. [5]: a
+denoising deep autoencoder with one movement's DMP weights as parameters, Fig. 4's "AE-DMP
+single"), ``"ae_dmp_twin"`` (an ablation: VAE-DMP without its noise, same MLP_w and l_sub
+training), ``"vae"`` (frame-wise, Fig. 6) and ``"joint_dmp"`` (the joint-space baseline). Every module is
 imported inside its arm, so importing this module is cheap.
 
 ``build_model(model.family, **model.config_dict())`` rebuilds a model with the same config.
@@ -16,7 +18,14 @@ from typing import Any
 from vaedmp.errors import ConfigError
 from vaedmp.models.base import MovementModel
 
-FAMILIES: tuple[str, ...] = ("vae_dmp", "vae_dmp_single", "ae_dmp", "vae", "joint_dmp")
+FAMILIES: tuple[str, ...] = (
+    "vae_dmp",
+    "vae_dmp_single",
+    "ae_dmp",
+    "ae_dmp_twin",
+    "vae",
+    "joint_dmp",
+)
 
 #: hidden units of "VAE-DMP single" (sec. III-A1: "120 rather than 200 hidden units").
 SINGLE_HIDDEN = 120
@@ -32,6 +41,10 @@ def _config_class(family: str) -> type:
             from vaedmp.models.ae_dmp import AEDMPConfig
 
             return AEDMPConfig
+        case "ae_dmp_twin":
+            from vaedmp.models.ae_dmp_twin import AEDMPTwinConfig
+
+            return AEDMPTwinConfig
         case "vae":
             from vaedmp.models.vae import VAEConfig
 
@@ -82,6 +95,10 @@ def build_model(family: str, **kwargs: Any) -> MovementModel:
             from vaedmp.models.ae_dmp import AEDMP
 
             return AEDMP(_config(family, kwargs))
+        case "ae_dmp_twin":
+            from vaedmp.models.ae_dmp_twin import AEDMPTwin
+
+            return AEDMPTwin(_config(family, kwargs))
         case "vae":
             from vaedmp.models.vae import VAE
 

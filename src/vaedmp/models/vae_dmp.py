@@ -146,6 +146,8 @@ class VAEDMP(LatentDMPModel):
             kl_eps, log_q_z, log_p_z, kl_z, recon_mse (transition path), recon_mse_enc.
         """
         x = batch.x  # (B, L, D)
+        if x.dim() == 3 and x.shape[1] == 1 and self.config.init_velocity == "two_states":
+            return self._frame_loss(x, c)  # l_sub = 1: eq. (14) alone, no transition to train
         self._check_subsequence(x)
         cfg, dt = self.dmp, self.dt
         n_trans = x.shape[1] - 1
@@ -206,6 +208,27 @@ class VAEDMP(LatentDMPModel):
                 "recon_mse": ((x_hat - x[:, 1:]) ** 2).mean(),
                 "recon_mse_enc": ((x_enc - x) ** 2).mean(),
             }
+        return loss, terms
+
+    def _frame_loss(self, x: Tensor, c: float) -> tuple[Tensor, dict[str, Tensor]]:
+        """The loss of subsequences of one frame (l_sub = 1): only the l = 1 path of eq. (14, 16)
+        and the encoder term; the latent DMP, MLP_w and the noise network get no gradient (the
+        l_sub ablation shows what that costs generation)."""
+        check_last_dim(x, self.config.n_dims, "D joints")
+        mu, log_sigma = self.encoder(x)  # (B, 1, Z)
+        z = self.g(mu + torch.exp(log_sigma) * torch.randn_like(mu))
+        x_enc = self.decoder(z)  # (B, 1, D)
+        loglik_enc = self.decoder.loglik(x, x_enc).mean()
+        log_q_z = expected_log_q(log_sigma).sum(-1).mean()
+        log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
+        loss = -c * loglik_enc + self.config.encoder_kl * (log_q_z - c * log_p_z)
+        zero = torch.zeros((), dtype=x.dtype, device=x.device)
+        terms = {
+            "loglik_enc": loglik_enc.detach(),
+            "loglik_trans": zero,
+            "kl_z": (log_q_z - log_p_z).detach(),
+            "recon_mse_enc": ((x_enc - x) ** 2).mean().detach(),
+        }
         return loss, terms
 
     # -- evaluation ----------------------------------------------------------------------------

@@ -49,6 +49,9 @@ class TrainResult:
         config: the resolved RunConfig.
         checkpoint_path: ``last.ckpt`` of the run.
         tracking_uri: the MLflow tracking URI used (None when tracking is off).
+        convergence: {"converged": True/False/None (not checked), "epochs": epochs trained,
+            "criterion": the plateau criterion in words (or None), "change": the last
+            relative change (or None)}.
     """
 
     run_id: str
@@ -60,6 +63,7 @@ class TrainResult:
     config: RunConfig
     checkpoint_path: Path | None
     tracking_uri: str | None = None
+    convergence: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -72,6 +76,7 @@ class LoadedRun:
     run_id: str
     stats: tuple[np.ndarray, np.ndarray] = field(default=(np.zeros(0), np.zeros(0)))
     tracking_uri: str | None = None
+    convergence: dict[str, Any] = field(default_factory=dict)
 
     def datamodule(self, **data_overrides: Any) -> MotionDataModule:
         """The run's data module (same split), optionally with other data settings."""
@@ -327,11 +332,12 @@ def _train_run(
             tracking.log_text(cl, run_id, cfg.to_yaml(), CONFIG_ARTIFACT)
         logger = RunOwnedMLFlowLogger(tracking_uri=uri, run_id=run_id)
 
+    plateau = plateau_callback(cfg, dm, model)
     trainer, _ = build_trainer(
         cfg,
         logger=logger,
         checkpoint_dir=ckpt_dir,
-        callbacks=callbacks,
+        callbacks=[*callbacks, *([plateau] if plateau is not None else [])],
         progress=progress,
         label=cfg.family,
         trainable=model.trainable,
@@ -344,6 +350,7 @@ def _train_run(
         ckpt_path=str(ckpt_path) if ckpt_path is not None else None,
     )
     model = module.model.cpu().eval()
+    convergence = convergence_record(plateau, trainer.current_epoch, model.trainable)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     metrics.update(evaluate(model, dm.demos_train, prefix="train"))
     if dm.demos_val is not None:
@@ -354,7 +361,15 @@ def _train_run(
             for k, v in metrics.items()
             if k.startswith(("train/recon", "train/gen", "val/recon", "val/gen"))
         }
+        final["convergence/epochs"] = float(convergence["epochs"])
+        if convergence["converged"] is not None:
+            final["convergence/converged"] = float(convergence["converged"])
+        if convergence["change"] is not None:
+            final["convergence/rel_change"] = float(convergence["change"])
         tracking.log_metrics(cl, run_id, final, step=trainer.global_step)
+        cl.set_tag(run_id, TAG_CONVERGED, _converged_word(convergence["converged"]))
+        if convergence["criterion"]:
+            cl.set_tag(run_id, TAG_CRITERION, convergence["criterion"])
         _log_artifacts(cl, run_id, cfg, model, dm, ckpt_dir)
     return TrainResult(
         run_id=run_id,
@@ -366,7 +381,64 @@ def _train_run(
         config=cfg,
         checkpoint_path=ckpt_dir / "last.ckpt",
         tracking_uri=uri,
+        convergence=convergence,
     )
+
+
+# ---------------------------------------------------------------------------------- convergence
+TAG_CONVERGED = "vaedmp.converged"
+TAG_CRITERION = "vaedmp.convergence"
+
+
+def plateau_callback(cfg: RunConfig, dm: MotionDataModule, model: MovementModel):
+    """The :class:`~vaedmp.train.callbacks.PlateauStopping` of ``trainer.plateau_tol`` (None when
+    the config asks for a fixed number of epochs or the model is fitted in closed form)."""
+    from vaedmp.errors import ConfigError
+    from vaedmp.train.callbacks import PlateauStopping
+
+    t = cfg.trainer
+    if t.plateau_tol is None or not model.trainable:
+        return None
+    has_val = dm.demos_val is not None and dm.val_dataloader() is not None
+    monitor = t.plateau_monitor
+    if monitor == "auto":
+        monitor = "val/loss" if has_val else "train/loss"
+    if monitor == "val/loss" and not has_val:
+        raise ConfigError(
+            "trainer.plateau_monitor",
+            monitor,
+            "train/loss or auto (the data has no validation split)",
+        )
+    start = max(t.min_epochs, t.anneal_epochs + 2 * t.plateau_patience)
+    return PlateauStopping(monitor, t.plateau_tol, t.plateau_patience, start)
+
+
+def convergence_record(plateau, epochs: int, trainable: bool = True) -> dict[str, Any]:
+    """What a run says about its convergence (see :attr:`TrainResult.convergence`)."""
+    if plateau is None:
+        return {"converged": None, "epochs": int(epochs), "criterion": None, "change": None}
+    return {
+        "converged": bool(plateau.converged),
+        "epochs": int(epochs),
+        "criterion": plateau.criterion,
+        "change": plateau.last_change,
+    }
+
+
+def _converged_word(converged: bool | None) -> str:
+    return "unknown" if converged is None else ("true" if converged else "false")
+
+
+def run_convergence(run: Any) -> dict[str, Any]:
+    """The convergence record of a finished MLflow run (its tags and metrics)."""
+    tags, metrics = run.data.tags, run.data.metrics
+    word = tags.get(TAG_CONVERGED, "unknown")
+    return {
+        "converged": None if word == "unknown" else word == "true",
+        "epochs": int(metrics.get("convergence/epochs", 0)),
+        "criterion": tags.get(TAG_CRITERION),
+        "change": metrics.get("convergence/rel_change"),
+    }
 
 
 # ---------------------------------------------------------------------------------- artifacts
@@ -491,7 +563,7 @@ def load_run(
 
     uri = tracking.resolve_uri(tracking_uri)
     cl = tracking.client(uri)
-    tracking.get_run(cl, run_id)
+    run = tracking.get_run(cl, run_id)
     with tempfile.TemporaryDirectory(prefix="vaedmp-load-") as tmp:
         pt = tracking.download(run_id, MODEL_ARTIFACT, uri, tmp)
         payload = torch.load(pt, weights_only=True, map_location="cpu")
@@ -506,7 +578,13 @@ def load_run(
         demos = dm.demos
     demos = demos.with_statistics(*stats)
     return LoadedRun(
-        model=model, demos=demos, config=cfg, run_id=run_id, stats=stats, tracking_uri=uri
+        model=model,
+        demos=demos,
+        config=cfg,
+        run_id=run_id,
+        stats=stats,
+        tracking_uri=uri,
+        convergence=run_convergence(run),
     )
 
 

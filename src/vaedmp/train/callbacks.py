@@ -1,5 +1,6 @@
-"""Lightning callbacks: the annealing of eq. (21), a NaN/inf guard, an epoch line, and the
-MLflow logger that leaves the run's status to :func:`vaedmp.train.api.train`."""
+"""Lightning callbacks: the annealing of eq. (21), a NaN/inf guard, the plateau criterion of
+training to convergence, an epoch line, and the MLflow logger that leaves the run's status to
+:func:`vaedmp.train.api.train`."""
 
 from __future__ import annotations
 
@@ -76,6 +77,100 @@ class NonFiniteGuard(pl.Callback):
         if self.checkpoint_dir:
             msg += f"; the last good checkpoint is in {self.checkpoint_dir}"
         raise NonFiniteLossError(msg)
+
+
+def plateau_change(history: list[tuple[int, float]], epoch: int, patience: int) -> float | None:
+    """Relative change of a monitored loss between two adjacent windows of ``patience`` epochs.
+
+    With A the values of epochs (epoch - 2p, epoch - p] and B those of (epoch - p, epoch]
+    (``history`` holds (epoch, value) pairs, epochs counted from 1; a window may hold fewer
+    points than epochs when the monitor is a validation loss computed every few epochs)::
+
+        change = (mean(A) - mean(B)) / max(|mean(A)|, 1e-12)
+
+    Positive: the loss still falls. None while a window is empty. Window means rather than single
+    epochs, because the VAE-DMP loss is a Monte Carlo estimate that jitters from epoch to epoch.
+    """
+    a = [v for e, v in history if epoch - 2 * patience < e <= epoch - patience]
+    b = [v for e, v in history if epoch - patience < e <= epoch]
+    if not a or not b:
+        return None
+    mean_a, mean_b = sum(a) / len(a), sum(b) / len(b)
+    return (mean_a - mean_b) / max(abs(mean_a), 1e-12)
+
+
+class PlateauStopping(pl.Callback):
+    """Training to convergence: stop when the monitored loss has stopped falling.
+
+    The run has converged at the first epoch e >= ``start`` (the end of annealing plus two
+    windows, and at least ``min_epochs``) whose :func:`plateau_change` is below ``tol``;
+    ``max_epochs`` of the Trainer is the cap. A run that reaches the cap first has *not*
+    converged. The state (history, decision) is saved in checkpoints, so a resumed run decides
+    as an uninterrupted one would.
+
+    Args:
+        monitor: ``"train/loss"`` (the epoch mean of the training loss) or a validation metric
+            such as ``"val/loss"`` (read after each validation).
+        tol: relative change below which the loss counts as flat (e.g. 1e-3).
+        patience: window length in epochs.
+        start: first epoch at which the criterion is checked.
+    """
+
+    def __init__(self, monitor: str, tol: float, patience: int, start: int):
+        self.monitor = monitor
+        self.tol = float(tol)
+        self.patience = int(patience)
+        self.start = max(int(start), 2 * self.patience)
+        self.history: list[tuple[int, float]] = []
+        self.converged = False
+        self.converged_epoch: int | None = None
+        self.last_change: float | None = None
+
+    @property
+    def criterion(self) -> str:
+        return (
+            f"relative change of {self.monitor} between two {self.patience}-epoch windows "
+            f"< {self.tol:g}, checked from epoch {self.start}"
+        )
+
+    def _record(self, epoch: int, value: float) -> None:
+        if math.isfinite(value):
+            self.history = [(e, v) for e, v in self.history if e != epoch] + [(epoch, value)]
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.monitor.startswith("train/") or trainer.sanity_checking:
+            return
+        value = trainer.callback_metrics.get(self.monitor)
+        if value is not None:
+            self._record(trainer.current_epoch + 1, float(value))
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        epoch = trainer.current_epoch + 1
+        if self.monitor.startswith("train/"):
+            means = pl_module.epoch_means("train") if hasattr(pl_module, "epoch_means") else {}
+            value = means.get(self.monitor, trainer.callback_metrics.get(self.monitor))
+            if value is not None:
+                self._record(epoch, float(value))
+        if self.converged or epoch < self.start:
+            return
+        change = plateau_change(self.history, epoch, self.patience)
+        self.last_change = change
+        if change is not None and change < self.tol:
+            self.converged = True
+            self.converged_epoch = epoch
+            trainer.should_stop = True
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "history": [list(p) for p in self.history],
+            "converged": self.converged,
+            "converged_epoch": self.converged_epoch,
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.history = [(int(e), float(v)) for e, v in state_dict.get("history", [])]
+        self.converged = bool(state_dict.get("converged", False))
+        self.converged_epoch = state_dict.get("converged_epoch")
 
 
 class EpochLine(pl.Callback):

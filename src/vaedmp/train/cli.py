@@ -134,9 +134,9 @@ def register(subparsers) -> None:
 
     q = subparsers.add_parser(
         "quickstart",
-        help="train VAE-DMP, AE-DMP and a joint DMP on the humanoid clips",
-        description="Train VAE-DMP, AE-DMP and the joint-space DMP on the embedded DeepMimic "
-        "humanoid clips, print their errors per movement type, log everything to MLflow "
+        help="train VAE-DMP, the AE-DMP twin and a joint DMP on the humanoid clips",
+        description="Train VAE-DMP, the AE-DMP twin (VAE-DMP without its noise) and the "
+        "joint-space DMP on the embedded DeepMimic humanoid clips, print their errors per movement type, log everything to MLflow "
         "(experiment 'quickstart') and write a Rerun recording.",
     )
     q.add_argument("--epochs", type=int, default=None, help="training epochs of the two networks")

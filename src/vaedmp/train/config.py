@@ -56,8 +56,8 @@ class DataConfig:
             _check_int("data.n_steps", self.n_steps, 2)
         if not isinstance(self.source, str) or not self.source:
             raise ConfigError("data.source", self.source, "'deepmimic', 'kuka' or a file path")
-        if self.split not in ("demo", "time"):
-            raise ConfigError("data.split", self.split, "'demo' or 'time'")
+        if self.split not in ("demo", "time", "leave_one_out"):
+            raise ConfigError("data.split", self.split, "'demo', 'time' or 'leave_one_out'")
         if not _is_number(self.val_fraction) or not 0 <= self.val_fraction < 1:
             raise ConfigError("data.val_fraction", self.val_fraction, "a number in [0, 1)")
         if not isinstance(self.options, dict):
@@ -77,6 +77,16 @@ class TrainerConfig:
         check_val_every_n_epoch: validation (and the whole-demonstration metrics) frequency.
         accelerator, devices, precision, deterministic: passed to the Lightning Trainer.
         limit_train_batches, limit_val_batches: Lightning's limits (None: all).
+        plateau_tol: training to convergence: stop once the relative change of the monitored
+            loss between two adjacent ``plateau_patience``-epoch windows is below this (e.g.
+            1e-3); ``max_epochs`` is the cap. None: train ``max_epochs`` (no convergence check;
+            the run records converged = unknown). See
+            :class:`vaedmp.train.callbacks.PlateauStopping`.
+        plateau_patience: the window length in epochs.
+        plateau_monitor: ``"auto"`` (the validation loss where there is a validation split,
+            else the training loss), ``"train/loss"`` or ``"val/loss"``.
+        min_epochs: no convergence decision before this epoch (nor before the annealing of
+            eq. 21 has ended and two windows have passed after it).
         num_threads: torch CPU threads during training (None: leave torch's setting). The default
             1 is the fastest for these small models: measured on 2 cores with other processes
             busy, a VAE-DMP step took 8 ms with 1 thread and 1.5 s with 2 (thread sync latency
@@ -96,6 +106,10 @@ class TrainerConfig:
     deterministic: bool = True
     limit_train_batches: Any = None
     limit_val_batches: Any = None
+    plateau_tol: float | None = None
+    plateau_patience: int = 10
+    plateau_monitor: str = "auto"
+    min_epochs: int = 0
     num_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -117,6 +131,16 @@ class TrainerConfig:
             raise ConfigError("trainer.deterministic", self.deterministic, "true or false")
         if self.num_threads is not None:
             _check_int("trainer.num_threads", self.num_threads, 1)
+        if self.plateau_tol is not None and (
+            not _is_number(self.plateau_tol) or not self.plateau_tol > 0
+        ):
+            raise ConfigError("trainer.plateau_tol", self.plateau_tol, "null or a number > 0")
+        _check_int("trainer.plateau_patience", self.plateau_patience, 1)
+        _check_int("trainer.min_epochs", self.min_epochs, 0)
+        if self.plateau_monitor not in ("auto", "train/loss", "val/loss"):
+            raise ConfigError(
+                "trainer.plateau_monitor", self.plateau_monitor, "auto, train/loss or val/loss"
+            )
         for key in ("limit_train_batches", "limit_val_batches"):
             v = getattr(self, key)
             if v is not None and (not _is_number(v) or v < 0):

@@ -1,9 +1,13 @@
-"""``vaedmp quickstart``: VAE-DMP, AE-DMP and the joint-space DMP on the embedded humanoid clips.
+"""``vaedmp quickstart``: VAE-DMP, the AE-DMP twin and the joint-space DMP on the embedded clips.
 
 Trains the three methods on the same DeepMimic data and split (several movement types in one
-model), prints the validation reconstruction and generation errors (radians^2) per method and
-movement type, logs every run to MLflow (experiment ``quickstart``), writes a Rerun recording of
-the three methods against the ground truth and says how to open both.
+model). The AE-DMP twin (family ``ae_dmp_twin``) is VAE-DMP without its noise -- the same MLP_w,
+latent DMP and l_sub training -- so the comparison shows what the variational parts add; the
+paper's own baseline AE-DMP [5] (family ``ae_dmp``) holds one movement type per model and is
+left to ``configs/ae_dmp.yaml`` and the learning experiment. The quickstart prints the validation
+reconstruction and generation errors (radians^2) per method and movement type, logs every run to
+MLflow (experiment ``quickstart``), writes a Rerun recording of the three methods against the
+ground truth and says how to open both.
 """
 
 from __future__ import annotations
@@ -32,7 +36,11 @@ DATA: dict[str, Any] = {
 #: (display name, model section, trainer section); epochs None -> the default below
 METHODS: tuple[tuple[str, dict[str, Any], dict[str, Any]], ...] = (
     ("VAE-DMP", {"family": "vae_dmp", "latent_dim": LATENT_DIM}, {"lr": 2e-3, "anneal_epochs": 30}),
-    ("AE-DMP", {"family": "ae_dmp", "latent_dim": LATENT_DIM}, {"lr": 2e-3, "anneal_epochs": 0}),
+    (
+        "AE-DMP twin",
+        {"family": "ae_dmp_twin", "latent_dim": LATENT_DIM},
+        {"lr": 2e-3, "anneal_epochs": 0},
+    ),
     ("DMP", {"family": "joint_dmp"}, {"max_epochs": 1, "anneal_epochs": 0}),
 )
 DEFAULT_EPOCHS = 150
@@ -75,8 +83,8 @@ def quickstart(
 
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     say(
-        f"quickstart: VAE-DMP, AE-DMP and a joint-space DMP on the DeepMimic humanoid clips "
-        f"({n_epochs} epochs, latent size {LATENT_DIM})"
+        "quickstart: VAE-DMP, the AE-DMP twin (VAE-DMP without noise) and a joint-space DMP on "
+        f"the DeepMimic humanoid clips ({n_epochs} epochs, latent size {LATENT_DIM})"
     )
     results: dict[str, dict[str, float]] = {}
     models: dict[str, Any] = {}
@@ -109,9 +117,10 @@ def quickstart(
     print(table)
     print(results_table(results, None, prefix="train"))
     print(
-        "VAE-DMP and AE-DMP encode held-out demonstrations with one shared model; the joint-space\n"
-        "DMP is fitted to each demonstration it is shown (one DMP per movement), so its error is\n"
-        "imitation of that demonstration, not generalisation from the others."
+        "VAE-DMP and the AE-DMP twin (VAE-DMP without its noise, not the paper's AE-DMP [5])\n"
+        "encode held-out demonstrations with one shared model; the joint-space DMP is fitted\n"
+        "to each demonstration it is shown (one DMP per movement), so its error is imitation of\n"
+        "that demonstration, not generalisation from the others."
     )
     rrd = None
     if demos_val is not None:

@@ -60,6 +60,7 @@ METHOD_COLORS: dict[str, Color] = {
     "ground_truth": (200, 200, 200),  # light grey: visible on the dark background
     "vae-dmp": (31, 119, 180),
     "ae-dmp": (255, 127, 14),
+    "ae-dmp_twin": (255, 187, 120),  # light orange: the AE-DMP twin (VAE-DMP without noise)
     "dmp": (44, 160, 44),
     "joint-dmp": (44, 160, 44),
     "vae": (148, 103, 189),
@@ -71,6 +72,7 @@ FAMILY_NAMES: dict[str, str] = {
     "vae_dmp": "VAE-DMP",
     "vae_dmp_single": "VAE-DMP single",
     "ae_dmp": "AE-DMP",
+    "ae_dmp_twin": "AE-DMP twin",
     "vae": "VAE",
     "joint_dmp": "DMP",
 }

@@ -15,7 +15,8 @@ learning experiment's VAE-DMP 5D, whose runs a report run reuses):
 
 and, for the latent-space claims, the silhouette of the movement types (VAE-DMP 2D vs VAE 2D,
 Fig. 6) and the range of ||dx/dz|| (Fig. 8) per seed, with the paper's figure beside them.
-Every row is mean +- SD over seeds; each claim ends with a verdict and the measured reason.
+Rows are mean +- SD over seeds where there are several; each claim ends with a verdict and the
+measured reason.
 """
 
 from __future__ import annotations
@@ -41,8 +42,23 @@ ROLES = ("vae_dmp_5d_s<seed>", "<ablation>_s<seed>", "heldout_s<seed>", "vae_dmp
 PAPER_DXDZ = (4.7, 7.4)
 
 SIZES = {
-    "reduced": {"seeds": (0,), "latent_seeds": (0,), "l_sub": (1, 3, 8), "grid": 16},
-    "full": {"seeds": (0, 1), "latent_seeds": (0, 1), "l_sub": (1, 5, 20), "grid": 120},
+    "reduced": {
+        "baseline_seeds": (0,),
+        "seeds": (0,),
+        "latent_seeds": (0,),
+        "l_sub": (1, 3, 8),
+        "grid": 16,
+    },
+    # full: the baseline over the learning experiment's two seeds (their spread is the yardstick
+    # of every effect), each ablation and the held-out run at seed 0 -- what fits the report's
+    # time on 2 cores (one VAE-DMP 5D run trains to convergence in ~4 min there)
+    "full": {
+        "baseline_seeds": (0, 1),
+        "seeds": (0,),
+        "latent_seeds": (0, 1),
+        "l_sub": (1, 5, 20),
+        "grid": 120,
+    },
 }
 
 
@@ -77,7 +93,7 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
     data = C.humanoid_data(mode)
     jobs: list[tuple[dict, str]] = []
     labels: dict[str, str] = {}
-    for seed in size["seeds"]:
+    for seed in size["baseline_seeds"]:
         # the baseline: the same config as the learning experiment's VAE-DMP 5D
         cfg = C.run_config(
             "learning",
@@ -91,6 +107,7 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
         cfg["name"] = cfg["tracking"]["experiment"] = f"experiment-{NAME}"
         jobs.append((cfg, f"vae_dmp_5d_s{seed}"))
         labels[f"vae_dmp_5d_s{seed}"] = "baseline"
+    for seed in size["seeds"]:
         for key, _label, model, d, trainer in variants(mode):
             cfg = C.run_config(
                 NAME,
@@ -164,9 +181,21 @@ def job_configs(mode: str) -> dict[str, dict]:
 
 def clearly_greater(a: list[float], b: list[float], margin: float = 0.05) -> bool:
     """mean(a) exceeds mean(b) by more than the seeds' spread (SD of a + SD of b) and by more
-    than ``margin`` of |mean(b)|: a difference that a different seed would not undo."""
+    than ``margin`` of |mean(b)|: a difference that a different seed would not undo. A side
+    with one seed takes the other side's SD as its own (the same seed-to-seed noise)."""
     (ma, sa), (mb, sb) = _ms(a), _ms(b)
+    if len(a) < 2:
+        sa = sb
+    if len(b) < 2:
+        sb = sa
     return ma - mb > max(sa + sb, margin * abs(mb))
+
+
+def ms_text(values: list[float], digits: int = 4) -> str:
+    """mean ± SD over seeds, or the value alone with one seed."""
+    if len(values) < 2:
+        return C.fmt(float(values[0]), digits) if values else "-"
+    return C.pm(*_ms(values), digits)
 
 
 def _dxdz(model, demos, n: int) -> dict[str, float]:
@@ -220,14 +249,30 @@ def run(
         per_kind[kind]["recon"].append(r)
         per_kind[kind]["gen"].append(g)
     base_r, base_g = _ms(per_kind["baseline"]["recon"]), _ms(per_kind["baseline"]["gen"])
-    rows = [["VAE-DMP 5D (baseline)", C.pm(*base_r), C.pm(*base_g), "1.00", "same"]]
+    rows = [
+        [
+            f"VAE-DMP 5D (baseline, {len(per_kind['baseline']['gen'])} seed(s))",
+            ms_text(per_kind["baseline"]["recon"]),
+            ms_text(per_kind["baseline"]["gen"]),
+            "1.00",
+            "-",
+        ]
+    ]
     labels = {key: label for key, label, *_ in variants(mode)}
     verdict_of: dict[str, float] = {}
     for key, label in labels.items():
         r, g = _ms(per_kind[key]["recon"]), _ms(per_kind[key]["gen"])
         ratio = g[0] / max(base_g[0], 1e-30)
         verdict_of[key] = ratio
-        rows.append([label, C.pm(*r), C.pm(*g), f"{ratio:.2f}", _effect_word(per_kind, key)])
+        rows.append(
+            [
+                label,
+                ms_text(per_kind[key]["recon"]),
+                ms_text(per_kind[key]["gen"]),
+                f"{ratio:.2f}",
+                _effect_word(per_kind, key),
+            ]
+        )
         metrics[f"{key}/recon_mse"], metrics[f"{key}/gen_mse"] = r[0], g[0]
     metrics["baseline/recon_mse"], metrics["baseline/gen_mse"] = base_r[0], base_g[0]
     table = C.markdown_table(
@@ -236,7 +281,7 @@ def run(
             "recon MSE (rad²), mean ± SD over seeds",
             "gen MSE (rad²), mean ± SD over seeds",
             "gen MSE / baseline",
-            "effect (beyond the seeds' spread)",
+            "effect (beyond the baseline's seed spread)",
         ],
         rows,
     )
@@ -262,13 +307,13 @@ def run(
     held_rows = [
         [
             "training demonstrations",
-            C.pm(*_ms(held["train_recon"])),
-            C.pm(*_ms(held["train_gen"])),
+            ms_text(held["train_recon"]),
+            ms_text(held["train_gen"]),
         ],
         [
             f"held-out demonstrations ({n_held}, one per movement type)",
-            C.pm(*_ms(held["val_recon"])),
-            C.pm(*_ms(held["val_gen"])),
+            ms_text(held["val_recon"]),
+            ms_text(held["val_gen"]),
         ],
     ]
     for k, v in held.items():
@@ -335,8 +380,8 @@ def run(
     def gen_of(key: str) -> list[float]:
         return per_kind[key]["gen"]
 
-    def gap(key: str) -> tuple[float, float]:  # gen / recon: how much eps carries (eps = 0 in gen)
-        return _ms([g / max(r, 1e-30) for r, g in zip(per_kind[key]["recon"], gen_of(key))])
+    def gap(key: str) -> list[float]:  # gen / recon per seed: how much eps carries (gen: eps = 0)
+        return [g / max(r, 1e-30) for r, g in zip(per_kind[key]["recon"], gen_of(key))]
 
     def changed(key: str) -> str:
         return f"{verdict_of[key]:.2f}x the baseline's generation MSE"
@@ -355,10 +400,10 @@ def run(
     verdicts = [
         f"Annealing: without it (T_a = 0) VAE-DMP reaches {changed('no_anneal')}, and the ratio "
         f"gen/recon (how much of the movement the inferred noise carries; generation sets "
-        f"eps = 0) is {C.pm(*gap_n, 3)} vs {C.pm(*gap_b, 3)} with annealing: "
+        f"eps = 0) is {ms_text(gap_n, 3)} vs {ms_text(gap_b, 3)} with annealing: "
         + (
             "**reproduced** (annealing keeps the dynamics in the forcing term)."
-            if anneal == "worse" or clearly_greater([gap_n[0]], [gap_b[0] + gap_b[1]])
+            if anneal == "worse" or clearly_greater(gap_n, gap_b)
             else "**not reproduced**: the measured reason is that eps does not short-cut the "
             "forcing term here even without annealing (gen/recon stays near 1), so there is "
             "nothing for annealing to prevent."
@@ -409,8 +454,8 @@ def run(
         f"{changed('encoder_kl0')} ({effect('encoder_kl0')}); the alpha beta scaling of w and "
         f"eps: without it {changed('no_ab_scale')} ({effect('no_ab_scale')}); the residual "
         f"transition g: the identity gives {changed('g_identity')} ({effect('g_identity')}).",
-        f"Held-out demonstrations: generation MSE {C.pm(*_ms(held['val_gen']))} rad² on "
-        f"{n_held} unseen demonstrations vs {C.pm(*_ms(held['train_gen']))} on the training "
+        f"Held-out demonstrations: generation MSE {ms_text(held['val_gen'])} rad² on "
+        f"{n_held} unseen demonstrations vs {ms_text(held['train_gen'])} on the training "
         "ones.",
     ]
     # ---- figure and recording (first seed of every variant)
@@ -464,9 +509,12 @@ def run(
         runs=used,
         elapsed_s=timer.elapsed,
         notes=[
-            f"{len(size['seeds'])} seed(s) per ablation, {len(size['latent_seeds'])} for the "
-            "latent rows; the baseline is the learning experiment's VAE-DMP 5D (a report run "
-            "reuses its runs) and the seed-0 latent models those of the latent experiment.",
+            f"{len(size['seeds'])} seed(s) per ablation and for the held-out run, "
+            f"{len(size['baseline_seeds'])} for the baseline (the learning experiment's VAE-DMP "
+            f"5D, reused by a report run), {len(size['latent_seeds'])} for the latent rows (the "
+            "learning experiment's 2D VAE-DMP and the latent experiment's VAE 2D at seed 0). An "
+            "effect counts where the difference exceeds the seeds' spread (a one-seed row is "
+            "given the baseline's SD) and 5 % of the baseline.",
             "Step CV: the coefficient of variation of the step lengths along each encoded "
             "trajectory (lower = more even spacing).",
             "l_sub = 1 trains eq. (14) alone: the l > 1 path that trains the latent DMP, MLP_w "

@@ -175,7 +175,7 @@ def run(
             if "silhouette/vae_dmp_3d_walking_vs_rest" in metrics
             else ""
         )
-        + ". One seed here; the verdict over three seeds, with the step spacing, is on the "
+        + ". One seed here; the verdict over several seeds, with the step spacing, is on the "
         "ablations page."
     )
     result = C.ExperimentResult(

@@ -161,7 +161,7 @@ def run(
         f"{C.fmt(metrics['frobenius/max'], 3)} (max/min = "
         f"{C.fmt(metrics['frobenius/max_over_min'], 3)}; the paper's 4.7-7.4 is a ratio of 1.6); "
         f"Jacobians of all {n * n} points in {jac_s:.2f} s. One seed here; the verdict over "
-        "three seeds, with the ratio on the demonstrations and within ‖z‖ ≤ 1, is on the "
+        "several seeds, with the ratio on the demonstrations and within ‖z‖ ≤ 1, is on the "
         "ablations page."
     )
     result = C.ExperimentResult(

@@ -140,7 +140,7 @@ def build_report(
     modes = sorted({r.mode for r in results.values()})
     shown_mode = modes[0] if len(modes) == 1 else mode
     lines = [
-        "# VAE-DMP: the paper's experiments, reproduced",
+        "# VAE-DMP: the paper's experiments, rerun, with a verdict on each claim",
         "",
         "Regenerate this report (every experiment, figures, tables, pages) with:",
         "",

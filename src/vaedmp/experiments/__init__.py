@@ -4,7 +4,7 @@
 plain-Python entry point; ``vaedmp experiment NAME`` the command.
 
 - ``mode``: ``"reduced"`` (tiny sizes, 2 epochs: seconds, for tests) or ``"full"`` (the paper's
-  sizes; every experiment runs within 20 minutes on 2 CPU cores, see reports/index.md).
+  sizes, trained to convergence with a 300-epoch cap; reports/index.md gives each one's wall time).
 - ``config`` (``-c``): a run config (YAML path or dict) applied to *every* model the experiment
   trains (VAE-DMP, VAE-DMP single, AE-DMP, VAE): its model sizes, data and trainer sections
   replace the mode's defaults; the experiment keeps its design (family, latent size, movement

@@ -402,8 +402,11 @@ def run(
         f"gen/recon (how much of the movement the inferred noise carries; generation sets "
         f"eps = 0) is {ms_text(gap_n, 3)} vs {ms_text(gap_b, 3)} with annealing: "
         + (
-            "**reproduced** (annealing keeps the dynamics in the forcing term)."
-            if anneal == "worse" or clearly_greater(gap_n, gap_b)
+            "**reproduced**: without annealing generation is worse and the noise carries more."
+            if anneal == "worse"
+            else "**partly reproduced**: without annealing the inferred noise carries more of the "
+            "movement (the short cut the paper describes), but generation is not worse here."
+            if clearly_greater(gap_n, gap_b)
             else "**not reproduced**: the measured reason is that eps does not short-cut the "
             "forcing term here even without annealing (gen/recon stays near 1), so there is "
             "nothing for annealing to prevent."

@@ -327,7 +327,25 @@ def run(
         )
 
     settled = [label for label, _, st in VAE_MODES if st]
-    measured = (
+    kp = metric_key(p7, VAE_MODES[0][0])  # the paper's own goal (encode)
+    straighter = metrics[f"{kp}/max_dev_m"] < metrics[f"{kj}/max_dev_m"]
+    in_limits = metrics[f"{kp}/limit_violation_steps"] <= metrics[f"{kj}/limit_violation_steps"]
+    paper = (
+        f"The paper's claim: VAE-DMP (encode, as the paper) strays at most "
+        f"{C.fmt(metrics[f'{kp}/max_dev_m'], 3)} m from the straight line to {p7} with "
+        f"{int(metrics[f'{kp}/limit_violation_steps'])} limit step(s), the joint-space DMP "
+        f"{C.fmt(metrics[f'{kj}/max_dev_m'], 3)} m with "
+        f"{int(metrics[f'{kj}/limit_violation_steps'])}: "
+        + (
+            "**reproduced** for the path and the joint limits; "
+            if straighter and in_limits
+            else "**not reproduced**; "
+        )
+        + f"but the paper's encoded goal ends {C.fmt(metrics[f'{kp}/final_error_m'], 3)} m from "
+        f"{p7} (its joint goal lies outside the demonstrations' fan and encodes next to theirs), "
+        "which the goal searches below repair. "
+    )
+    measured = paper + (
         f"To {p7} the joint-space DMP deviates at most {C.fmt(metrics[f'{kj}/max_dev_m'], 3)} m "
         f"(mean {C.fmt(metrics[f'{kj}/mean_dev_m'], 3)} m) from the straight line, ends "
         f"{C.fmt(metrics[f'{kj}/final_error_m'], 3)} m from {p7} and has "

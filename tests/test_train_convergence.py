@@ -5,20 +5,11 @@ from __future__ import annotations
 import pytest
 from mlflow.tracking import MlflowClient
 
+from test_train_api import TINY_MODEL
 from vaedmp.errors import ConfigError
 from vaedmp.train.api import load_run, train
 from vaedmp.train.callbacks import PlateauStopping, plateau_change
 from vaedmp.train.config import load_config
-
-TINY_MODEL = {
-    "family": "vae_dmp",
-    "latent_dim": 2,
-    "hidden": 16,
-    "h": 2,
-    "n_basis": 5,
-    "noise_hidden": 16,
-    "g_hidden": 8,
-}
 
 
 def config(val_fraction=0.0, **trainer):

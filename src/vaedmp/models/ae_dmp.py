@@ -39,17 +39,17 @@ import torch
 from torch import Tensor, nn
 
 from vaedmp.data.batch import Batch
-from vaedmp.dmp import core
 from vaedmp.errors import ConfigError, DataError
 from vaedmp.models.base import Rollout
 from vaedmp.models.components import (
     MLP,
     LatentDMPModel,
     LatentDMPSettings,
-    check_choice,
     check_int,
     check_last_dim,
+    check_latent_dmp_fields,
     check_positive,
+    check_stable,
 )
 
 
@@ -101,22 +101,8 @@ class AEDMPConfig:
     dmp_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        check_int("n_dims", self.n_dims, 1)
-        check_int("n_steps", self.n_steps, 3)
-        check_int("latent_dim", self.latent_dim, 1)
-        check_int("hidden", self.hidden, 1)
+        check_latent_dmp_fields(self)
         check_int("hidden2", self.hidden2, 1)
-        check_int("n_basis", self.n_basis, 1)
-        check_positive("alpha", self.alpha)
-        if self.beta is not None:
-            check_positive("beta", self.beta)
-        check_positive("tau", self.tau)
-        check_choice("basis", self.basis, ("time", "phase"))
-        check_positive("width", self.width)
-        check_choice("goal_scaling", self.goal_scaling, ("none", "delta", "normalised"))
-        check_positive("eta", self.eta)
-        if self.w_scale is not None:
-            check_positive("w_scale", self.w_scale)
         check_positive("corruption", self.corruption, allow_zero=True)
         check_positive("mask_fraction", self.mask_fraction, allow_zero=True)
         if not self.mask_fraction < 1.0:
@@ -124,15 +110,7 @@ class AEDMPConfig:
         check_positive("sparsity", self.sparsity, allow_zero=True)
         check_positive("frame_weight", self.frame_weight, allow_zero=True)
         check_positive("dmp_weight", self.dmp_weight, allow_zero=True)
-        radius = core.spectral_radius(self.dmp_config(), self.dt)
-        if not radius < 1.0:
-            raise ConfigError(
-                "n_steps",
-                self.n_steps,
-                f"enough steps for a stable latent DMP at alpha = {self.alpha}, tau = {self.tau} "
-                f"(dt = 1/(n_steps - 1) gives spectral radius {radius:.3g} >= 1; use more steps "
-                "or a smaller alpha)",
-            )
+        check_stable(self)
 
     # the latent DMP is configured exactly as in the other latent-DMP families
     dmp_config = LatentDMPSettings.dmp_config

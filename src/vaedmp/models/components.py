@@ -60,6 +60,40 @@ def check_bool(key: str, value: object) -> None:
         raise ConfigError(key, value, "true or false")
 
 
+def check_latent_dmp_fields(c: object) -> None:
+    """The checks every latent-DMP config shares: sizes (n_dims, n_steps, latent_dim, hidden,
+    n_basis) and the DMP fields (alpha, beta, tau, basis, width, goal_scaling, eta, w_scale)."""
+    check_int("n_dims", c.n_dims, 1)
+    check_int("n_steps", c.n_steps, 3)
+    check_int("latent_dim", c.latent_dim, 1)
+    check_int("hidden", c.hidden, 1)
+    check_int("n_basis", c.n_basis, 1)
+    check_positive("alpha", c.alpha)
+    if c.beta is not None:
+        check_positive("beta", c.beta)
+    check_positive("tau", c.tau)
+    check_choice("basis", c.basis, ("time", "phase"))
+    check_positive("width", c.width)
+    check_choice("goal_scaling", c.goal_scaling, ("none", "delta", "normalised"))
+    check_positive("eta", c.eta)
+    if c.w_scale is not None:
+        check_positive("w_scale", c.w_scale)
+
+
+def check_stable(c: object) -> None:
+    """ConfigError on n_steps unless the explicit step of eq. (8) is stable at the config's
+    alpha, tau and dt = 1 / (n_steps - 1) (spectral radius below 1)."""
+    radius = core.spectral_radius(c.dmp_config(), c.dt)
+    if not radius < 1.0:
+        raise ConfigError(
+            "n_steps",
+            c.n_steps,
+            f"enough steps for a stable latent DMP at alpha = {c.alpha}, tau = {c.tau} "
+            f"(dt = 1/(n_steps - 1) gives spectral radius {radius:.3g} >= 1; use more steps "
+            "or a smaller alpha)",
+        )
+
+
 def check_last_dim(x: Tensor, n: int, what: str) -> None:
     """Raise DataError unless x is (..., n): ``what`` names the dimension (e.g. "D joints")."""
     if x.dim() < 1 or x.shape[-1] != n:
@@ -285,35 +319,13 @@ class LatentDMPSettings:
     w_scale: float | None = None
 
     def __post_init__(self) -> None:
-        check_int("n_dims", self.n_dims, 1)
-        check_int("n_steps", self.n_steps, 3)
-        check_int("latent_dim", self.latent_dim, 1)
-        check_int("hidden", self.hidden, 1)
+        check_latent_dmp_fields(self)
         check_int("h", self.h, 1)
-        check_int("n_basis", self.n_basis, 1)
-        check_positive("alpha", self.alpha)
-        if self.beta is not None:
-            check_positive("beta", self.beta)
-        check_positive("tau", self.tau)
-        check_choice("basis", self.basis, ("time", "phase"))
-        check_positive("width", self.width)
-        check_choice("goal_scaling", self.goal_scaling, ("none", "delta", "normalised"))
-        check_positive("eta", self.eta)
         check_choice("init_velocity", self.init_velocity, ("two_states", "encoder"))
         check_int("init_frames", self.init_frames, 2)
         if self.init_frames > self.n_steps:
             raise ConfigError("init_frames", self.init_frames, f"at most n_steps = {self.n_steps}")
-        if self.w_scale is not None:
-            check_positive("w_scale", self.w_scale)
-        radius = core.spectral_radius(self.dmp_config(), self.dt)
-        if not radius < 1.0:
-            raise ConfigError(
-                "n_steps",
-                self.n_steps,
-                f"enough steps for a stable latent DMP at alpha = {self.alpha}, tau = {self.tau} "
-                f"(dt = 1/(n_steps - 1) gives spectral radius {radius:.3g} >= 1; use more steps "
-                "or a smaller alpha)",
-            )
+        check_stable(self)
 
     def dmp_config(self) -> core.DMPConfig:
         return core.DMPConfig(

@@ -103,7 +103,7 @@ def make_storage(
     from optuna.storages.journal import JournalFileBackend
 
     # heartbeats, fail_stale_trials and retried_trial_number are "experimental" since 2.9: they
-    # work (STACK-NOTES); keep the warning out of every worker's output
+    # work (tested in tests/test_sweep_storage.py); keep the warning out of every worker's output
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     parsed = url if isinstance(url, StorageURL) else parse_storage(url)
     if parsed.kind == "journal":

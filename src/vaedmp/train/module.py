@@ -106,7 +106,7 @@ class MovementModule(pl.LightningModule):
 
     # ------------------------------------------------------------------ epoch means
     # The loss and its terms are summed here (detached tensor adds, no host sync) and logged
-    # once per epoch: one self.log call per term and step cost ~0.4 ms each (STACK-NOTES).
+    # once per epoch: one self.log call per term and step cost ~0.4 ms each (measured).
     def _accumulate(self, prefix: str, loss, terms: dict[str, Any], batch_size: int) -> None:
         sums = self._sums.setdefault(prefix, {})
         items = {"loss": loss, **{k: v for k, v in terms.items() if k != "loss"}}

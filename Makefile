@@ -6,7 +6,7 @@ TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv quickstart test test-slow test-postgres lint format bench clean report
+.PHONY: help venv quickstart test test-slow test-postgres lint format bench clean report
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,33 +15,37 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-venv: $(STAMP)
+venv: $(STAMP) ## create .venv and install the package with its dev extra
 
-quickstart: $(STAMP)
+quickstart: $(STAMP) ## train the three quickstart models on the humanoid clips
 	$(BIN)/vaedmp quickstart
 
-test: $(STAMP)
+test: $(STAMP) ## run the test suite (without the slow and PostgreSQL tests)
 	$(BIN)/pytest
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) ## run the slow tests
 	$(BIN)/pytest -m slow
 
-test-postgres: $(STAMP)
+test-postgres: $(STAMP) ## run the PostgreSQL-backed sweep tests
 	$(BIN)/pytest -m postgres
 
-lint: $(STAMP)
+lint: $(STAMP) ## ruff check, ruff format --check and the import-linter layer contract
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/lint-imports
 
-format: $(STAMP)
+format: $(STAMP) ## ruff format and ruff check --fix
 	$(BIN)/ruff format src tests benchmarks
 	$(BIN)/ruff check --fix src tests benchmarks
 
-bench: $(STAMP)
+bench: $(STAMP) ## run the benchmarks
 	$(BIN)/python benchmarks/run_all.py
 
-report: $(STAMP)
+report: $(STAMP) ## run the experiments and write reports/
 	$(BIN)/vaedmp report
 
-clean:
+clean: ## remove .venv and the build outputs
 	rm -rf $(VENV) build *.egg-info
+
+help: ## list the targets, one line each
+	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([a-zA-Z_-]+):.*## (.*)/\1\t\2/' | expand -t 16

@@ -21,10 +21,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_it, write_results  # noqa: E402
+from common import print_table, time_it, write_results
 
-from vaedmp.dmp.core import DMPConfig  # noqa: E402
-from vaedmp.dmp.joint import fit_weights, rollout_joint  # noqa: E402
+from vaedmp.dmp.core import DMPConfig
+from vaedmp.dmp.joint import fit_weights, rollout_joint
 
 T, D, K = 70, 50, 50
 REG = 1e-6

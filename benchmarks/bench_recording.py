@@ -3,7 +3,7 @@
 Runs the real quickstart (``vaedmp.train.quickstart.quickstart``: VAE-DMP, the AE-DMP twin and the
 joint-space DMP on the DeepMimic clips, MLflow, one recording per training run and the
 quickstart's comparison recording) and times every call of
-:func:`vaedmp.viz.recording.record_models` inside it (running the models and writing the file),
+:func:`vaedmp.viz.compare.record_models` inside it (running the models and writing the file),
 then prints the recordings' share of the quickstart's wall time measured in the same run. It also
 times writing the whole data set (every demonstration, all methods) once more, as an upper bound.
 
@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_it, write_results  # noqa: E402
+from common import print_table, time_it, write_results
 
 
 def main() -> None:
@@ -31,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from vaedmp.train import quickstart as qs
-    from vaedmp.viz import recording as R
+    from vaedmp.viz import compare as R
 
     calls: list[float] = []
     captured: dict = {}

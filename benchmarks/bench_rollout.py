@@ -20,9 +20,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_it, write_results  # noqa: E402
+from common import print_table, time_it, write_results
 
-from vaedmp.dmp.core import (  # noqa: E402
+from vaedmp.dmp.core import (
     DMPConfig,
     basis_matrix,
     canonical_time,

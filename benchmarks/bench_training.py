@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import print_table, write_results  # noqa: E402
+from common import print_table, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from vaedmp.train.api import build_datamodule, build_model_for, build_module, build_trainer
+    from vaedmp.train.callbacks import lightning_output
     from vaedmp.train.config import load_config
 
     over = [f"trainer.max_epochs={args.epochs}", "tracking.enabled=false"]
@@ -74,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg, logger=False, checkpoint_dir=Path(tmp), progress=False, epoch_line=False
         )
         t0 = time.perf_counter()
-        trainer.fit(module, train_dataloaders=dm.train_dataloader())
+        with lightning_output(progress=False):
+            trainer.fit(module, train_dataloaders=dm.train_dataloader())
         lightning = (time.perf_counter() - t0) / args.epochs
 
     rows = [

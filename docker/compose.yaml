@@ -62,7 +62,7 @@ services:
     restart: unless-stopped
 
   # the study is created by whichever worker starts first; optuna creates it idempotently on
-  # PostgreSQL (the SQLite race of STACK-NOTES does not apply to a server database)
+  # PostgreSQL (the race of two processes creating one SQLite file does not apply to a server)
   worker:
     <<: *platform
     command:

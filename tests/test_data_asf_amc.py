@@ -5,25 +5,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import asf_text
 from vaedmp.data import mocap
 from vaedmp.data.asf_amc import read_amc, read_asf
 from vaedmp.errors import DataError
 
-ASF = """# AST/ASF file generated using VICON BodyLanguage
-:version 1.10
-:name VICON
-:units
-  mass 1.0
-  length 0.45
-  angle deg
-:documentation
-   .ast/.asf automatically generated from VICON data
-:root
-   order TX TY TZ RX RY RZ
-   axis XYZ
-   position 0 0 0
-   orientation 0 0 0
-:bonedata
+ASF_BONES = """\
   begin
      id 1
      name lhipjoint
@@ -73,7 +60,8 @@ ASF = """# AST/ASF file generated using VICON BodyLanguage
            (-30.0 30.0)
            (-30.0 30.0)
   end
-:hierarchy
+"""
+ASF_HIERARCHY = """\
   begin
     root lhipjoint lowerback
     lhipjoint lfemur
@@ -81,6 +69,9 @@ ASF = """# AST/ASF file generated using VICON BodyLanguage
     lowerback upperback
   end
 """
+ASF = "# AST/ASF file generated using VICON BodyLanguage\n" + asf_text(
+    "VICON", ".ast/.asf automatically generated from VICON data", ASF_BONES, ASF_HIERARCHY
+)
 
 
 def amc(frames):

@@ -140,7 +140,7 @@ def test_unknown_option_and_bad_demo_index(tmp_path: Path, capsys) -> None:
 
 
 def test_parse_options_json_and_strings() -> None:
-    from vaedmp.data.cli import parse_options
+    from vaedmp.cli.data import parse_options
 
     opts = parse_options(["windows=2", 'clips=["walk"]', "name=abc", "test-goals=false"])
     assert opts == {"windows": 2, "clips": ["walk"], "name": "abc", "test_goals": False}
@@ -214,3 +214,20 @@ def test_fetch_cmu_then_show_the_folder(tmp_path: Path, cmu_server: str, capsys)
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "07_09.amc" in err and "404" in err
+
+
+def test_library_progress_lines_reach_stderr_once(capsys) -> None:
+    import logging
+
+    from vaedmp.cli import _StderrHandler
+
+    assert main(["data", "list"]) == 0
+    assert main(["data", "list"]) == 0  # a second command adds no second handler
+    logger = logging.getLogger("vaedmp")
+    assert sum(isinstance(h, _StderrHandler) for h in logger.handlers) == 1
+    assert not any(isinstance(h, _StderrHandler) for h in logging.getLogger().handlers)
+    capsys.readouterr()
+    logging.getLogger("vaedmp.experiments").info("epoch 3 of 9")
+    logging.getLogger("vaedmp.experiments").debug("not shown")
+    captured = capsys.readouterr()
+    assert captured.err == "epoch 3 of 9\n" and captured.out == ""

@@ -11,13 +11,13 @@ from vaedmp.errors import DataError
 
 def make(n=3, t=20, d=4, **kw) -> Demonstrations:
     rng = np.random.default_rng(0)
-    args = dict(
-        name="synthetic",
-        values=rng.normal(size=(n, t, d)) + np.arange(d),
-        dt=0.05,
-        joint_names=[f"j{i}" for i in range(d)],
-        labels=["a", "b", "a"][:n],
-    )
+    args = {
+        "name": "synthetic",
+        "values": rng.normal(size=(n, t, d)) + np.arange(d),
+        "dt": 0.05,
+        "joint_names": [f"j{i}" for i in range(d)],
+        "labels": ["a", "b", "a"][:n],
+    }
     args.update(kw)
     return Demonstrations(**args)
 

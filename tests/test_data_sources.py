@@ -12,6 +12,7 @@ import pytest
 import vaedmp.data.arrays as arrays_mod
 import vaedmp.data.cache as cache_mod
 import vaedmp.data.demos as demos_mod
+from conftest import asf_text
 from vaedmp.data import pose
 from vaedmp.data.sources import (
     BUILTIN_SOURCES,
@@ -264,46 +265,20 @@ def test_pose_errors() -> None:
 
 
 # ---------------------------------------------------------------------- ASF + AMC through the factory
-ASF = """:version 1.10
-:name tiny
-:units
-  mass 1.0
-  length 0.45
-  angle deg
-:documentation
-  two-bone test leg
-:root
-  order TX TY TZ RX RY RZ
-  axis XYZ
-  position 0 0 0
-  orientation 0 0 0
-:bonedata
-  begin
-    id 1
-    name lfemur
-    direction 0 -1 0
-    length 7
-    axis 0 0 20 XYZ
-    dof rx ry rz
-    limits (-160.0 20.0)
-           (-70.0 70.0)
-           (-60.0 70.0)
-  end
-  begin
-    id 2
-    name ltibia
-    direction 0 -1 0
-    length 7
-    axis 0 0 20 XYZ
-    dof rx
-    limits (-10.0 170.0)
-  end
-:hierarchy
-  begin
-    root lfemur
-    lfemur ltibia
-  end
-"""
+def _leg_bone(number: int, name: str, dof: str, limits: list[str]) -> str:
+    """One ASF bone of the two-bone test leg: 7 units long, pointing down."""
+    lines = ["  begin", f"    id {number}", f"    name {name}", "    direction 0 -1 0"]
+    lines += ["    length 7", "    axis 0 0 20 XYZ", f"    dof {dof}"]
+    lines += [("    limits " if k == 0 else " " * 11) + lim for k, lim in enumerate(limits)]
+    return "\n".join([*lines, "  end", ""])
+
+
+ASF_BONES = _leg_bone(
+    1, "lfemur", "rx ry rz", ["(-160.0 20.0)", "(-70.0 70.0)", "(-60.0 70.0)"]
+) + _leg_bone(2, "ltibia", "rx", ["(-10.0 170.0)"])
+ASF = asf_text(
+    "tiny", "two-bone test leg", ASF_BONES, "  begin\n    root lfemur\n    lfemur ltibia\n  end\n"
+)
 
 
 def _amc(n: int, phase: float) -> str:

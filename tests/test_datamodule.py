@@ -27,7 +27,7 @@ def test_subsequence_count_and_indices_are_exact(t, l_sub, stride):
     per_demo = (t - l_sub) // stride + 1
     assert subsequence_count(t, l_sub, stride) == per_demo
     assert len(idx) == 2 * per_demo
-    expected = [s for s in range(0, t - l_sub + 1, stride)]
+    expected = list(range(0, t - l_sub + 1, stride))
     assert idx.t0[:per_demo].tolist() == expected
     assert idx.t0[per_demo:].tolist() == expected
     assert idx.demo.tolist() == [0] * per_demo + [2] * per_demo
@@ -67,7 +67,7 @@ def test_loader_shuffles_per_epoch_and_covers_everything(tiny_demos):
     dm = MotionDataModule(demos=tiny_demos, l_sub=5, batch_size=8, val_fraction=0.0, seed=3).setup()
     loader = dm.train_dataloader()
     assert len(loader) == int(np.ceil(len(dm.train_set) / 8))
-    epoch0 = [b for b in loader]
+    epoch0 = list(loader)
     keys0 = [(int(d), int(t)) for b in epoch0 for d, t in zip(b.demo_index, b.t[:, 0])]
     assert len(keys0) == len(set(keys0)) == len(dm.train_set)
     again = [(int(d), int(t)) for b in loader for d, t in zip(b.demo_index, b.t[:, 0])]

@@ -19,7 +19,6 @@ from vaedmp.dmp.core import (
     rollout,
     rollout_linear,
     rollout_operator,
-    rollout_reference,
     spectral_radius,
     transition_matrix,
 )
@@ -53,7 +52,7 @@ def test_closed_form_equals_step_loop(n, noise, dtype, alpha, tau):
     cfg = DMPConfig(alpha=alpha, tau=tau, n_basis=20)
     cfg, z0, zd0, goal, _, f, eps = _case(n=n, k=20, dtype=dtype, noise=noise, cfg=cfg)
     z, zd = rollout(cfg, DT, z0, zd0, goal, f, eps)
-    z_ref, zd_ref = rollout_reference(cfg, DT, z0, zd0, goal, f, eps)
+    z_ref, zd_ref = rollout(cfg, DT, z0, zd0, goal, f, eps, reference=True)
     assert z.shape == z_ref.shape == (8, n, 5) and z.dtype == dtype
     assert _rel(z, z_ref) < 1e-5
     assert _rel(zd, zd_ref) < 1e-5
@@ -76,7 +75,7 @@ def test_per_step_goal_matches_step_loop_and_constant_goal():
     assert _rel(z_step, z_const) < 1e-12
     switching = torch.cat([per_step[:, :20], -per_step[:, 20:]], dim=1)
     z, _ = rollout(cfg, DT, z0, zd0, switching, f)
-    z_ref, _ = rollout_reference(cfg, DT, z0, zd0, switching, f)
+    z_ref, _ = rollout(cfg, DT, z0, zd0, switching, f, reference=True)
     assert _rel(z, z_ref) < 1e-10
     assert _rel(z, z_const) > 1e-2  # the switch matters
 
@@ -105,7 +104,7 @@ def test_operator_cache_is_pure_and_safe():
     forced.zero_()  # a returned copy: the cache is untouched
     cfg2, z0, zd0, goal, _, f, _ = _case(n=12)
     z, _ = rollout(cfg2, DT, z0, zd0, goal, f)
-    assert _rel(z, rollout_reference(cfg2, DT, z0, zd0, goal, f)[0]) < 1e-10
+    assert _rel(z, rollout(cfg2, DT, z0, zd0, goal, f, reference=True)[0]) < 1e-10
     # a first call under inference mode must not poison later autograd calls
     cfg3 = DMPConfig(alpha=17.0)
     with torch.inference_mode():

@@ -61,9 +61,9 @@ def test_services_and_dependencies(compose):
 
 
 def test_ports_bound_to_localhost_by_default(compose):
-    env = {k: v for k, v in env_example().items()}
+    env = env_example()
     raw = (DOCKER / "compose.yaml").read_text()
-    resolved = yaml.safe_load(interpolate(raw, {} | {"POSTGRES_PASSWORD": "x"}))
+    resolved = yaml.safe_load(interpolate(raw, {"POSTGRES_PASSWORD": "x"}))
     n_ports = 0
     for name, svc in resolved["services"].items():
         for port in svc.get("ports", []):
@@ -107,7 +107,7 @@ def test_every_command_exists_in_the_platform(compose):
         seen.add(cmd[0])
         if cmd[0] == "vaedmp":
             from vaedmp.cli import build_parser
-            from vaedmp.sweep import cli as sweep_cli
+            from vaedmp.cli import sweep as sweep_cli
 
             args = build_parser().parse_args(cmd[1:])
             form, ns = sweep_cli.parse(args)

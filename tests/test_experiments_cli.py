@@ -10,26 +10,23 @@ import pytest
 from vaedmp.cli import main
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    from vaedmp.experiments import common as C
+def _joint_dmp_run(tmp, name: str, data: dict, **config) -> tuple:
+    """(run id, tracking URI, data) of a joint-space DMP trained into a SQLite store in ``tmp``."""
+    from vaedmp.experiments.training import run_config
     from vaedmp.train.api import train
 
-    tmp = tmp_path_factory.mktemp("mlflow")
     uri = f"sqlite:///{tmp / 'mlflow.db'}"
-    cfg = C.run_config(
-        "cli",
-        "reduced",
-        family="joint_dmp",
-        data={
-            "source": "deepmimic",
-            "val_fraction": 0.0,
-            "options": {"classes": ["walking", "jogging"]},
-        },
-        tracking_uri=uri,
-    )
+    data = {"val_fraction": 0.0, **data}
+    cfg = run_config(name, "reduced", family="joint_dmp", data=data, tracking_uri=uri, **config)
     res = train(cfg, tracking_uri=uri, progress=False, out_dir=str(tmp / "out"))
     return res.run_id, uri, res.demos
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A joint-space DMP of two DeepMimic movement types."""
+    data = {"source": "deepmimic", "options": {"classes": ["walking", "jogging"]}}
+    return _joint_dmp_run(tmp_path_factory.mktemp("mlflow"), "cli", data)
 
 
 def _gen(run, tmp_path, *args, out="o.npz"):
@@ -91,21 +88,9 @@ def _one_line_error(err: str, message: str) -> None:
 @pytest.fixture(scope="module")
 def kr5_run(tmp_path_factory):
     """A joint-space DMP of the KR5 set (20 steps) in a SQLite store: a source with FK."""
-    from vaedmp.experiments import common as C
-    from vaedmp.train.api import train
-
+    data = {"source": "kuka", "n_steps": 20, "options": {}}
     tmp = tmp_path_factory.mktemp("mlflow-kr5")
-    uri = f"sqlite:///{tmp / 'mlflow.db'}"
-    cfg = C.run_config(
-        "cli-kr5",
-        "reduced",
-        family="joint_dmp",
-        model={"goal_scaling": "delta"},
-        data={"source": "kuka", "n_steps": 20, "val_fraction": 0.0, "options": {}},
-        tracking_uri=uri,
-    )
-    res = train(cfg, tracking_uri=uri, progress=False, out_dir=str(tmp / "out"))
-    return res.run_id, uri, res.demos
+    return _joint_dmp_run(tmp, "cli-kr5", data, model={"goal_scaling": "delta"})
 
 
 def test_generate_task_goal_on_the_kr5(kr5_run, tmp_path, capsys):

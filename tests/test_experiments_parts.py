@@ -9,11 +9,11 @@ import torch
 
 from vaedmp.errors import VaedmpError
 from vaedmp.experiments import common as C
+from vaedmp.experiments import training as T
 from vaedmp.experiments.goal_changing import line_deviation
-from vaedmp.experiments.latent import silhouette, spacing_cv
 from vaedmp.experiments.learning import pca_errors
+from vaedmp.experiments.measures import decoder_jacobian_norms, latent_grid, silhouette, spacing_cv
 from vaedmp.experiments.postures import prior_density
-from vaedmp.experiments.smoothness import decoder_jacobian_norms, latent_grid
 from vaedmp.experiments.switching import window_for
 
 
@@ -100,11 +100,16 @@ def test_tables_and_modes(tmp_path):
 
 
 def test_run_config_is_valid_for_every_family():
+    """The run config of every family passes the config's validation (model keys too) and comes
+    back as it was given, in the experiment's MLflow experiment."""
     from vaedmp.train.config import load_config
 
     for family in ("vae_dmp", "vae_dmp_single", "ae_dmp", "joint_dmp"):
-        cfg = C.run_config("t", "reduced", family=family, data={"source": "deepmimic"})
-        load_config(cfg)  # validates model keys too
+        cfg = T.run_config("t", "reduced", family=family, data={"source": "deepmimic"})
+        loaded = load_config(cfg).to_dict()
+        assert loaded["model"] == cfg["model"] and loaded["model"]["family"] == family
+        assert loaded["data"]["source"] == "deepmimic"
+        assert loaded["name"] == loaded["tracking"]["experiment"] == "experiment-t"
 
 
 def test_run_config_base_applies_to_every_trained_family(tmp_path):
@@ -117,7 +122,7 @@ def test_run_config_base_applies_to_every_trained_family(tmp_path):
         "data: {source: deepmimic, n_steps: 31, l_sub: 4}\ntrainer: {max_epochs: 3, lr: 0.01}\n"
     )
     for family in ("vae_dmp", "vae_dmp_single", "ae_dmp", "vae"):
-        cfg = C.run_config("x", "full", family=family, model={"latent_dim": 2}, base=base)
+        cfg = T.run_config("x", "full", family=family, model={"latent_dim": 2}, base=base)
         m = cfg["model"]
         assert m["family"] == family and m["latent_dim"] == 2 and m["hidden"] == 33
         assert ("h" in m) == (
@@ -127,15 +132,15 @@ def test_run_config_base_applies_to_every_trained_family(tmp_path):
         assert cfg["trainer"]["lr"] == 0.01 and cfg["tracking"]["experiment"] == "experiment-x"
         load_config(cfg)
     # without -c: the mode's sizes, and the trainer's single-thread default is kept
-    full = C.run_config("x", "full", model={"latent_dim": 5})
+    full = T.run_config("x", "full", model={"latent_dim": 5})
     assert full["model"]["hidden"] == 200 and full["model"]["n_basis"] == 50
     assert "num_threads" not in full["trainer"] and load_config(full).trainer.num_threads == 1
-    assert C.run_config("x", "reduced")["trainer"]["max_epochs"] < full["trainer"]["max_epochs"]
-    dmp = C.run_config("x", "full", family="joint_dmp", base=base)
+    assert T.run_config("x", "reduced")["trainer"]["max_epochs"] < full["trainer"]["max_epochs"]
+    dmp = T.run_config("x", "full", family="joint_dmp", base=base)
     assert dmp["model"] == {"family": "joint_dmp", "n_basis": 7}
     assert dmp["trainer"]["grad_clip"] is None and dmp["trainer"]["max_epochs"] == 1
     with pytest.raises(Exception, match="mode"):
-        C.run_config("x", "huge")
+        T.run_config("x", "huge")
 
 
 def test_joint_dmp_for_uses_the_config_basis_and_reconstructs():
@@ -144,34 +149,41 @@ def test_joint_dmp_for_uses_the_config_basis_and_reconstructs():
     t = np.linspace(0, 1, 30)
     values = np.stack([np.stack([np.sin(3 * t + p), np.cos(2 * t + p)], -1) for p in (0, 0.5)])
     demos = Demonstrations("t", values=values, dt=0.02, joint_names=["a", "b"], labels=["u", "v"])
-    coarse = C.joint_dmp_for(demos, {"model": {"n_basis": 3}})
-    dmp = C.joint_dmp_for(demos, {"model": {"n_basis": 20}})
-    with torch.no_grad():
-        x = dmp.generate(C.as_tensor(demos.normalised(), dmp)).x
-        xc = coarse.generate(C.as_tensor(demos.normalised(), coarse)).x
-    err = ((demos.to_original(C.to_numpy(x)) - values) ** 2).mean()
-    err_c = ((demos.to_original(C.to_numpy(xc)) - values) ** 2).mean()
+    from vaedmp.models.base import predict
+
+    coarse = T.joint_dmp_for(demos, {"model": {"n_basis": 3}})
+    dmp = T.joint_dmp_for(demos, {"model": {"n_basis": 20}})
+    err = ((predict(dmp, demos).gen - values) ** 2).mean()
+    err_c = ((predict(coarse, demos).gen - values) ** 2).mean()
     assert err < 1e-3 * values.var() and err < err_c  # the basis size was used
 
 
-def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monkeypatch):
+def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monkeypatch, caplog):
     """Two runs trained side by side in worker processes give the weights of the same runs
-    trained in this process, and come back with their MLflow run ids and demonstrations."""
+    trained in this process, and come back with their MLflow run ids and demonstrations; each
+    finished worker run is logged."""
+    import logging
+
+    caplog.set_level(logging.INFO, logger="vaedmp.experiments")
     monkeypatch.chdir(tmp_path)
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     jobs = []
     for seed in (0, 1):
-        cfg = C.run_config(
+        cfg = T.run_config(
             "learning",
             "reduced",
             model={"latent_dim": 2},
             seed=seed,
             tracking_uri=uri,
-            data=C.humanoid_data("reduced", ["walking", "jogging"]),
+            data=T.humanoid_data("reduced", ["walking", "jogging"]),
         )
         jobs.append((cfg, f"vae_dmp_2d_s{seed}"))
-    par = C.train_all(jobs, tracking_uri=uri, workers=2, out_dir=tmp_path / "p")
-    seq = C.train_all(jobs, tracking_uri=uri, workers=1, out_dir=tmp_path / "s")
+    par = T.train_all(jobs, tracking_uri=uri, workers=2, out_dir=tmp_path / "p")
+    done = [r.getMessage().split() for r in caplog.records if r.name == "vaedmp.experiments"]
+    assert sorted(w[1] for w in done) == ["1/2", "2/2"] and {w[0] for w in done} == {"run"}
+    assert sorted(w[2] for w in done) == ["vae_dmp_2d_s0:", "vae_dmp_2d_s1:"]
+    assert all(w[4:7] == ["epochs,", "fixed", "epochs"] for w in done)
+    seq = T.train_all(jobs, tracking_uri=uri, workers=1, out_dir=tmp_path / "s")
     assert set(par) == set(seq) == {"vae_dmp_2d_s0", "vae_dmp_2d_s1"}
     for role in par:
         assert par[role].run_id != seq[role].run_id
@@ -183,7 +195,7 @@ def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monk
     w1 = par["vae_dmp_2d_s1"].model.state_dict()
     assert not all(torch.equal(w0[k], w1[k]) for k in w0)
     # a role given in runs is loaded, not trained again
-    again = C.train_all(
+    again = T.train_all(
         jobs,
         runs={"vae_dmp_2d_s0": par["vae_dmp_2d_s0"].run_id},
         workers=2,
@@ -194,9 +206,9 @@ def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monk
 
 
 def test_train_all_rejects_duplicate_roles():
-    cfg = C.run_config("learning", "reduced")
+    cfg = T.run_config("learning", "reduced")
     with pytest.raises(VaedmpError, match="its own role"):
-        C.train_all([(cfg, "a"), (cfg, "a")])
+        T.train_all([(cfg, "a"), (cfg, "a")])
 
 
 def test_train_all_workers_end_with_a_killed_parent(tmp_path):
@@ -211,12 +223,12 @@ def test_train_all_workers_end_with_a_killed_parent(tmp_path):
 
     script = tmp_path / "job.py"
     script.write_text(
-        "from vaedmp.experiments import common as C\n"
+        "from vaedmp.experiments import training as T\n"
         "if __name__ == '__main__':\n"
         f"    uri = 'sqlite:///{tmp_path / 'mlflow.db'}'\n"
-        "    jobs = [(C.run_config('learning', 'reduced', seed=s, tracking_uri=uri,"
+        "    jobs = [(T.run_config('learning', 'reduced', seed=s, tracking_uri=uri,"
         " trainer={'max_epochs': 100000}), f'r{s}') for s in (0, 1)]\n"
-        "    C.train_all(jobs, tracking_uri=uri, workers=2)\n"
+        "    T.train_all(jobs, tracking_uri=uri, workers=2)\n"
     )
     parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
     try:

@@ -169,21 +169,26 @@ def test_change_goal_modes_on_the_pure_functions(fitted):
     m, d, x = fitted
     goal = torch.tensor(d.to_normalised(np.array([[0.3, -0.4, 0.6]] * 4)), dtype=x.dtype)
     enc = G.change_goal(m, x, goal)
-    assert torch.equal(G.change_goal(m, x, goal, goal_mode="encode").x, enc.x)
-    inv = G.change_goal_detailed(m, x, goal, goal_mode="invert", steps=20)
+    assert torch.equal(G.change_goal(m, x, goal, G.GoalOptions(goal_mode="encode")).x, enc.x)
+    with torch.no_grad():
+        z_goal = m.encode(goal)
+    given = G.change_goal_detailed(m, x, G.LatentGoal.given(z_goal))
+    assert torch.equal(given.rollout.x, enc.x) and given.goal.mode == "latent"
+    inv = G.change_goal_detailed(m, x, goal, G.GoalOptions(goal_mode="invert", steps=20))
     assert torch.allclose(inv.rollout.x, enc.x, atol=1e-6)
     assert (inv.goal.loss <= inv.goal.loss_init).all() and float(inv.goal.loss_init.max()) < 1e-12
     with pytest.raises(VaedmpError, match=r"one of \['encode', 'invert', 'task'\]"):
-        G.change_goal(m, x, goal, goal_mode="nearest")
+        G.change_goal(m, x, goal, G.GoalOptions(goal_mode="nearest"))
     with pytest.raises(VaedmpError, match="forward kinematics"):
-        G.change_goal(m, x, goal, goal_mode="task")
+        G.change_goal(m, x, goal, G.GoalOptions(goal_mode="task"))
 
 
 def test_settled_rollout_continues_the_plain_one(fitted):
     m, d, x = fitted
     goal = torch.tensor(d.to_normalised(np.array([[0.3, -0.4, 0.6]] * 4)), dtype=x.dtype)
     plain = G.change_goal(m, x, goal)
-    res = G.change_goal_detailed(m, x, goal, settle=True, settle_tol=1e-3, settle_max_steps=200)
+    settle = G.GoalOptions(settle=True, settle_tol=1e-3, settle_max_steps=200)
+    res = G.change_goal_detailed(m, x, goal, settle)
     n = res.rollout.x.shape[1]
     assert n == res.settle["steps"] > 40 and res.settle["settled"]
     torch.testing.assert_close(res.rollout.x[:, :40], plain.x, atol=1e-5, rtol=0)
@@ -192,6 +197,6 @@ def test_settled_rollout_continues_the_plain_one(fitted):
     # the settled end is closer to the goal than the end at T
     err_settled = (res.rollout.x[:, -1] - goal).abs().max()
     assert err_settled <= (plain.x[:, -1] - goal).abs().max() + 1e-6
-    out = G.generate_goal(m, d, [0.3, -0.4, 0.6], settle=True, settle_tol=1e-3)
+    out = G.generate_goal(m, d, [0.3, -0.4, 0.6], G.GoalOptions(settle=True, settle_tol=1e-3))
     np.testing.assert_allclose(out.times, np.arange(out.x.shape[1]) * d.dt)
     assert out.meta["settle"]["steps"] == out.x.shape[1]

@@ -49,12 +49,7 @@ def kr5_fan() -> Demonstrations:
     )
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
@@ -164,8 +159,8 @@ def test_invert_lowers_the_decoder_residual_and_never_raises_it(trained):
 def test_invert_mode_in_the_wrapper_reports_its_residuals(trained):
     m, d = trained
     q_goal = _goal_config(0.9, 0.45)
-    enc = G.generate_goal(m, d, q_goal, goal_mode="encode")
-    inv = G.generate_goal(m, d, q_goal, goal_mode="invert")
+    enc = G.generate_goal(m, d, q_goal, G.GoalOptions(goal_mode="encode"))
+    inv = G.generate_goal(m, d, q_goal, G.GoalOptions(goal_mode="invert"))
     assert inv.meta["goal_mode"] == "invert" and enc.meta["goal_mode"] == "encode"
     assert inv.meta["goal_residual_start"][0] == pytest.approx(enc.meta["goal_residual"][0])
     assert inv.meta["goal_residual"][0] < enc.meta["goal_residual"][0]
@@ -178,8 +173,8 @@ def test_task_mode_brings_the_tool_closer_to_the_cartesian_goal(trained):
     fk = G.task_fk(d)
     for q_goal in (_goal_config(0.25, 0.0), _goal_config(-0.3, 0.15)):
         p_goal = kr5_fk(q_goal)[0, -1]  # (3,) metres
-        enc = G.generate_goal(m, d, q_goal, goal_mode="encode")
-        task = G.generate_goal(m, d, p_goal, goal_mode="task")
+        enc = G.generate_goal(m, d, q_goal, G.GoalOptions(goal_mode="encode"))
+        task = G.generate_goal(m, d, p_goal, G.GoalOptions(goal_mode="task"))
         assert task.meta["goal_space"] == "task" and task.meta["goal"] == [p_goal.tolist()]
         with torch.no_grad():
             z_enc = torch.tensor(enc.meta["z_goal"], dtype=torch.float32)
@@ -197,7 +192,7 @@ def test_task_mode_with_a_joint_space_dmp_is_inverse_kinematics():
     m = JointDMP(JointDMPConfig(n_dims=6, n_steps=T, n_basis=10, goal_scaling="delta"))
     m.fit_closed_form(torch.tensor(d.normalised(), dtype=torch.float32))
     p_goal = kr5_fk(_goal_config(0.2, 0.1))[0, -1]
-    out = G.generate_goal(m, d, p_goal, goal_mode="task", settle=True, steps=500)
+    out = G.generate_goal(m, d, p_goal, G.GoalOptions(goal_mode="task", settle=True, steps=500))
     assert out.meta["goal_residual"][0] < 5e-3
     assert np.linalg.norm(kr5_fk(out.x[0, -1])[0, -1] - p_goal) < 1e-2
     assert G.limit_violations(out.x, d.joint_limits)["steps"] == 0
@@ -220,11 +215,10 @@ def test_task_search_keeps_the_joint_limits_with_the_penalty(trained):
 def test_settle_extends_the_rollout_until_the_latent_speed_is_below_tol(trained):
     m, d = trained
     q_goal = _goal_config(0.25, 0.0)
-    plain = G.generate_goal(m, d, q_goal, goal_mode="invert")
+    plain = G.generate_goal(m, d, q_goal, G.GoalOptions(goal_mode="invert"))
     tol = 1e-2
-    out = G.generate_goal(
-        m, d, q_goal, goal_mode="invert", settle=True, settle_tol=tol, settle_max_steps=3 * T
-    )
+    settle = G.GoalOptions(goal_mode="invert", settle=True, settle_tol=tol, settle_max_steps=3 * T)
+    out = G.generate_goal(m, d, q_goal, settle)
     st = out.meta["settle"]
     n = out.x.shape[1]
     assert n > T and st["steps"] == n and st["extra_steps"] == n - T and st["settled"]
@@ -242,32 +236,34 @@ def test_settle_extends_the_rollout_until_the_latent_speed_is_below_tol(trained)
 def test_settle_cap_and_bad_settings(trained):
     m, d = trained
     q_goal = _goal_config(0.25, 0.0)
-    capped = G.generate_goal(m, d, q_goal, settle=True, settle_tol=1e-12, settle_max_steps=5)
+    capped = G.generate_goal(
+        m, d, q_goal, G.GoalOptions(settle=True, settle_tol=1e-12, settle_max_steps=5)
+    )
     assert capped.x.shape[1] == T + 5 and capped.meta["settle"]["settled"] is False
-    none = G.generate_goal(m, d, q_goal, settle=True, settle_max_steps=0)
+    none = G.generate_goal(m, d, q_goal, G.GoalOptions(settle=True, settle_max_steps=0))
     assert none.x.shape[1] == T
     for kw, key in (({"settle_tol": 0.0}, "settle_tol"), ({"settle_max_steps": -1}, "settle_max")):
         with pytest.raises(ConfigError, match=key):
-            G.generate_goal(m, d, q_goal, settle=True, **kw)
+            G.generate_goal(m, d, q_goal, G.GoalOptions(settle=True, **kw))
 
 
 # ------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize(
-    "goal,kw,error,message",
+    "goal,options,kw,error,message",
     [
-        (Q_START, {"goal_mode": "fly"}, ConfigError, r"one of \['encode', 'invert', 'task'\]"),
-        ([0.8, 0.8], {"goal_mode": "task"}, DataError, "expected 3"),
-        ([0.8, 0.8, 0.3, 0.1], {"goal_mode": "task"}, DataError, "expected 3"),
-        ([0.8, math.nan, 0.3], {"goal_mode": "task"}, DataError, "NaN"),
-        (Q_START[:4], {"goal_mode": "invert"}, DataError, "expected D = 6"),
-        (Q_START, {"goal_mode": "task", "task_start": "x"}, ConfigError, "task_start"),
-        (Q_START, {"goal_mode": "invert", "steps": -1}, ConfigError, "steps"),
+        (Q_START, {"goal_mode": "fly"}, {}, ConfigError, r"one of \['encode', 'invert', 'task'\]"),
+        ([0.8, 0.8], {"goal_mode": "task"}, {}, DataError, "expected 3"),
+        ([0.8, 0.8, 0.3, 0.1], {"goal_mode": "task"}, {}, DataError, "expected 3"),
+        ([0.8, math.nan, 0.3], {"goal_mode": "task"}, {}, DataError, "NaN"),
+        (Q_START[:4], {"goal_mode": "invert"}, {}, DataError, "expected D = 6"),
+        (Q_START, {"goal_mode": "task"}, {"task_start": "x"}, ConfigError, "task_start"),
+        (Q_START, {"goal_mode": "invert", "steps": -1}, {}, ConfigError, "steps"),
     ],
 )
-def test_bad_goal_input_is_a_one_line_error(trained, tmp_path, goal, kw, error, message):
+def test_bad_goal_input_is_a_one_line_error(trained, tmp_path, goal, options, kw, error, message):
     m, d = trained
     with pytest.raises(error, match=message) as exc:
-        out = G.generate_goal(m, d, goal, **kw)
+        out = G.generate_goal(m, d, goal, G.GoalOptions(**options), **kw)
         G.export_trajectories(tmp_path / "o.npz", out.times, out.x, out.joint_names)
     assert "\n" not in str(exc.value)
     assert list(tmp_path.iterdir()) == []
@@ -280,5 +276,5 @@ def test_task_mode_on_a_source_without_forward_kinematics(trained, pose):
     other.pose = pose
     assert not G.has_task_space(other)
     with pytest.raises(DataError, match="needs a forward kinematics") as exc:
-        G.generate_goal(m, other, [0.8, 0.8, 0.3], goal_mode="task")
+        G.generate_goal(m, other, [0.8, 0.8, 0.3], G.GoalOptions(goal_mode="task"))
     assert "\n" not in str(exc.value) and isinstance(exc.value, VaedmpError)

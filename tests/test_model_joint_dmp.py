@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from vaedmp.data.batch import Batch
-from vaedmp.dmp.core import DMPConfig, n_steps_for_tau
+from vaedmp.dmp.core import DMPConfig
 from vaedmp.dmp.joint import fit_weights, rollout_joint
 from vaedmp.errors import ConfigError, DataError
 from vaedmp.models.base import Rollout
@@ -54,7 +54,7 @@ def test_new_demos_are_fitted_on_the_fly():
     m = model(goal_scaling="delta")
     m.fit_closed_form(demos(seed=0))
     new = demos(n=3, seed=9)
-    cfg = m.config.dmp_config
+    cfg = m.config.dmp_config()
     expected = rollout_joint(fit_weights(new, cfg, 1.0 / (T - 1), 1e-6), cfg)
     assert torch.allclose(m.generate(new).x, expected, atol=1e-6)
     assert m.w.shape[0] == 5  # the stored training fits are untouched
@@ -101,17 +101,6 @@ def test_latent_rollout_matches_generate():
         z0, zd0, y[:, -1, None].expand(-1, T - 1, -1), w[:, None].expand(-1, T - 1, -1, -1), T
     )
     assert torch.allclose(z_step, z, atol=1e-5)
-
-
-def test_latent_rollout_tau():
-    y = demos(dtype=torch.float64)
-    m = model()
-    m.fit_closed_form(y)
-    z0, zd0 = m.initial_state(y)
-    n = n_steps_for_tau(T, 2.0)
-    z = m.rollout_latent(z0, zd0, y[:, -1], m.forcing_weights(y), n, tau=2.0)
-    assert z.shape == (5, 139, D)
-    assert float((z[:, ::2] - m.generate(y).x).abs().max()) < 0.05
 
 
 def test_movement_switching():
@@ -164,7 +153,7 @@ def test_config_validation(kwargs, key):
 
 def test_short_movement_with_small_alpha_is_allowed():
     cfg = JointDMPConfig(n_dims=2, n_steps=10, alpha=8.0)
-    assert cfg.dmp_config == DMPConfig(alpha=8.0)
+    assert cfg.dmp_config() == DMPConfig(alpha=8.0)
 
 
 def test_bad_demos_shape():

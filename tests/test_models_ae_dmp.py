@@ -15,20 +15,13 @@ from vaedmp.models.ae_dmp import AEDMP, AEDMPConfig
 from vaedmp.models.ae_dmp_twin import AEDMPTwin
 from vaedmp.models.factory import build_model, config_keys
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 T, D, K, Z = 30, 4, 10, 3
-SMALL = dict(n_dims=D, n_steps=T, latent_dim=Z, hidden=32, hidden2=16, n_basis=K)
+SMALL = {"n_dims": D, "n_steps": T, "latent_dim": Z, "hidden": 32, "hidden2": 16, "n_basis": K}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks: one thread is several times faster than two on a busy 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-def sinusoids() -> torch.Tensor:
+def one_movement() -> torch.Tensor:
     """(4, T, D) zero-mean smooth demonstrations of ONE movement type (small phase and amplitude
     changes between them): what one AE-DMP [5] represents."""
     s = torch.linspace(0, 1, T)
@@ -39,26 +32,6 @@ def sinusoids() -> torch.Tensor:
         demos.append(torch.stack(dims, -1))
     x = torch.stack(demos)
     return x - x.mean(dim=(0, 1))
-
-
-def random_batch(
-    demos: torch.Tensor, b: int = 16, l_sub: int = 8, gen: torch.Generator | None = None
-) -> Batch:
-    """b subsequences of l_sub steps; the demonstrations repeat in the batch."""
-    n, t_len, _ = demos.shape
-    idx = torch.randint(0, n, (b,), generator=gen)
-    t = torch.randint(0, t_len - l_sub + 1, (b,), generator=gen)[:, None] + torch.arange(l_sub)
-    d = demos[idx]
-    x = d[torch.arange(b)[:, None], t]
-    return Batch(
-        x=x,
-        t=t,
-        x_start=d[:, 0],
-        x_goal=d[:, -1],
-        demo=d,
-        demo_index=idx,
-        label=torch.zeros(b, dtype=torch.long),
-    )
 
 
 def small_model(seed: int = 0, **kw) -> AEDMP:
@@ -81,11 +54,11 @@ def grad_sum(module: torch.nn.Module) -> float:
 
 
 @torch.no_grad()
-def test_shapes_terms_and_interface():
+def test_shapes_terms_and_interface(random_batch):
     m = small_model().eval()
-    demos = sinusoids()
-    loss, terms = m.loss(random_batch(demos))
-    loss2, _ = m.loss(random_batch(demos), c=0.01)  # c plays no role (no noise to anneal)
+    demos = one_movement()
+    loss, terms = m.loss(random_batch(demos, b=16))
+    loss2, _ = m.loss(random_batch(demos, b=16), c=0.01)  # c plays no role (no noise to anneal)
     assert loss.shape == () and torch.isfinite(loss)
     assert set(terms) >= {"se_frame", "se_dmp", "sparsity_penalty", "recon_mse"}
     assert torch.isfinite(loss2)
@@ -107,9 +80,9 @@ def test_deep_autoencoder_layers():
 
 # ---------------------------------------------------------------------------- denoising
 @torch.no_grad()
-def test_corruption_only_at_training_time():
-    demos = sinusoids()
-    batch = random_batch(demos, gen=torch.Generator().manual_seed(0))
+def test_corruption_only_at_training_time(random_batch):
+    demos = one_movement()
+    batch = random_batch(demos, b=16, gen=torch.Generator().manual_seed(0))
     m = with_random_w(small_model(corruption=0.2))
     m.train()
     torch.manual_seed(1)
@@ -151,7 +124,7 @@ def test_corrupt_adds_gaussian_noise_and_masks_in_training_only():
 
 @torch.no_grad()
 def test_eval_mode_is_deterministic_and_independent_of_the_corruption():
-    demos = sinusoids()
+    demos = one_movement()
     m = with_random_w(small_model(corruption=0.0)).eval()
     noisy = small_model(corruption=0.5, mask_fraction=0.3).eval()
     noisy.load_state_dict(m.state_dict())
@@ -170,9 +143,9 @@ def test_eval_mode_is_deterministic_and_independent_of_the_corruption():
 
 # ---------------------------------------------------------------------------- sparsity
 @torch.no_grad()
-def test_sparsity_adds_exactly_weight_times_the_mean_absolute_feature():
-    demos = sinusoids()
-    batch = random_batch(demos, gen=torch.Generator().manual_seed(3))
+def test_sparsity_adds_exactly_weight_times_the_mean_absolute_feature(random_batch):
+    demos = one_movement()
+    batch = random_batch(demos, b=16, gen=torch.Generator().manual_seed(3))
     m0 = with_random_w(small_model(sparsity=0.0)).eval()
     m1 = with_random_w(small_model(sparsity=0.7)).eval()
     loss0, terms0 = m0.loss(batch)
@@ -199,7 +172,7 @@ def _train(m: AEDMP, demos: torch.Tensor, steps: int, lr: float = 3e-3, seed: in
 
 
 def test_a_large_sparsity_weight_shrinks_the_features():
-    demos = sinusoids()
+    demos = one_movement()
     plain = _train(small_model(sparsity=0.0), demos, 40)
     sparse = _train(small_model(sparsity=5.0), demos, 40)
     with torch.no_grad():
@@ -209,26 +182,26 @@ def test_a_large_sparsity_weight_shrinks_the_features():
 
 
 # ---------------------------------------------------------------------------- joint training
-def test_dmp_weights_encoder_and_decoder_are_trained_together():
+def test_dmp_weights_encoder_and_decoder_are_trained_together(random_batch):
     m = small_model()
-    loss, _ = m.loss(random_batch(sinusoids()))
+    loss, _ = m.loss(random_batch(one_movement(), b=16))
     loss.backward()
     assert m.w.grad is not None and float(m.w.grad.abs().sum()) > 0
     assert grad_sum(m.encoder) > 0 and grad_sum(m.decoder) > 0
 
 
-def test_the_dmp_path_alone_reaches_the_encoder():
+def test_the_dmp_path_alone_reaches_the_encoder(random_batch):
     """With the frame path off, the encoder still learns: through start, velocity and goal."""
     m = with_random_w(small_model(frame_weight=0.0, sparsity=0.0))
-    loss, terms = m.loss(random_batch(sinusoids()))
+    loss, terms = m.loss(random_batch(one_movement(), b=16))
     torch.testing.assert_close(loss.detach(), terms["se_dmp"])
     loss.backward()
     assert grad_sum(m.encoder) > 0 and grad_sum(m.decoder) > 0
     assert float(m.w.grad.abs().sum()) > 0
 
 
-def test_the_dmp_path_rolls_out_each_distinct_demonstration_once():
-    demos = sinusoids()
+def test_the_dmp_path_rolls_out_each_distinct_demonstration_once(random_batch):
+    demos = one_movement()
     batch = random_batch(demos, b=24, gen=torch.Generator().manual_seed(5))
     distinct = torch.unique(batch.demo_index)
     assert distinct.numel() < len(batch)
@@ -248,7 +221,7 @@ def test_no_mlp_w_one_set_of_forcing_weights_per_model():
     assert not hasattr(m, "mlp_w")
     assert not any("mlp_w" in name for name, _ in m.named_parameters())
     assert "h" not in config_keys("ae_dmp")
-    w = m.forcing_weights(sinusoids())
+    w = m.forcing_weights(one_movement())
     other = m.forcing_weights(torch.randn(7, T, D))
     w_scale = 25.0 * 25.0 / 4.0  # alpha beta at critical damping
     for ws in (w, other):
@@ -258,7 +231,7 @@ def test_no_mlp_w_one_set_of_forcing_weights_per_model():
 
 def test_generate_reproduces_the_step_by_step_dmp_rollout():
     m = with_random_w(small_model(goal_scaling="delta")).eval()
-    demos = sinusoids()
+    demos = one_movement()
     dt = 1.0 / (T - 1)
     with torch.no_grad():
         r = m.generate(demos)
@@ -267,7 +240,7 @@ def test_generate_reproduces_the_step_by_step_dmp_rollout():
         cfg = core.DMPConfig(alpha=25.0, n_basis=K, goal_scaling="delta")
         phi = core.basis_matrix(torch.arange(T - 1) / (T - 1), cfg)  # (T-1, K)
         f = torch.einsum("tk,kz->tz", phi, 25.0 * 6.25 * m.w)[None] * (g - z0)[:, None]
-        ref, _ = core.rollout_reference(cfg, dt, z0, (z1 - z0) / dt, g, f)
+        ref, _ = core.rollout(cfg, dt, z0, (z1 - z0) / dt, g, f, reference=True)
         closed, _ = core.rollout(cfg, dt, z0, (z1 - z0) / dt, g, f)
     torch.testing.assert_close(r.z, ref, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(r.z, closed, atol=1e-5, rtol=1e-5)
@@ -313,7 +286,7 @@ def test_the_factory_builds_both_families():
 
 def test_round_trip_through_build_model():
     m = with_random_w(small_model(corruption=0.2, sparsity=0.1))
-    demos = sinusoids()
+    demos = one_movement()
     m2 = build_model("ae_dmp", **m.config_dict())
     m2.load_state_dict(m.state_dict())
     assert m2.config == m.config
@@ -323,7 +296,7 @@ def test_round_trip_through_build_model():
 
 # ---------------------------------------------------------------------------- training
 def test_short_training_lowers_the_generation_error():
-    demos = sinusoids()
+    demos = one_movement()
     m = small_model().eval()
     with torch.no_grad():
         before = float(((m.generate(demos).x - demos) ** 2).mean())

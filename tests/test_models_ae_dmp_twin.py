@@ -3,62 +3,34 @@ and latent DMP with a deterministic autoencoder."""
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
 from vaedmp.data.batch import Batch
 from vaedmp.dmp import core
 from vaedmp.errors import ConfigError
-from vaedmp.models.ae_dmp_twin import AEDMPTwin, AEDMPTwinConfig
+from vaedmp.models.ae_dmp_twin import AEDMPTwin
 from vaedmp.models.factory import build_model
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 T, D = 30, 4
-SMALL = dict(n_dims=D, n_steps=T, latent_dim=3, hidden=32, h=5, n_basis=10)
+#: wider networks than tiny.yaml's, for the training test to fit three movement types
+TRAINABLE = {"latent_dim": 3, "hidden": 32, "h": 5, "n_basis": 10}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks: one thread is several times faster than two on a busy 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+@pytest.fixture
+def small_model(tiny_config):
+    """``small_model(**keys)``: the twin with the tiny VAE-DMP's sizes on (T, D) data, seed 0."""
+
+    def make(**keys) -> AEDMPTwin:
+        torch.manual_seed(0)
+        return AEDMPTwin(tiny_config("ae_dmp_twin", n_dims=D, n_steps=T, **keys))
+
+    return make
 
 
-def sinusoids() -> torch.Tensor:
-    """(6, T, D) zero-mean smooth demonstrations of 3 movement types."""
-    s = torch.linspace(0, 1, T)
-    demos = []
-    for k, freq in enumerate((1.0, 1.5, 0.5)):
-        for j in range(2):
-            dims = [
-                torch.sin(2 * math.pi * freq * s + 0.3 * j + d * (k + 1)) * (0.5 + 0.2 * d)
-                for d in range(D)
-            ]
-            demos.append(torch.stack(dims, -1))
-    x = torch.stack(demos)
-    return x - x.mean(dim=(0, 1))
-
-
-def random_batch(
-    demos: torch.Tensor, b: int = 32, l_sub: int = 8, gen: torch.Generator | None = None
-) -> Batch:
-    n, t_len, _ = demos.shape
-    idx = torch.randint(0, n, (b,), generator=gen)
-    t = torch.randint(0, t_len - l_sub + 1, (b,), generator=gen)[:, None] + torch.arange(l_sub)
-    d = demos[idx]
-    x = d[torch.arange(b)[:, None], t]
-    return Batch(x=x, t=t, x_start=d[:, 0], x_goal=d[:, -1], demo=d, demo_index=idx, label=idx // 2)
-
-
-def small_model(**kw) -> AEDMPTwin:
-    torch.manual_seed(0)
-    return AEDMPTwin(AEDMPTwinConfig(**{**SMALL, **kw}))
-
-
-def test_shapes_and_deterministic_loss():
+def test_shapes_and_deterministic_loss(small_model, sinusoids, random_batch):
     m = small_model()
     demos = sinusoids()
     batch = random_batch(demos)
@@ -69,18 +41,18 @@ def test_shapes_and_deterministic_loss():
     assert set(terms) >= {"se_frame", "se_dmp", "recon_mse"}
     n = demos.shape[0]
     r = m.generate(demos)
-    assert r.x.shape == (n, T, D) and r.z.shape == (n, T, 3)
-    assert m.forcing_weights(demos).shape == (n, 10, 3)
+    assert r.x.shape == (n, T, D) and r.z.shape == (n, T, m.latent_dim)
+    assert m.forcing_weights(demos).shape == (n, m.config.n_basis, m.latent_dim)
     torch.testing.assert_close(m.reconstruct(demos), r.x)
 
 
-def test_loss_is_the_weighted_sum_of_the_two_paths():
+def test_loss_is_the_weighted_sum_of_the_two_paths(small_model, sinusoids, random_batch):
     m = small_model(frame_weight=0.5, dmp_weight=2.0)
     loss, terms = m.loss(random_batch(sinusoids()))
     torch.testing.assert_close(loss.detach(), 0.5 * terms["se_frame"] + 2.0 * terms["se_dmp"])
 
 
-def test_gradients_reach_encoder_decoder_and_mlp_w():
+def test_gradients_reach_encoder_decoder_and_mlp_w(small_model, sinusoids, random_batch):
     m = small_model()
     loss, _ = m.loss(random_batch(sinusoids()))
     loss.backward()
@@ -91,7 +63,7 @@ def test_gradients_reach_encoder_decoder_and_mlp_w():
         )
 
 
-def test_generate_equals_step_by_step_rollout():
+def test_generate_equals_step_by_step_rollout(small_model, sinusoids):
     m = small_model(goal_scaling="normalised")
     demos = sinusoids()
     with torch.no_grad():
@@ -101,12 +73,14 @@ def test_generate_equals_step_by_step_rollout():
         scale = core.goal_scale(m.dmp, g, z0)
         phi = core.basis_matrix(torch.arange(T - 1) / (T - 1), m.dmp)
         f = torch.einsum("tk,nkz->ntz", phi, m.forcing_weights(demos)) * scale[:, None]
-        ref, _ = core.rollout_reference(m.dmp, m.dt, z0, (z[:, 1] - z0) / m.dt, g, f)
+        ref, _ = core.rollout(m.dmp, m.dt, z0, (z[:, 1] - z0) / m.dt, g, f, reference=True)
     torch.testing.assert_close(r.z, ref, atol=1e-4, rtol=1e-4)
 
 
-def test_short_training_lowers_the_loss_and_generates_the_demonstrations():
-    m = small_model()
+def test_short_training_lowers_the_loss_and_generates_the_demonstrations(
+    small_model, sinusoids, random_batch
+):
+    m = small_model(**TRAINABLE)
     demos = sinusoids()
     gen = torch.Generator().manual_seed(0)
     opt = torch.optim.Adam(m.parameters(), lr=3e-3)
@@ -124,13 +98,13 @@ def test_short_training_lowers_the_loss_and_generates_the_demonstrations():
     assert gen_mse < 0.1 * float(demos.var())
 
 
-def test_family_is_the_twin_not_ref_5():
+def test_family_is_the_twin_not_ref_5(small_model):
     m = small_model()
     assert m.family == "ae_dmp_twin" and hasattr(m, "mlp_w")
     assert type(build_model("ae_dmp_twin", n_dims=D, n_steps=T)) is AEDMPTwin
 
 
-def test_round_trip_through_build_model():
+def test_round_trip_through_build_model(small_model, sinusoids):
     m = small_model(init_velocity="encoder", init_frames=3)
     demos = sinusoids()
     with torch.no_grad():
@@ -152,7 +126,7 @@ def test_round_trip_through_build_model():
         ("init_frames", T + 1),
     ],
 )
-def test_bad_config_values_raise_config_error_naming_the_key(key, value):
+def test_bad_config_values_raise_config_error_naming_the_key(key, value, tiny_config):
     with pytest.raises(ConfigError) as info:
-        AEDMPTwinConfig(**{**SMALL, key: value})
+        tiny_config("ae_dmp_twin", **{"n_dims": D, "n_steps": T, key: value})
     assert info.value.key == key

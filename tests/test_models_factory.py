@@ -11,7 +11,7 @@ from vaedmp.errors import ConfigError
 from vaedmp.models.base import MovementModel
 from vaedmp.models.factory import FAMILIES, SINGLE_HIDDEN, build_model, config_keys
 
-DATA = dict(n_dims=3, n_steps=30)
+DATA = {"n_dims": 3, "n_steps": 30}
 FAMILY_OF = {
     "vae_dmp": "vae_dmp",
     "vae_dmp_single": "vae_dmp",

@@ -7,18 +7,14 @@ import torch
 
 from vaedmp.data.batch import Batch
 from vaedmp.errors import ConfigError, VaedmpError
+from vaedmp.models.base import DynamicsModel
 from vaedmp.models.factory import build_model
 from vaedmp.models.vae import VAE, VAEConfig
 
 T, D = 20, 4
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def demos() -> torch.Tensor:
@@ -32,7 +28,7 @@ def demos() -> torch.Tensor:
 
 def small_model(**kw) -> VAE:
     torch.manual_seed(0)
-    return VAE(VAEConfig(**{**dict(n_dims=D, n_steps=T, latent_dim=2, hidden=32), **kw}))
+    return VAE(VAEConfig(**{**{"n_dims": D, "n_steps": T, "latent_dim": 2, "hidden": 32}, **kw}))
 
 
 def test_shapes_and_reconstruct_is_decode_of_encode():
@@ -47,17 +43,13 @@ def test_shapes_and_reconstruct_is_decode_of_encode():
 
 
 def test_has_no_dynamics():
+    """The VAE is no DynamicsModel: it has none of the DMP methods, and says so."""
     m = small_model()
-    assert m.has_dynamics is False
-    x = demos()
-    for call in (
-        lambda: m.generate(x),
-        lambda: m.forcing_weights(x),
-        lambda: m.initial_state(x),
-        lambda: m.rollout_latent(x[:, 0, :2], x[:, 0, :2], x[:, 0, :2], x[:, :5, :2], T),
-    ):
-        with pytest.raises(VaedmpError, match="no dynamics"):
-            call()
+    assert m.has_dynamics is False and not isinstance(m, DynamicsModel)
+    for name in ("generate", "forcing_weights", "initial_state", "rollout_latent"):
+        assert not hasattr(m, name)
+    with pytest.raises(VaedmpError, match="no dynamics"):
+        raise m._no_dynamics()
 
 
 def test_gradients_and_annealing():
@@ -119,5 +111,5 @@ def test_round_trip_through_build_model():
 )
 def test_bad_config_values_raise_config_error_naming_the_key(key, value):
     with pytest.raises(ConfigError) as info:
-        VAEConfig(**{**dict(n_dims=D, n_steps=T), key: value})
+        VAEConfig(**{**{"n_dims": D, "n_steps": T}, key: value})
     assert info.value.key == key

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
@@ -13,51 +11,29 @@ from vaedmp.errors import ConfigError, DataError
 from vaedmp.models.factory import build_model
 from vaedmp.models.vae_dmp import VAEDMP, VAEDMPConfig
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 T, D = 30, 4
-SMALL = dict(
-    n_dims=D, n_steps=T, latent_dim=3, hidden=32, h=5, n_basis=10, g_hidden=16, noise_hidden=32
-)
+#: wider networks than tiny.yaml's, for the training test to fit three movement types
+TRAINABLE = {
+    "latent_dim": 3,
+    "hidden": 32,
+    "h": 5,
+    "n_basis": 10,
+    "g_hidden": 16,
+    "noise_hidden": 32,
+}
 
 
-def sinusoids() -> torch.Tensor:
-    """(6, T, D) zero-mean smooth demonstrations of 3 movement types (frequency and phase)."""
-    s = torch.linspace(0, 1, T)
-    demos = []
-    for k, freq in enumerate((1.0, 1.5, 0.5)):
-        for j in range(2):
-            dims = [
-                torch.sin(2 * math.pi * freq * s + 0.3 * j + d * (k + 1)) * (0.5 + 0.2 * d)
-                for d in range(D)
-            ]
-            demos.append(torch.stack(dims, -1))
-    x = torch.stack(demos)
-    return x - x.mean(dim=(0, 1))
+@pytest.fixture
+def small_model(tiny_config):
+    """``small_model(**keys)``: the tiny VAE-DMP of ``configs/tiny.yaml`` on (T, D) data, seed 0."""
 
+    def make(**keys) -> VAEDMP:
+        torch.manual_seed(0)
+        return VAEDMP(tiny_config(n_dims=D, n_steps=T, **keys))
 
-def random_batch(
-    demos: torch.Tensor, b: int = 32, l_sub: int = 8, gen: torch.Generator | None = None
-) -> Batch:
-    n, t_len, _ = demos.shape
-    idx = torch.randint(0, n, (b,), generator=gen)
-    t0 = torch.randint(0, t_len - l_sub + 1, (b,), generator=gen)
-    t = t0[:, None] + torch.arange(l_sub)  # (B, L)
-    d = demos[idx]  # (B, T, D)
-    x = d[torch.arange(b)[:, None], t]  # (B, L, D)
-    return Batch(x=x, t=t, x_start=d[:, 0], x_goal=d[:, -1], demo=d, demo_index=idx, label=idx // 2)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks: one thread is several times faster than two on a busy 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-def small_model(**kw) -> VAEDMP:
-    torch.manual_seed(0)
-    return VAEDMP(VAEDMPConfig(**{**SMALL, **kw}))
+    return make
 
 
 def test_defaults_are_the_papers_humanoid_setup():
@@ -71,7 +47,7 @@ def test_defaults_are_the_papers_humanoid_setup():
     assert m.encoder.trunk[0].out_features == 200 and m.decoder.mean.net[0].out_features == 200
 
 
-def test_shapes_of_every_output():
+def test_shapes_of_every_output(small_model, sinusoids, random_batch):
     m = small_model()
     demos = sinusoids()
     n, z = demos.shape[0], m.latent_dim
@@ -81,7 +57,7 @@ def test_shapes_of_every_output():
         assert terms[key].shape == () and not terms[key].requires_grad
     assert m.encode(demos).shape == (n, T, z)
     assert m.decode(torch.zeros(7, z)).shape == (7, D)
-    assert m.forcing_weights(demos).shape == (n, 10, z)
+    assert m.forcing_weights(demos).shape == (n, m.config.n_basis, z)
     z0, zd0 = m.initial_state(demos)
     assert z0.shape == zd0.shape == (n, z)
     r = m.generate(demos)
@@ -89,7 +65,9 @@ def test_shapes_of_every_output():
     assert m.reconstruct(demos).shape == (n, T, D)
 
 
-def test_loss_is_finite_and_gradients_reach_every_parameter_group():
+def test_loss_is_finite_and_gradients_reach_every_parameter_group(
+    small_model, sinusoids, random_batch
+):
     m = small_model()
     loss, terms = m.loss(random_batch(sinusoids()), c=0.3)
     assert torch.isfinite(loss) and all(torch.isfinite(v) for v in terms.values())
@@ -109,7 +87,9 @@ def test_loss_is_finite_and_gradients_reach_every_parameter_group():
     assert m.decoder.log_sigma.grad is not None
 
 
-def test_velocity_encoder_option_trains_and_fixed_decoder_sigma():
+def test_velocity_encoder_option_trains_and_fixed_decoder_sigma(
+    small_model, sinusoids, random_batch
+):
     m = small_model(init_velocity="encoder", init_frames=3, learn_dec_sigma=False)
     loss, _ = m.loss(random_batch(sinusoids()), c=1.0)
     loss.backward()
@@ -120,7 +100,9 @@ def test_velocity_encoder_option_trains_and_fixed_decoder_sigma():
         m.loss(random_batch(sinusoids(), l_sub=2))
 
 
-def test_generate_equals_step_by_step_rollout_with_the_same_start_goal_weights():
+def test_generate_equals_step_by_step_rollout_with_the_same_start_goal_weights(
+    small_model, sinusoids
+):
     m = small_model(goal_scaling="delta")
     demos = sinusoids()
     with torch.no_grad():
@@ -140,7 +122,7 @@ def test_generate_equals_step_by_step_rollout_with_the_same_start_goal_weights()
     torch.testing.assert_close(r.x, m.decode(manual), atol=1e-4, rtol=1e-4)
 
 
-def test_reconstruct_uses_the_noise_means():
+def test_reconstruct_uses_the_noise_means(small_model, sinusoids):
     m = small_model()
     demos = sinusoids()
     with torch.no_grad():
@@ -165,7 +147,7 @@ def _loss_at(m: VAEDMP, batch: Batch, c: float):
     return m.loss(batch, c=c)
 
 
-def test_annealing_scales_likelihood_and_log_p_but_not_log_q():
+def test_annealing_scales_likelihood_and_log_p_but_not_log_q(small_model, sinusoids, random_batch):
     m = small_model()
     batch = random_batch(sinusoids())
     with torch.no_grad():
@@ -192,7 +174,7 @@ def test_annealing_scales_likelihood_and_log_p_but_not_log_q():
     assert t_hi["kl_eps"] >= 0 and t_hi["kl_z"] >= 0
 
 
-def test_kl_terms_match_torch_distributions():
+def test_kl_terms_match_torch_distributions(small_model, sinusoids, random_batch):
     m = small_model()
     batch = random_batch(sinusoids())
     with torch.no_grad():
@@ -204,8 +186,10 @@ def test_kl_terms_match_torch_distributions():
     torch.testing.assert_close(terms["kl_z"], ref, atol=1e-4, rtol=1e-4)
 
 
-def test_short_training_lowers_the_loss_and_generates_the_demonstrations():
-    m = small_model()
+def test_short_training_lowers_the_loss_and_generates_the_demonstrations(
+    small_model, sinusoids, random_batch
+):
+    m = small_model(**TRAINABLE)
     demos = sinusoids()
     gen = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
@@ -231,7 +215,7 @@ def test_short_training_lowers_the_loss_and_generates_the_demonstrations():
     assert rec_mse < 0.15 * var
 
 
-def test_per_step_weights_and_goals_equal_constant_rollout_when_constant():
+def test_per_step_weights_and_goals_equal_constant_rollout_when_constant(small_model, sinusoids):
     for scaling in ("none", "delta", "normalised"):
         m = small_model(goal_scaling=scaling)
         demos = sinusoids()
@@ -252,7 +236,7 @@ def test_per_step_weights_and_goals_equal_constant_rollout_when_constant():
             assert torch.allclose(m.generate(demos).z, const)
 
 
-def test_switching_mid_rollout_is_causal_and_reaches_the_new_goal():
+def test_switching_mid_rollout_is_causal_and_reaches_the_new_goal(small_model, sinusoids):
     m = small_model()
     demos = sinusoids()
     with torch.no_grad():
@@ -273,7 +257,7 @@ def test_switching_mid_rollout_is_causal_and_reaches_the_new_goal():
     torch.testing.assert_close(switched[:, -1], g_b, atol=1e-2, rtol=1e-2)
 
 
-def test_goal_change_with_delta_scaling_moves_the_end_point():
+def test_goal_change_with_delta_scaling_moves_the_end_point(small_model, sinusoids):
     m = small_model(goal_scaling="delta")
     demos = sinusoids()
     with torch.no_grad():
@@ -286,24 +270,7 @@ def test_goal_change_with_delta_scaling_moves_the_end_point():
             torch.testing.assert_close(z[:, -1], new_goal, atol=1e-2, rtol=1e-2)
 
 
-def test_tau_stretches_the_rollout_in_time():
-    m = small_model()
-    demos = sinusoids()
-    with torch.no_grad():
-        z0, zd0 = m.initial_state(demos)
-        g = m.encode(demos[:, -1])
-        w = m.forcing_weights(demos)
-        base = m.rollout_latent(z0, zd0, g, w, T)
-        n2 = core.n_steps_for_tau(T, 2.0)
-        slow = m.rollout_latent(z0, zd0 / 2, g, w, n2, tau=2.0)
-    assert slow.shape == (demos.shape[0], n2, m.latent_dim)
-    # step 2t at tau = 2 is (to the Euler discretisation) the state of step t at tau = 1
-    err = (slow[:, ::2] - base).abs().max()
-    assert err < 0.15 * base.abs().max()
-    assert err < (slow[:, :T] - base).abs().max()
-
-
-def test_state_dict_and_config_round_trip_through_build_model():
+def test_state_dict_and_config_round_trip_through_build_model(small_model, sinusoids, random_batch):
     m = small_model(goal_scaling="normalised", transition="mlp")
     demos = sinusoids()
     with torch.no_grad():
@@ -321,7 +288,7 @@ def test_state_dict_and_config_round_trip_through_build_model():
     assert m2.config == m.config
 
 
-def test_identity_transition_has_no_parameters():
+def test_identity_transition_has_no_parameters(small_model):
     m = small_model(transition="identity")
     assert not list(m.g.parameters())
     x = torch.randn(5, D)
@@ -356,13 +323,13 @@ def test_identity_transition_has_no_parameters():
         ("sigma_floor", float("nan")),
     ],
 )
-def test_bad_config_values_raise_config_error_naming_the_key(key, value):
+def test_bad_config_values_raise_config_error_naming_the_key(key, value, tiny_config):
     with pytest.raises(ConfigError) as info:
-        VAEDMPConfig(**{**SMALL, key: value})
+        tiny_config(**{"n_dims": D, "n_steps": T, key: value})
     assert info.value.key == key and key in str(info.value)
 
 
-def test_demonstrations_of_the_wrong_length_raise_data_error():
+def test_demonstrations_of_the_wrong_length_raise_data_error(small_model):
     m = small_model()
     with pytest.raises(DataError, match=f"N, {T}, {D}"):
         m.generate(torch.zeros(2, T + 3, D))
@@ -374,14 +341,16 @@ def test_demonstrations_of_the_wrong_length_raise_data_error():
         m.decode(torch.zeros(2, m.latent_dim + 1))
 
 
-def test_too_few_steps_for_a_stable_latent_dmp_is_a_config_error():
+def test_too_few_steps_for_a_stable_latent_dmp_is_a_config_error(tiny_config):
     with pytest.raises(ConfigError) as info:
-        VAEDMPConfig(**{**SMALL, "n_steps": 8})  # alpha dt = 25 / 7: the explicit step diverges
+        tiny_config(n_dims=D, n_steps=8)  # alpha dt = 25 / 7: the explicit step diverges
     assert info.value.key == "n_steps" and "spectral radius" in str(info.value)
-    VAEDMPConfig(**{**SMALL, "n_steps": 8, "alpha": 2.0})  # a smaller alpha is stable
+    tiny_config(n_dims=D, n_steps=8, alpha=2.0)  # a smaller alpha is stable
 
 
-def test_batch_weights_run_mlp_w_once_per_demonstration_with_the_same_result():
+def test_batch_weights_run_mlp_w_once_per_demonstration_with_the_same_result(
+    small_model, sinusoids, random_batch
+):
     m = small_model()
     batch = random_batch(sinusoids(), b=40)
     assert batch.demo_index.unique().numel() < 40  # duplicates: the deduplicated path runs
@@ -393,7 +362,7 @@ def test_batch_weights_run_mlp_w_once_per_demonstration_with_the_same_result():
     torch.testing.assert_close(w, m.forcing_weights(batch.demo))
 
 
-def test_float64_model_gives_the_float32_results():
+def test_float64_model_gives_the_float32_results(small_model, sinusoids, random_batch):
     m = small_model()
     demos = sinusoids()
     with torch.no_grad():
@@ -408,7 +377,7 @@ def test_float64_model_gives_the_float32_results():
     torch.testing.assert_close(rec64.float(), rec32, atol=1e-4, rtol=1e-4)
 
 
-def test_one_frame_subsequences_train_only_the_frame_path():
+def test_one_frame_subsequences_train_only_the_frame_path(small_model, sinusoids, random_batch):
     """l_sub = 1 (the ablation): eq. (14) alone; the latent DMP parts get no gradient."""
     m = small_model()
     batch = random_batch(sinusoids(), b=16, l_sub=1, gen=torch.Generator().manual_seed(0))

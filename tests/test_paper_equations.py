@@ -31,28 +31,23 @@ T, D, Z, K = 16, 3, 2, 6
 ALPHA = 12.0  # not the default 25: beta = alpha / 4 = 3 is then a value of its own
 BETA = ALPHA / 4.0
 DT = 1.0 / (T - 1)
-SMALL = dict(
-    n_dims=D,
-    n_steps=T,
-    latent_dim=Z,
-    hidden=16,
-    h=3,
-    n_basis=K,
-    g_hidden=8,
-    noise_hidden=12,
-    alpha=ALPHA,
-    w_eps_init=1.0,
-)
+SMALL = {
+    "n_dims": D,
+    "n_steps": T,
+    "latent_dim": Z,
+    "hidden": 16,
+    "h": 3,
+    "n_basis": K,
+    "g_hidden": 8,
+    "noise_hidden": 12,
+    "alpha": ALPHA,
+    "w_eps_init": 1.0,
+}
 LOG_2PI = math.log(2.0 * math.pi)
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 # ---------------------------------------------------------------------------- hand computations
@@ -354,8 +349,8 @@ def test_beta_defaults_to_alpha_over_4():
         assert core.DMPConfig(alpha=alpha).beta_ == alpha / 4
         assert core.DMPConfig(alpha=alpha, beta=2.0).beta_ == 2.0
         joint = JointDMPConfig(n_dims=D, n_steps=70, alpha=alpha)
-        assert joint.dmp_config.beta_ == alpha / 4
-        assert JointDMPConfig(n_dims=D, n_steps=70, alpha=alpha, beta=2.0).dmp_config.beta_ == 2.0
+        assert joint.dmp_config().beta_ == alpha / 4
+        assert JointDMPConfig(n_dims=D, n_steps=70, alpha=alpha, beta=2.0).dmp_config().beta_ == 2.0
     m = vae_dmp()
     assert m.config.dmp_config().beta_ == BETA and m.dmp.beta_ == BETA
     assert m.mlp_w.w_scale == ALPHA * BETA and m.eps_scale == ALPHA * BETA
@@ -480,19 +475,19 @@ def test_joint_dmp_fit_and_rollout_by_hand_with_g_minus_y0_scaling():
     y = reaching()
     w, phi, z_dot0 = hand_joint_fit(y, cfg.reg)
     y0, g = y[:, 0], y[:, -1]
-    kw = dict(alpha=ALPHA_J, beta=ALPHA_J / 4, dt=1.0 / (TJ - 1))
+    kw = {"alpha": ALPHA_J, "beta": ALPHA_J / 4, "dt": 1.0 / (TJ - 1)}
     forcing = torch.einsum("tk,nkd->ntd", phi, w)
     want, _ = hand_loop(y0, z_dot0, g, forcing * (g - y0)[:, None], **kw)
     torch.testing.assert_close(m.generate(y).x, want, rtol=1e-8, atol=1e-8)
     assert float((want - y).abs().max()) < 0.05  # the fit is good: not a vacuous comparison
     # a new start and goal: f scaled by (g' - y0'), the velocity by (g' - y0') / (g - y0)
-    fit = fit_weights(y, cfg.dmp_config, 1.0 / (TJ - 1), cfg.reg)
+    fit = fit_weights(y, cfg.dmp_config(), 1.0 / (TJ - 1), cfg.reg)
     new_g, new_y0 = g + torch.tensor([0.3, -0.2, 0.5]), y0 - 0.4
     ratio = (new_g - new_y0) / (g - y0)
     want_new, _ = hand_loop(
         new_y0, z_dot0 * ratio, new_g, forcing * (new_g - new_y0)[:, None], **kw
     )
-    got_new = rollout_joint(fit, cfg.dmp_config, goal=new_g, start=new_y0, tau=1.0)
+    got_new = rollout_joint(fit, cfg.dmp_config(), goal=new_g, start=new_y0, tau=1.0)
     torch.testing.assert_close(got_new, want_new, rtol=1e-8, atol=1e-8)
     # the model's latent rollout scales by (z_goal - z0)
     got_lat = m.rollout_latent(new_y0, z_dot0, new_g, w, TJ)

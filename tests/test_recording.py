@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,9 @@ rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from vaedmp.data import pose as pose_mod  # noqa: E402
-from vaedmp.viz import recording as R  # noqa: E402
+from vaedmp.viz import compare as R  # noqa: E402
+from vaedmp.viz import experiment_recordings as X  # noqa: E402
+from vaedmp.viz import style as S  # noqa: E402
 
 RERUN = Path(sys.executable).parent / "rerun"
 
@@ -132,7 +135,7 @@ def test_method_pose_latent_joints_and_error_values(compare_rrd, deepmimic):
     np.testing.assert_allclose(np.array([r[2][0] for r in z_rows]), vae.z[i], atol=1e-6)
     z3 = column(path, f"/latent/ae-dmp/d{i}/now", "Points3D:positions")
     np.testing.assert_allclose(np.array([r[2][0] for r in z3]), tracks[1].z[i][:, :3], atol=1e-6)
-    jname = R.slug(deepmimic.joint_names[3])
+    jname = S.slug(deepmimic.joint_names[3])
     for method, x in (("ground_truth", deepmimic.values), ("dmp", tracks[2].x)):
         s = column(path, f"/joints/{jname}/d{i}/{method}", "Scalars:scalars")
         np.testing.assert_allclose(np.array([r[2][0] for r in s]), x[i, :, 3], atol=1e-12)
@@ -156,28 +159,28 @@ def test_static_metadata_and_colours(compare_rrd, deepmimic):
     # one colour per method; the latent trajectory in the class colour of its demonstration
     style = column(
         path,
-        f"/joints/{R.slug(deepmimic.joint_names[0])}/d0/vae-dmp",
+        f"/joints/{S.slug(deepmimic.joint_names[0])}/d0/vae-dmp",
         "SeriesLines:colors",
         static=True,
     )
     rgba = style[0][2][0]
-    assert (rgba >> 24, (rgba >> 16) & 255, (rgba >> 8) & 255) == R.METHOD_COLORS["vae-dmp"]
+    assert (rgba >> 24, (rgba >> 16) & 255, (rgba >> 8) & 255) == S.METHOD_COLORS["vae-dmp"]
     for i in idx:
         lines = column(path, f"/latent/vae-dmp/d{i}/trajectory", "LineStrips2D:colors", static=True)
         rgba = lines[0][2][0]
         cls = deepmimic.classes.index(deepmimic.labels[i])
-        assert (rgba >> 24, (rgba >> 16) & 255, (rgba >> 8) & 255) == R.class_color(cls)
+        assert (rgba >> 24, (rgba >> 16) & 255, (rgba >> 8) & 255) == S.class_color(cls)
 
 
 def test_every_family_has_a_display_name_and_its_own_colour():
     from vaedmp.models.factory import FAMILIES
 
     for family in FAMILIES:
-        assert R.slug(R.FAMILY_NAMES[family]) in R.METHOD_COLORS, family
+        assert S.slug(S.FAMILY_NAMES[family]) in S.METHOD_COLORS, family
     # AE-DMP [5] and the AE-DMP twin (VAE-DMP without noise) are told apart
-    assert R.FAMILY_NAMES["ae_dmp"] == "AE-DMP" and R.FAMILY_NAMES["ae_dmp_twin"] == "AE-DMP twin"
-    assert R.method_color("ae_dmp_twin") == R.method_color("AE-DMP twin")
-    assert R.method_color("ae_dmp_twin") != R.method_color("ae_dmp")
+    assert S.FAMILY_NAMES["ae_dmp"] == "AE-DMP" and S.FAMILY_NAMES["ae_dmp_twin"] == "AE-DMP twin"
+    assert S.method_color("ae_dmp_twin") == S.method_color("AE-DMP twin")
+    assert S.method_color("ae_dmp_twin") != S.method_color("ae_dmp")
 
 
 def test_demonstrations_are_spread_apart(compare_rrd):
@@ -242,6 +245,88 @@ def test_record_models_runs_each_model(tmp_path):
     np.testing.assert_allclose(np.array([r[2][0] for r in s]), want[1, :, 2], atol=1e-5)
 
 
+@dataclass
+class FakeRun:
+    """What record_runs needs of a run: the model, its data, its id and its config."""
+
+    model: object
+    demos: object
+    run_id: str
+    config: object
+
+
+def _meta(path):
+    meta = {}
+    for c in chunks(path, "/meta", static=True):
+        for row in c.to_record_batch().to_pylist():
+            meta.update({k: v for k, v in row.items() if v is not None})
+    return meta
+
+
+def test_record_runs_compares_runs_on_the_first_runs_data(tmp_path):
+    import json
+
+    import torch
+
+    from conftest import make_demos
+    from vaedmp.models.base import predict
+    from vaedmp.models.factory import build_model
+
+    d1 = make_demos(n_steps=20, n_dims=4)
+    d2 = make_demos(n_steps=20, n_dims=4, seed=3)  # same shapes and names, other statistics
+    torch.manual_seed(0)
+    vae = build_model("vae_dmp", n_dims=4, n_steps=20, latent_dim=2)
+    dmp = build_model("joint_dmp", n_dims=4, n_steps=20)
+    dmp.fit_closed_form(torch.as_tensor(d2.normalised(), dtype=torch.float32))
+    dmp2 = build_model("joint_dmp", n_dims=4, n_steps=20)
+    dmp2.fit_closed_form(torch.as_tensor(d1.normalised(), dtype=torch.float32))
+    runs = [
+        FakeRun(vae, d1, "aaaaaaaa1111", {"latent_dim": 2}),
+        FakeRun(dmp, d2, "bbbbbbbb2222", {"family": "joint_dmp"}),
+        FakeRun(dmp2, d1, "cccccccc3333", {"family": "joint_dmp"}),
+    ]
+    path = R.record_runs(runs, tmp_path / "runs.rrd", indices=[1, 4], tracking_uri="sqlite:///x")
+    verify(path)
+    ents = entities(path)
+    assert "/latent/vae-dmp/d4/now" in ents and "/pose/dmp/d1/points" not in ents  # no pose spec
+    assert "/error/dmp/mean" in ents and "/error/dmp_cccccccc/mean" in ents  # same family twice
+    meta = _meta(path)
+    assert meta["run_id"] == ["aaaaaaaa1111"] and meta["tracking_uri"] == ["sqlite:///x"]
+    per_run = json.loads(meta["runs"][0])
+    assert [r["method"] for r in per_run] == ["VAE-DMP", "DMP", "DMP cccccccc"]
+    assert [r["data_hash"] for r in per_run] == [
+        d1.content_hash(),
+        d2.content_hash(),
+        d1.content_hash(),
+    ]
+    assert per_run[0]["config"] == {"latent_dim": 2} and per_run[1]["family"] == "joint_dmp"
+    # each model runs on the first run's data normalised with its own run's statistics
+    want = predict(dmp, d1.subset([1, 4]).with_statistics(d2.mean, d2.scale)).executed
+    s = column(path, "/joints/j2/d4/dmp", "Scalars:scalars")
+    np.testing.assert_allclose(np.array([r[2][0] for r in s]), want[1, :, 2], atol=1e-9)
+    gt = column(path, "/joints/j2/d4/ground_truth", "Scalars:scalars")
+    np.testing.assert_allclose(np.array([r[2][0] for r in gt]), d1.values[4, :, 2])
+
+
+def test_record_runs_rejects_runs_that_cannot_be_compared(tmp_path):
+    from conftest import make_demos
+    from vaedmp.models.factory import build_model
+
+    d = make_demos(n_steps=20, n_dims=4)
+    other = make_demos(n_steps=20, n_dims=3)
+    model = build_model("vae_dmp", n_dims=4, n_steps=20, latent_dim=2)
+    small = build_model("vae_dmp", n_dims=3, n_steps=20, latent_dim=2)
+    with pytest.raises(ConfigError, match="at least one"):
+        R.record_runs([], tmp_path / "a.rrd")
+    with pytest.raises(ConfigError, match="first run's T = 20, D = 4"):
+        R.record_runs(
+            [FakeRun(model, d, "r1", {}), FakeRun(small, other, "r2", {})], tmp_path / "a.rrd"
+        )
+    with pytest.raises(ConfigError, match="indices in 0..8"):
+        R.record_runs([FakeRun(model, d, "r1", {})], tmp_path / "a.rrd", indices=[9])
+    assert not (tmp_path / "a.rrd").exists()
+
+
 def test_bad_inputs_raise_clear_errors(deepmimic, tmp_path):
     good = R.MethodTrack("A", deepmimic.values)
     with pytest.raises(DataError, match="x has shape"):
@@ -270,7 +355,7 @@ def test_switching_recording(deepmimic, tmp_path):
     eta = np.concatenate([1 - eta, eta], axis=1)  # (T, 2)
     x = eta[:, :1] * a + eta[:, 1:] * b
     z = np.stack([np.sin(np.arange(t) / 5), np.cos(np.arange(t) / 5), np.zeros(t)], 1)
-    path = R.write_switching_recording(
+    path = X.write_switching_recording(
         tmp_path / "switch.rrd",
         x_switch=x,
         z_switch=z,
@@ -299,7 +384,7 @@ def test_switching_recording(deepmimic, tmp_path):
     zz = column(path, "/latent/switched/now", "Points3D:positions")
     np.testing.assert_allclose(np.array([r[2][0] for r in zz]), z, atol=1e-6)
     with pytest.raises(DataError, match="eta"):
-        R.write_switching_recording(
+        X.write_switching_recording(
             tmp_path / "bad.rrd",
             x_switch=x,
             z_switch=z,
@@ -313,7 +398,7 @@ def test_switching_recording(deepmimic, tmp_path):
 def test_goal_change_recording(kuka, tmp_path):
     opt = kuka.extras["test_joints"][1]  # (T, 6) optimal trajectory to p7
     dmp = opt + np.linspace(0, 0.3, opt.shape[0])[:, None]
-    path = R.write_goal_change_recording(
+    path = X.write_goal_change_recording(
         tmp_path / "goal.rrd",
         methods={"VAE-DMP": opt + 0.01, "DMP": dmp},
         optimal=opt,
@@ -345,7 +430,7 @@ def test_latent_grid_recording(deepmimic, tmp_path):
     grid = np.stack(np.meshgrid(g, g, indexing="ij"), -1)  # (4, 4, 2)
     post = deepmimic.values[0, :16].reshape(4, 4, -1)  # (4, 4, D) stand-in decoded postures
     dens = np.exp(-0.5 * (grid**2).sum(-1)) / (2 * np.pi)
-    path = R.write_latent_grid_recording(
+    path = X.write_latent_grid_recording(
         tmp_path / "grid.rrd",
         grid_z=grid,
         postures=post,
@@ -366,7 +451,7 @@ def test_latent_grid_recording(deepmimic, tmp_path):
     d = column(path, "/latent/grid", "density", static=True)[0][2]
     np.testing.assert_allclose(d, dens.reshape(-1))
     with pytest.raises(DataError, match="density"):
-        R.write_latent_grid_recording(
+        X.write_latent_grid_recording(
             tmp_path / "b.rrd", grid_z=grid, postures=post, density=dens[:2], pose=deepmimic.pose
         )
 

@@ -46,23 +46,11 @@ def postgres_url(tmp_path_factory):
     subprocess.run([str(SCRIPT), "stop", str(pgdir)], capture_output=True, timeout=120)
 
 
-def test_two_workers_on_postgres(postgres_url, tmp_path, monkeypatch):
+def test_two_workers_on_postgres(postgres_url, sweep_base, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     spec = {
         "study": "pg-tiny",
-        "base": {
-            "name": "tiny",
-            "model": {
-                "family": "vae_dmp",
-                "latent_dim": 2,
-                "hidden": 16,
-                "noise_hidden": 16,
-                "g_hidden": 8,
-                "n_basis": 10,
-            },
-            "data": {"source": "deepmimic", "n_steps": 30, "l_sub": 10, "batch_size": 256},
-            "trainer": {"max_epochs": 2},
-        },
+        "base": sweep_base(max_epochs=2),
         "space": {
             "data.l_sub": {"type": "int", "low": 10, "high": 20, "step": 5},
             "trainer.lr": {"type": "float", "low": 1e-4, "high": 1e-2, "log": True},

@@ -18,26 +18,11 @@ from vaedmp.sweep.runner import run_sweep
 from vaedmp.sweep.spec import from_dict
 from vaedmp.sweep.status import format_status, start_dashboard, study_status, trial_config
 
-BASE = {
-    "name": "tiny",
-    "seed": 0,
-    "model": {
-        "family": "vae_dmp",
-        "latent_dim": 2,
-        "hidden": 16,
-        "noise_hidden": 16,
-        "g_hidden": 8,
-        "n_basis": 10,
-    },
-    "data": {"source": "deepmimic", "n_steps": 30, "l_sub": 10, "batch_size": 256},
-    "trainer": {"max_epochs": 3},
-}
 
-
-def tiny_spec(**changes):
+def tiny_spec(base, **changes):
     d = {
         "study": "tiny",
-        "base": BASE,
+        "base": base,
         # l_sub = 40 > n_steps = 30: an impossible combination, recorded as failed
         "space": {
             "data.l_sub": {"choices": [10, 20, 40]},
@@ -52,7 +37,7 @@ def tiny_spec(**changes):
 
 
 @pytest.fixture(scope="module")
-def swept(tmp_path_factory):
+def swept(tmp_path_factory, sweep_base):
     tmp = tmp_path_factory.mktemp("sweep")
     storage = f"sqlite:///{tmp / 'optuna.db'}"
     uri = f"sqlite:///{tmp / 'mlflow.db'}"
@@ -62,7 +47,11 @@ def swept(tmp_path_factory):
     os.chdir(tmp)
     try:
         result = run_sweep(
-            tiny_spec(), storage=storage, tracking_uri=uri, out_dir=str(tmp / "out"), verbose=False
+            tiny_spec(sweep_base()),
+            storage=storage,
+            tracking_uri=uri,
+            out_dir=str(tmp / "out"),
+            verbose=False,
         )
     finally:
         os.chdir(old)
@@ -127,13 +116,13 @@ def test_status_and_trial_config(swept):
         study_status(storage, "no-such-study")
 
 
-def test_cli_status_and_continue(swept, capsys, tmp_path):
+def test_cli_status_and_continue(swept, sweep_base, capsys, tmp_path):
     result, storage, uri, tmp = swept
     assert main(["sweep", "status", "tiny", "--storage", storage, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["study"] == "tiny" and len(out["trials"]) == 5
     spec_file = tmp_path / "tiny.yaml"
-    spec_file.write_text(yaml.safe_dump(tiny_spec().to_dict()))
+    spec_file.write_text(yaml.safe_dump(tiny_spec(sweep_base()).to_dict()))
     # the same command again continues the same study (budget already used: no new trial)
     assert main(["sweep", str(spec_file), "--storage", storage, "--tracking-uri", uri]) == 0
     assert len(optuna.load_study(study_name="tiny", storage=storage).get_trials()) == 5

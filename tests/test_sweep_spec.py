@@ -169,3 +169,39 @@ def test_storage_urls(tmp_path):
     assert pg.kind == "postgresql" and "secret" not in pg.redacted()
     with pytest.raises(ConfigError):
         parse_storage("mysql://x")
+
+
+def test_quoted_choices_stay_strings_and_unquoted_scientific_is_a_float(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "study: s\nbase: {model: {family: vae_dmp}}\n"
+        "space:\n"
+        '  data.options.tag: {choices: ["1e-3", 1e-3, walk]}\n'
+        "  trainer.lr: {type: float, low: 1e-4, high: 1E-2, log: true}\n"
+        "timeout: 1e3\n"
+    )
+    spec = load_spec(path)
+    tag, lr = spec.space
+    assert tag.choices == ["1e-3", 1e-3, "walk"] and isinstance(tag.choices[1], float)
+    assert (lr.low, lr.high) == (1e-4, 1e-2) and spec.timeout == 1000.0
+
+
+@pytest.mark.parametrize(
+    ("line", "key", "expected"),
+    [
+        ("objective: {metric: val/gen_rmse, direction: up}", "objective.direction", "one of"),
+        ("n_trials: many", "n_trials", "an integer"),
+        ("timeout: soon", "timeout", "a number or null"),
+    ],
+)
+def test_a_value_of_the_wrong_type_names_the_key_and_the_line(tmp_path, line, key, expected):
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "study: s\nbase: {model: {family: vae_dmp}}\n"
+        "space:\n  model.alpha: {low: 1.0, high: 2.0}\n" + line + "\n"
+    )
+    with pytest.raises(DataError) as info:
+        load_spec(path)
+    assert info.value.path == str(path) and info.value.line == 5
+    assert f"config key {key!r}" in str(info.value) and expected in str(info.value)
+    assert isinstance(info.value.__cause__, ConfigError) and info.value.__cause__.key == key

@@ -157,7 +157,9 @@ def test_killed_worker_trial_is_failed_and_retried(tmp_path, kind):
     study = optuna.load_study(study_name="mech", storage=make_storage(storage))
     killed = study.get_trials()[0]
     assert killed.state == TrialState.RUNNING  # nobody knows yet
-    time.sleep(4)  # > heartbeat grace (3 s)
+    if kind == "sqlite":  # the heartbeat must go stale: wait past its grace (3 s)
+        time.sleep(4)
+    # the journal storage needs no wait: the next worker sees that host:pid is gone
     run_worker(spec, storage, objective=lambda t: t.suggest_float("model.alpha", 5.0, 50.0))
     trials = study.get_trials()
     assert trials[0].state == TrialState.FAIL

@@ -9,37 +9,15 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import tiny_run_config
 from vaedmp.errors import VaedmpError
-from vaedmp.train.api import load_run, train
+from vaedmp.train.api import train
 from vaedmp.train.callbacks import anneal_c
-
-TINY_MODEL = {
-    "family": "vae_dmp",
-    "latent_dim": 2,
-    "hidden": 16,
-    "h": 2,
-    "n_basis": 5,
-    "noise_hidden": 16,
-    "g_hidden": 8,
-}
+from vaedmp.train.runs import load_run
 
 
 def tiny_config(epochs=2, model=None, **trainer):
-    return {
-        "name": "test",
-        "seed": 0,
-        "model": dict(model or TINY_MODEL),
-        "data": {
-            "source": "tiny",
-            "n_steps": None,
-            "l_sub": 5,
-            "stride": 3,
-            "batch_size": 16,
-            "val_fraction": 0.34,
-        },
-        "trainer": {"max_epochs": epochs, "lr": 3e-3, "anneal_epochs": 4, **trainer},
-        "tracking": {"record": False},
-    }
+    return tiny_run_config(epochs, model, **trainer)
 
 
 def _client(uri):
@@ -146,18 +124,11 @@ class _PoisonAt(pl.Callback):
 
 
 def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(
-    tiny_demos, mlflow_uri, tmp_path
+    train_tiny, mlflow_uri, tmp_path
 ):
     cfg = tiny_config(epochs=4)
     with pytest.raises(VaedmpError, match=r"training loss is nan at epoch 2, step \d+") as err:
-        train(
-            cfg,
-            demos=tiny_demos,
-            tracking_uri=mlflow_uri,
-            out_dir=tmp_path,
-            callbacks=[_PoisonAt(2)],
-            progress=False,
-        )
+        train_tiny(cfg, callbacks=[_PoisonAt(2)])
     assert "last good checkpoint" in str(err.value)
     cl = _client(mlflow_uri)
     (run,) = cl.search_runs([cl.get_experiment_by_name("test").experiment_id])
@@ -179,17 +150,9 @@ class _Prune(pl.Callback):
         raise TrialPruned("pruned at epoch 0")
 
 
-def test_pruned_run_ends_killed(tiny_demos, mlflow_uri, tmp_path):
+def test_pruned_run_ends_killed(train_tiny, mlflow_uri):
     with pytest.raises(TrialPruned):
-        train(
-            tiny_config(epochs=3),
-            demos=tiny_demos,
-            tracking_uri=mlflow_uri,
-            out_dir=tmp_path,
-            callbacks=[_Prune()],
-            progress=False,
-            parent_run_id="parent123",
-        )
+        train_tiny(tiny_config(epochs=3), callbacks=[_Prune()], parent_run_id="parent123")
     cl = _client(mlflow_uri)
     (run,) = cl.search_runs([cl.get_experiment_by_name("test").experiment_id])
     assert run.info.status == "KILLED"
@@ -197,23 +160,10 @@ def test_pruned_run_ends_killed(tiny_demos, mlflow_uri, tmp_path):
     assert "pruned at epoch 0" in run.data.tags["vaedmp.failure"]
 
 
-def test_resume_continues_run_and_annealing(tiny_demos, mlflow_uri, tmp_path):
-    first = train(
-        tiny_config(epochs=2),
-        demos=tiny_demos,
-        tracking_uri=mlflow_uri,
-        out_dir=tmp_path,
-        progress=False,
-    )
+def test_resume_continues_run_and_annealing(train_tiny, tiny_demos, mlflow_uri, tmp_path):
+    first = train_tiny(tiny_config(epochs=2))
     steps_per_epoch = len(first.datamodule.train_dataloader())
-    res = train(
-        tiny_config(epochs=4),
-        demos=tiny_demos,
-        tracking_uri=mlflow_uri,
-        out_dir=tmp_path,
-        progress=False,
-        resume=first.run_id,
-    )
+    res = train_tiny(tiny_config(epochs=4), resume=first.run_id)
     assert res.run_id == first.run_id
     cl = _client(mlflow_uri)
     hist = cl.get_metric_history(res.run_id, "train/anneal_c")

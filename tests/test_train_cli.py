@@ -14,18 +14,9 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import tiny_run_config
 from vaedmp.cli import main
-from vaedmp.train.cli import split_dotted
-
-TINY_MODEL = {
-    "family": "vae_dmp",
-    "latent_dim": 2,
-    "hidden": 16,
-    "h": 2,
-    "n_basis": 5,
-    "noise_hidden": 16,
-    "g_hidden": 8,
-}
+from vaedmp.cli.train import split_dotted
 
 
 def write_source(demos, path: Path) -> Path:
@@ -40,23 +31,8 @@ def write_source(demos, path: Path) -> Path:
 
 
 def write_config(tmp_path: Path, source: Path, epochs: int = 2) -> Path:
-    cfg = {
-        "name": "cli",
-        "seed": 0,
-        "model": TINY_MODEL,
-        "data": {
-            "source": str(source),
-            "n_steps": None,
-            "l_sub": 5,
-            "stride": 3,
-            "batch_size": 16,
-            "val_fraction": 0.34,
-        },
-        "trainer": {"max_epochs": epochs, "lr": 3e-3, "anneal_epochs": 4},
-        "tracking": {"record": False},
-    }
     path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path.write_text(yaml.safe_dump(tiny_run_config(epochs, name="cli", source=str(source))))
     return path
 
 
@@ -80,65 +56,71 @@ def test_split_dotted():
     assert over == ["model.latent_dim=3", "data.source=a.npz", "seed=4", "trainer.lr=-1"]
 
 
-def test_fit_help_is_fast_and_imports_no_torch():
-    code = (
-        "import sys, time; t = time.perf_counter()\n"
-        "from vaedmp.cli import build_parser\n"
-        "p = build_parser()\n"
-        "try:\n    p.parse_args(['fit', '--help'])\nexcept SystemExit:\n    pass\n"
-        "heavy = [m for m in ('torch', 'lightning', 'mlflow') if m in sys.modules]\n"
-        "print('HEAVY', heavy, time.perf_counter() - t)\n"
+# CPU seconds, not wall-clock: the limit is on the work of building the parser and its imports,
+# which a loaded machine does not change (importing torch alone takes several CPU seconds)
+HELP_CODE = """\
+import sys, time
+t = time.process_time()
+from vaedmp.cli import main
+try:
+    main(sys.argv[1:])
+except SystemExit:
+    pass
+heavy = [m for m in ('torch', 'lightning', 'mlflow', 'rerun') if m in sys.modules]
+print('HEAVY', heavy, 'SECONDS', time.process_time() - t)
+"""
+
+
+@pytest.mark.parametrize(
+    "argv,expect",
+    [
+        (["--help"], "quickstart"),
+        (["fit", "--help"], "--model.latent_dim"),
+        (["validate", "--help"], "--run"),
+        (["predict", "--help"], "--mode"),
+        (["quickstart", "--help"], "--epochs"),
+        (["data", "--help"], "fetch-cmu"),
+        (["experiment", "--help"], "--mode"),
+        (["generate", "--help"], "--goal-mode"),
+        (["report", "--help"], "--from-existing"),
+        (["sweep", "--help"], "dashboard"),
+        (["record", "--help"], "--compare"),
+        (["view", "--help"], "--web"),
+    ],
+)
+def test_help_is_fast_and_imports_nothing_heavy(argv, expect):
+    out = subprocess.run(
+        [sys.executable, "-c", HELP_CODE, *argv], capture_output=True, text=True, timeout=60
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert "--model.latent_dim" in out.stdout and "--resume" in out.stdout
+    assert expect in out.stdout, out.stdout + out.stderr
     line = [x for x in out.stdout.splitlines() if x.startswith("HEAVY")][0]
     assert "HEAVY []" in line, line
+    assert float(line.split()[-1]) < 0.5, line
+
+
+def _fit(cfg: Path, *args: str) -> int:
+    """``vaedmp fit -c CFG ARGS...`` in this process; the exit code."""
+    return main(["fit", "-c", str(cfg), *args])
 
 
 def test_print_config_applies_overrides(tmp_path, capsys, tiny_demos):
     cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
-    assert (
-        main(
-            [
-                "fit",
-                "-c",
-                str(cfg),
-                "--model.latent_dim",
-                "3",
-                "--trainer.max_epochs=9",
-                "--print_config",
-            ]
-        )
-        == 0
-    )
+    assert _fit(cfg, "--model.latent_dim", "3", "--trainer.max_epochs=9", "--print_config") == 0
     printed = yaml.safe_load(capsys.readouterr().out)
     assert printed["model"]["latent_dim"] == 3 and printed["trainer"]["max_epochs"] == 9
 
 
 def test_bad_override_is_a_one_line_error(tmp_path, capsys, tiny_demos):
     cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
-    assert main(["fit", "-c", str(cfg), "--model.latnt_dim", "3", "--print_config"]) == 2
+    assert _fit(cfg, "--model.latnt_dim", "3", "--print_config") == 2
     err = capsys.readouterr().err
     assert "model.latnt_dim" in err and "latent_dim" in err and "Traceback" not in err
 
 
 def test_fit_validate_test_predict(tmp_path, capsys, tiny_demos, mlflow_uri):
     cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
-    assert (
-        main(
-            [
-                "fit",
-                "-c",
-                str(cfg),
-                "--tracking-uri",
-                mlflow_uri,
-                "--quiet",
-                "--out-dir",
-                str(tmp_path / "out"),
-            ]
-        )
-        == 0
-    )
+    out_dir = str(tmp_path / "out")
+    assert _fit(cfg, "--tracking-uri", mlflow_uri, "--quiet", "--out-dir", out_dir) == 0
     out = capsys.readouterr().out
     run_id = [line.split()[1] for line in out.splitlines() if line.startswith("run ")][0]
     assert "val/recon_mse" not in out and "MSE" in out
@@ -177,7 +159,10 @@ def _run_id(uri: str) -> str:
 
 
 def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
-    epochs = 12
+    # the kill comes as soon as the checkpoint of epoch 1 exists (so epoch 0 is logged and
+    # last.ckpt, written atomically, is there), and the run has far more epochs than can pass
+    # between two polls: it cannot finish first
+    epochs = 30
     cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"), epochs=epochs)
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -193,12 +178,11 @@ def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
         deadline = time.time() + 120
         ckpts: list[Path] = []
         while time.time() < deadline and proc.poll() is None:
-            ckpts = list(out.glob("checkpoints/*/last.ckpt"))
+            ckpts = [p for p in out.glob("checkpoints/*/epoch*.ckpt") if p.stem != "epoch0"]
             if ckpts:
                 break
             time.sleep(0.05)
-        assert ckpts, "no last.ckpt appeared before the process ended"
-        time.sleep(0.3)
+        assert ckpts, "no checkpoint after epoch 0 appeared before the process ended"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -142,3 +142,72 @@ def test_another_data_source_drops_the_old_sources_options():
     assert kept.data.options == {"dt": 0.02}
     same = load_config(CONFIG_DIR / "tiny.yaml", ["data.n_steps=30"])
     assert same.data.options == load_config(CONFIG_DIR / "tiny.yaml").data.options != {}
+
+
+def test_quoted_numbers_stay_strings_unquoted_scientific_is_a_float(tmp_path):
+    """PyYAML (YAML 1.1) reads ``1e-3`` as a string; the loader reads it as a float, while a
+    quoted scalar stays a string (``classes: ["1e3", walk]`` is not ``[1000.0, "walk"]``)."""
+    path = tmp_path / "exp.yaml"
+    path.write_text(
+        "model: {family: vae_dmp}\n"
+        'data: {options: {classes: ["1e3", walk], tag: "5E+2"}}\n'
+        "trainer: {lr: 1e-3, weight_decay: 5E-4, plateau_tol: 1.0e-3}\n"
+    )
+    cfg = load_config(path, ['data.options.names=["2e1", x]', "trainer.grad_clip=2e1"])
+    assert cfg.data.options["classes"] == ["1e3", "walk"] and cfg.data.options["tag"] == "5E+2"
+    assert cfg.data.options["names"] == ["2e1", "x"]
+    assert cfg.trainer.lr == 1e-3 and cfg.trainer.weight_decay == 5e-4
+    assert cfg.trainer.plateau_tol == 1e-3 and cfg.trainer.grad_clip == 20.0
+    assert all(isinstance(v, float) for v in (cfg.trainer.lr, cfg.trainer.grad_clip))
+
+
+def test_values_are_converted_by_the_declared_type():
+    cfg = load_config(
+        {"model": {"family": "vae_dmp"}, "trainer": {"lr": "1e-3", "max_epochs": "5"}}
+    )
+    assert cfg.trainer.lr == 1e-3 and cfg.trainer.max_epochs == 5
+    assert (
+        load_config({"model": {"family": "vae_dmp"}}, ["trainer.max_epochs=5"]).trainer.max_epochs
+        == 5
+    )
+    for override, key, expected in [
+        ("trainer.lr=abc", "trainer.lr", "a number"),
+        ("trainer.max_epochs=2.5", "trainer.max_epochs", "an integer"),
+        ("trainer.grad_clip=abc", "trainer.grad_clip", "a number or null"),
+        ("tracking.record=1", "tracking.record", "true or false"),
+        ("data.source=[a]", "data.source", "a string"),
+        ("trainer.accelerator=tpu", "trainer.accelerator", "one of 'auto', 'cpu'"),
+    ]:
+        with pytest.raises(ConfigError) as err:
+            load_config({"model": {"family": "vae_dmp"}}, [override])
+        assert err.value.key == key and err.value.expected.startswith(expected)
+
+
+def test_config_literals_match_the_data_module():
+    from typing import get_args
+
+    from vaedmp.data import datamodule
+    from vaedmp.train import config
+
+    assert get_args(config.Split) == get_args(datamodule.Split)
+
+
+def test_yaml_errors_carry_the_file_and_the_line(tmp_path):
+    from vaedmp.train import yaml_io
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nseed: 0\ntrainer: {lr: 1e-3\nmodel: {family: vae_dmp}\n")
+    with pytest.raises(DataError) as err:
+        load_config(bad)
+    assert err.value.path == str(bad) and err.value.line == 4
+    assert str(err.value).startswith(f"{bad}:4: invalid YAML")
+    listed = tmp_path / "list.yaml"
+    listed.write_text("- a\n- b\n")
+    with pytest.raises(DataError, match="mapping") as err:
+        yaml_io.read_yaml(listed)
+    assert err.value.line == 1
+    text = "space:\n  data.l_sub: {type: int}\n  model.h:\n    low: 2\n    high: 1\nsampler: tpe\n"
+    assert yaml_io.line_of(text, "space.model.h.high") == 5
+    assert yaml_io.line_of(text, "space.data.l_sub.type") == 2  # inside a flow mapping
+    assert yaml_io.line_of(text, "sampler.name") == 6
+    assert yaml_io.line_of(text, "pruner") is None

@@ -5,29 +5,21 @@ from __future__ import annotations
 import pytest
 from mlflow.tracking import MlflowClient
 
-from test_train_api import TINY_MODEL
+from conftest import tiny_run_config
 from vaedmp.errors import ConfigError
-from vaedmp.train.api import load_run, train
+from vaedmp.train.api import train
 from vaedmp.train.callbacks import PlateauStopping, plateau_change
 from vaedmp.train.config import load_config
+from vaedmp.train.runs import load_run
 
 
 def config(val_fraction=0.0, **trainer):
-    return {
-        "name": "conv",
-        "seed": 0,
-        "model": dict(TINY_MODEL),
-        "data": {
-            "source": "tiny",
-            "n_steps": None,
-            "l_sub": 5,
-            "stride": 3,
-            "batch_size": 16,
-            "val_fraction": val_fraction,
-        },
-        "trainer": {"lr": 3e-3, "anneal_epochs": 0, **trainer},
-        "tracking": {"record": False, "log_checkpoint": False},
-    }
+    trainer = {"max_epochs": 2, "anneal_epochs": 0, **trainer}
+    cfg = tiny_run_config(
+        trainer.pop("max_epochs"), name="conv", val_fraction=val_fraction, **trainer
+    )
+    cfg["tracking"]["log_checkpoint"] = False
+    return cfg
 
 
 def test_plateau_change_compares_adjacent_window_means():
@@ -43,10 +35,10 @@ def test_plateau_change_compares_adjacent_window_means():
     assert plateau_change([(3, 1.0), (4, 1.0)], 4, 2) is None
 
 
-def test_flat_loss_converges_and_the_run_records_it(tiny_demos, mlflow_uri, tmp_path):
+def test_flat_loss_converges_and_the_run_records_it(train_tiny, tiny_demos, mlflow_uri):
     # a huge tolerance: the first check (epoch 2 * patience) decides "converged"
     cfg = config(max_epochs=30, plateau_tol=10.0, plateau_patience=2)
-    res = train(cfg, tracking_uri=mlflow_uri, demos=tiny_demos, out_dir=tmp_path, progress=False)
+    res = train_tiny(cfg)
     assert res.convergence["converged"] is True
     assert res.convergence["epochs"] == 4
     assert "train/loss" in res.convergence["criterion"]
@@ -58,9 +50,9 @@ def test_flat_loss_converges_and_the_run_records_it(tiny_demos, mlflow_uri, tmp_
     assert load_run(res.run_id, mlflow_uri, demos=tiny_demos).convergence["converged"] is True
 
 
-def test_a_run_that_hits_the_cap_has_not_converged(tiny_demos, mlflow_uri, tmp_path):
+def test_a_run_that_hits_the_cap_has_not_converged(train_tiny, mlflow_uri):
     cfg = config(max_epochs=6, plateau_tol=1e-12, plateau_patience=2)
-    res = train(cfg, tracking_uri=mlflow_uri, demos=tiny_demos, out_dir=tmp_path, progress=False)
+    res = train_tiny(cfg)
     # the loss still falls after 6 epochs: a relative change above 1e-12, so no convergence
     assert res.convergence == {
         "converged": False,
@@ -74,14 +66,8 @@ def test_a_run_that_hits_the_cap_has_not_converged(tiny_demos, mlflow_uri, tmp_p
     assert run.data.metrics["convergence/converged"] == 0.0
 
 
-def test_no_criterion_means_unknown_not_converged(tiny_demos, mlflow_uri, tmp_path):
-    res = train(
-        config(max_epochs=2),
-        tracking_uri=mlflow_uri,
-        demos=tiny_demos,
-        out_dir=tmp_path,
-        progress=False,
-    )
+def test_no_criterion_means_unknown_not_converged(train_tiny, mlflow_uri):
+    res = train_tiny(config(max_epochs=2))
     assert res.convergence["converged"] is None
     run = MlflowClient(tracking_uri=mlflow_uri).get_run(res.run_id)
     assert run.data.tags["vaedmp.converged"] == "unknown"

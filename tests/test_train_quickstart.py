@@ -18,14 +18,18 @@ def test_tiny_config_trains_on_the_embedded_clips(mlflow_uri, tmp_path):
     assert res.metrics["val/recon_mse"] > 0 and res.checkpoint_path.is_file()
 
 
-def test_quickstart_runs_and_records(tmp_path, capsys):
+def test_quickstart_runs_and_records(tmp_path, capsys, caplog):
     from vaedmp.train.quickstart import quickstart
 
-    results = quickstart(epochs=2, out=tmp_path / "qs", progress=False)
-    assert set(results) == {"VAE-DMP", "AE-DMP twin", "DMP"}
-    out = capsys.readouterr().out
-    assert "mlflow ui --backend-store-uri sqlite:///" in out and "rerun " in out
-    assert "AE-DMP twin" in out and "not the paper's AE-DMP [5]" in out
-    assert (tmp_path / "qs" / "quickstart.rrd").is_file()
-    for m in results.values():
+    caplog.set_level("INFO", logger="vaedmp")
+    res = quickstart(epochs=2, out=tmp_path / "qs", progress=False)
+    assert set(res.metrics) == {"VAE-DMP", "AE-DMP twin", "DMP"} == set(res.runs)
+    assert "mlflow ui --backend-store-uri sqlite:///" in res.report and "rerun " in res.report
+    assert "AE-DMP twin" in res.report and "not the paper's AE-DMP [5]" in res.report
+    assert res.recording == (tmp_path / "qs" / "quickstart.rrd").resolve()
+    assert res.recording.is_file()
+    for m in res.metrics.values():
         assert m["val/recon_mse"] > 0
+    # the library prints nothing: progress goes to the "vaedmp" logger, the report is returned
+    assert capsys.readouterr().out == ""
+    assert any("[1/3] training VAE-DMP" in r.getMessage() for r in caplog.records)

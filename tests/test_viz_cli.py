@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from vaedmp.cli import main
+from vaedmp.cli.viz import stop_process_group
 from vaedmp.errors import DataError
-from vaedmp.viz import cli as vcli
+from vaedmp.viz.rerun_io import check_rrd, verify_rrd
 
 pytest.importorskip("rerun")
 
@@ -33,33 +34,30 @@ def answers(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+def _stat(pid: int | str) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command name (state, ppid, pgid, ...); None if gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+
+
 def alive(pid: int) -> bool:
     """True while ``pid`` runs (a zombie waiting for its parent to reap it does not count)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state != "Z"
+    fields = _stat(pid)
+    return fields is not None and fields[0] != "Z"
 
 
 def group_members(pgid: int) -> list[int]:
     """Running (non-zombie) processes of process group ``pgid``."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
-            except (FileNotFoundError, ProcessLookupError):
-                continue
-            if int(fields[2]) == pgid and fields[0] != "Z":
-                out.append(int(d.name))
-    return out
+    procs = (int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit())
+    return [pid for pid in procs if (f := _stat(pid)) and int(f[2]) == pgid and f[0] != "Z"]
 
 
 @pytest.fixture
 def rrd(tmp_path):
     from conftest import make_demos
-    from vaedmp.viz.recording import MethodTrack, write_recording
+    from vaedmp.viz.compare import MethodTrack, write_recording
 
     d = make_demos(n_steps=10)
     return write_recording(tmp_path / "r.rrd", d, [MethodTrack("A", d.values + 0.1)])
@@ -67,21 +65,21 @@ def rrd(tmp_path):
 
 def test_missing_or_non_rrd_file_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(DataError, match="no such recording"):
-        vcli.check_rrd(tmp_path / "nope.rrd")
+        check_rrd(tmp_path / "nope.rrd")
     bad = tmp_path / "fake.rrd"
     bad.write_text("hello")
     with pytest.raises(DataError, match="not a Rerun recording"):
-        vcli.check_rrd(bad)
+        check_rrd(bad)
     assert main(["view", str(bad)]) == 2
     assert "fake.rrd" in capsys.readouterr().err
 
 
 def test_verify_rrd_accepts_a_recording_and_rejects_a_truncated_one(rrd, tmp_path):
-    vcli.verify_rrd(rrd)
+    verify_rrd(rrd)
     cut = tmp_path / "cut.rrd"
     cut.write_bytes(rrd.read_bytes()[: len(rrd.read_bytes()) // 2])
     with pytest.raises(DataError, match="verify"):
-        vcli.verify_rrd(cut)
+        verify_rrd(cut)
 
 
 def test_view_web_serves_on_localhost_and_stops_its_group(rrd):
@@ -149,7 +147,7 @@ def test_stop_process_group_kills_children_too(tmp_path):
     child = int(pidfile.read_text())
     group = os.getpgid(leader.pid)
     assert os.getpgid(child) == group
-    vcli.stop_process_group(leader, timeout=2)
+    stop_process_group(leader, timeout=2)
     assert leader.returncode is not None
     deadline = time.monotonic() + 5
     while group_members(group) and time.monotonic() < deadline:
@@ -190,7 +188,7 @@ def test_record_command_on_a_trained_run(tmp_path, mlflow_uri, capsys):
     )
     assert code == 0, capsys.readouterr().err
     assert str(out) in capsys.readouterr().out
-    vcli.verify_rrd(out)
+    verify_rrd(out)
     ents = {c.entity_path for c in RrdReader(out).stream().to_chunks()}
     assert {
         "/error/vae-dmp/d4",

@@ -1,3 +1,5 @@
+"""``python -m vaedmp``: the ``vaedmp`` command."""
+
 import sys
 
 from vaedmp.cli import main

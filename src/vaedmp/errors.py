@@ -41,3 +41,27 @@ class ConfigError(VaedmpError):
         self.value = value
         self.expected = expected
         super().__init__(f"config key {key!r} = {value!r}: expected {expected}")
+
+
+def read_text(
+    path: str | Path, what: str, *, errors: str = "strict", encoding: str | None = None
+) -> str:
+    """The text of a file, or a :class:`DataError` naming the file and what it should have been.
+
+    Args:
+        path: the file.
+        what: what the file is, for the message ("BVH file", "DeepMimic clip", ...).
+        errors: how undecodable bytes are handled (:func:`open`'s ``errors``).
+        encoding: the text encoding (None: the platform default).
+
+    Raises:
+        DataError: the file cannot be read or decoded.
+    """
+    try:
+        return Path(path).read_text(encoding=encoding, errors=errors)
+    except OSError as exc:
+        raise DataError(f"cannot read {what} ({exc.strerror})", path) from exc
+    except UnicodeDecodeError as exc:
+        raise DataError(
+            f"cannot read {what}: not {encoding or 'text'} ({exc.reason})", path
+        ) from exc

@@ -87,22 +87,30 @@ def experiment_page(result, folder: Path) -> str:
     return "\n".join(lines)
 
 
-def build_report(
-    out_dir: str | Path = "reports",
-    mode: str = "full",
-    *,
-    from_existing: bool = False,
-    only: Sequence[str] | None = None,
-    tracking_uri: str | None = None,
-) -> Path:
-    """Run the experiments (or reuse their results) and write the pages; returns index.md."""
-    from vaedmp.experiments import EXPERIMENTS, run_experiment
-    from vaedmp.experiments.common import ExperimentResult, check_mode
+def _shared_runs(name: str, mode: str, out: Path, results: dict) -> dict[str, str]:
+    """{role: run id} that experiment ``name`` reuses from earlier ones (:data:`SHARED_RUNS`).
 
-    check_mode(mode)
-    t0 = time.perf_counter()
-    out = Path(out_dir)
-    names = list(only or EXPERIMENTS)
+    A source experiment not run in this call is read from an earlier report run in ``out``
+    when that one was in the same mode.
+    """
+    from vaedmp.experiments.common import ExperimentResult
+
+    runs: dict[str, str] = {}
+    for source, source_role, role in SHARED_RUNS.get(name, []):
+        if source not in results and (out / source / "result.json").is_file():
+            earlier = ExperimentResult.load(out / source)  # from an earlier report run
+            if earlier.mode == mode:
+                results[source] = earlier
+        if source in results and source_role in results[source].runs:
+            runs[role] = results[source].runs[source_role]
+    return runs
+
+
+def _results(names: Sequence[str], out: Path, mode: str, from_existing: bool, tracking_uri):
+    """{name: ExperimentResult}: run (or read back) the experiments ``names``."""
+    from vaedmp.experiments import run_experiment
+    from vaedmp.experiments.common import ExperimentResult
+
     results = {}
     for name in names:
         if from_existing:
@@ -112,31 +120,25 @@ def build_report(
                     f"`vaedmp experiment {name}` first or drop --from-existing)"
                 )
             results[name] = ExperimentResult.load(out / name)
-        else:
-            runs: dict[str, str] = {}
-            for source, source_role, role in SHARED_RUNS.get(name, []):
-                if source not in results and (out / source / "result.json").is_file():
-                    earlier = ExperimentResult.load(out / source)  # from an earlier report run
-                    if earlier.mode == mode:
-                        results[source] = earlier
-                if source in results and source_role in results[source].runs:
-                    runs[role] = results[source].runs[source_role]
-            results[name] = run_experiment(
-                name, mode=mode, runs=runs or None, out_dir=out, tracking_uri=tracking_uri
+            continue
+        runs = _shared_runs(name, mode, out, results)
+        results[name] = run_experiment(
+            name, mode=mode, runs=runs or None, out_dir=out, tracking_uri=tracking_uri
+        )
+        if runs:
+            shared = ", ".join(f"{role} (run {rid})" for role, rid in runs.items())
+            results[name].notes.append(
+                f"Reuses models trained by earlier experiments of this report: {shared}; "
+                "their training time is counted there."
             )
-            if runs:
-                shared = ", ".join(f"{role} (run {rid})" for role, rid in runs.items())
-                results[name].notes.append(
-                    f"Reuses models trained by earlier experiments of this report: {shared}; "
-                    "their training time is counted there."
-                )
-                results[name].save(out / name)
-    # pages for every result present (also ones run earlier, when --only narrows the run)
-    for name in EXPERIMENTS:
-        if name not in results and (out / name / "result.json").is_file():
-            results[name] = ExperimentResult.load(out / name)
-    for name, res in results.items():
-        (out / f"{name}.md").write_text(experiment_page(res, out / name))
+            results[name].save(out / name)
+    return results
+
+
+def _index(results: dict, out_dir, mode: str, names: Sequence[str], elapsed: float | None) -> str:
+    """The text of index.md; ``elapsed``: the wall time of this call (None: pages only)."""
+    from vaedmp.experiments import EXPERIMENTS
+
     modes = sorted({r.mode for r in results.values()})
     shown_mode = modes[0] if len(modes) == 1 else mode
     lines = [
@@ -168,9 +170,8 @@ def build_report(
         f"Sum of the experiments' wall times: {total:.0f} s ({total / 60:.1f} min)"
         + (
             ""
-            if from_existing
-            else f"; the last `vaedmp report` call ({', '.join(names)}) took "
-            f"{time.perf_counter() - t0:.0f} s"
+            if elapsed is None
+            else f"; the last `vaedmp report` call ({', '.join(names)}) took {elapsed:.0f} s"
         )
         + f" on {os.cpu_count()} CPU core(s), torch with one thread per training run.",
         "Each experiment's own command (`vaedmp experiment NAME --mode MODE`) is on its page; "
@@ -180,7 +181,34 @@ def build_report(
         "show the pipeline, not the paper's accuracy. Full mode uses the paper's sizes.",
         "",
     ]
+    return "\n".join(lines)
+
+
+def build_report(
+    out_dir: str | Path = "reports",
+    mode: str = "full",
+    *,
+    from_existing: bool = False,
+    only: Sequence[str] | None = None,
+    tracking_uri: str | None = None,
+) -> Path:
+    """Run the experiments (or reuse their results) and write the pages; returns index.md."""
+    from vaedmp.experiments import EXPERIMENTS
+    from vaedmp.experiments.common import ExperimentResult, check_mode
+
+    check_mode(mode)
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    names = list(only or EXPERIMENTS)
+    results = _results(names, out, mode, from_existing, tracking_uri)
+    # pages for every result present (also ones run earlier, when --only narrows the run)
+    for name in EXPERIMENTS:
+        if name not in results and (out / name / "result.json").is_file():
+            results[name] = ExperimentResult.load(out / name)
+    for name, res in results.items():
+        (out / f"{name}.md").write_text(experiment_page(res, out / name))
+    elapsed = None if from_existing else time.perf_counter() - t0
     index = out / "index.md"
     out.mkdir(parents=True, exist_ok=True)
-    index.write_text("\n".join(lines))
+    index.write_text(_index(results, out_dir, mode, names, elapsed))
     return index

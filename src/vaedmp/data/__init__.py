@@ -1,1 +1,1 @@
-"""vaedmp.data"""
+"""Demonstrations, their readers, cache and data module (``vaedmp.data``)."""

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from vaedmp.data.demos import Demonstrations
-from vaedmp.errors import DataError
+from vaedmp.errors import DataError, read_text
 
 #: accepted file extensions
 ARRAY_EXTENSIONS = (".npz", ".npy", ".mat", ".csv")
@@ -85,22 +85,7 @@ def load_arrays(
             the wrong length. The message names the file (and the line for CSV).
     """
     path = Path(path)
-    if not path.is_file():
-        raise DataError("no such file", path)
-    ext = path.suffix.lower()
-    if ext == ".npz":
-        parts = _read_npz(path)
-    elif ext == ".npy":
-        parts = {"values": _read_npy(path)}
-    elif ext == ".mat":
-        parts = _read_mat(path)
-    elif ext == ".csv":
-        parts = _read_csv(path)
-    else:
-        raise DataError(
-            f"unknown array file extension {path.suffix!r}; expected one of {list(ARRAY_EXTENSIONS)}",
-            path,
-        )
+    parts = _read_parts(path)
     demos: list[np.ndarray] = parts["values"]  # N arrays of (T_i, D)
     d = demos[0].shape[1]
 
@@ -116,27 +101,14 @@ def load_arrays(
     if labs is None:
         labs = [path.stem] * len(demos)
 
-    lengths = [v.shape[0] for v in demos]
-    meta: dict = {"path": str(path.resolve()), "file_steps": lengths, "file_dt": step}
+    meta: dict = {
+        "path": str(path.resolve()),
+        "file_steps": [v.shape[0] for v in demos],
+        "file_dt": step,
+    }
     if dt is None and file_dt is None:
         meta["dt_assumed"] = True
-    if n_steps is not None:
-        if int(n_steps) < 2:
-            raise DataError(f"n_steps must be >= 2, got {n_steps}", path)
-        n_steps = int(n_steps)
-        values = np.stack([_resample(v, n_steps) for v in demos])  # (N, n_steps, D)
-        durations = np.array([(n - 1) * step for n in lengths])
-        step = float(durations.mean() / (n_steps - 1))
-        if not np.allclose(durations, durations[0]):
-            meta["durations"] = durations.tolist()
-    else:
-        if len(set(lengths)) > 1:
-            raise DataError(
-                f"demonstrations have different lengths {sorted(set(lengths))}; give n_steps to "
-                "resample them to one length",
-                path,
-            )
-        values = np.stack(demos)  # (N, T, D)
+    values, step = _one_length(demos, n_steps, step, meta, path)
 
     limits = parts.get("joint_limits")
     if limits is not None:
@@ -157,6 +129,51 @@ def load_arrays(
         pose=None,
         meta=meta,
     )
+
+
+def _read_parts(path: Path) -> dict:
+    """The parts of an array file, read by its extension (``values``: N arrays of (T_i, D))."""
+    if not path.is_file():
+        raise DataError("no such file", path)
+    ext = path.suffix.lower()
+    if ext == ".npz":
+        return _read_npz(path)
+    if ext == ".npy":
+        return {"values": _read_npy(path)}
+    if ext == ".mat":
+        return _read_mat(path)
+    if ext == ".csv":
+        return _read_csv(path)
+    raise DataError(
+        f"unknown array file extension {path.suffix!r}; expected one of {list(ARRAY_EXTENSIONS)}",
+        path,
+    )
+
+
+def _one_length(
+    demos: list[np.ndarray], n_steps: int | None, step: float, meta: dict, path: Path
+) -> tuple[np.ndarray, float]:
+    """(N, T, D) values and dt: resampled to ``n_steps`` (durations kept), else as they are.
+
+    Unequal durations after resampling are noted in ``meta["durations"]``.
+    """
+    lengths = [v.shape[0] for v in demos]
+    if n_steps is None:
+        if len(set(lengths)) > 1:
+            raise DataError(
+                f"demonstrations have different lengths {sorted(set(lengths))}; give n_steps to "
+                "resample them to one length",
+                path,
+            )
+        return np.stack(demos), step  # (N, T, D)
+    if int(n_steps) < 2:
+        raise DataError(f"n_steps must be >= 2, got {n_steps}", path)
+    n_steps = int(n_steps)
+    values = np.stack([_resample(v, n_steps) for v in demos])  # (N, n_steps, D)
+    durations = np.array([(n - 1) * step for n in lengths])
+    if not np.allclose(durations, durations[0]):
+        meta["durations"] = durations.tolist()
+    return values, float(durations.mean() / (n_steps - 1))
 
 
 # ---------------------------------------------------------------------- helpers
@@ -252,13 +269,15 @@ def _read_npz(path: Path) -> dict:
                 path,
             ) from exc
         raise DataError(f"not a readable .npz file ({exc})", path) from exc
-    except Exception as exc:  # noqa: BLE001 - zipfile/OSError/...: any unreadable file
+    except Exception as exc:
         raise DataError(f"not a readable .npz file ({type(exc).__name__}: {exc})", path) from exc
 
 
 def _keyed_parts(keys: list[str], get, path: Path) -> dict:
-    """``values`` and the optional ``labels``, ``joint_names``, ``dt``, ``joint_limits`` of a
-    file that maps names to arrays (.npz and .mat alike)."""
+    """The parts of a file that maps names to arrays (.npz and .mat alike).
+
+    ``values`` and the optional ``labels``, ``joint_names``, ``dt`` and ``joint_limits``.
+    """
     parts: dict = {"values": _pick_values(keys, get, path)}
     for k in ("labels", "joint_names"):
         if k in keys:
@@ -273,7 +292,7 @@ def _keyed_parts(keys: list[str], get, path: Path) -> dict:
 def _read_npy(path: Path) -> list[np.ndarray]:
     try:
         arr = np.load(path, allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise DataError(f"not a readable .npy file ({type(exc).__name__}: {exc})", path) from exc
     return _as_demos(arr, path, "array")
 
@@ -283,7 +302,7 @@ def _read_mat(path: Path) -> dict:
 
     try:
         m = loadmat(str(path))
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise DataError(f"not a readable .mat file ({type(exc).__name__}: {exc})", path) from exc
     keys = [k for k in m if not k.startswith("__")]
     if not keys:
@@ -291,18 +310,10 @@ def _read_mat(path: Path) -> dict:
     return _keyed_parts(keys, lambda k: m[k], path)
 
 
-def _read_csv(path: Path) -> dict:
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"not a readable text file ({exc})", path) from exc
-    rows = [
-        (i + 1, row)
-        for i, row in enumerate(csv.reader(text.splitlines()))
-        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
-    ]
-    if not rows:
-        raise DataError("empty CSV file; expected a header row of column names", path)
+def _csv_header(
+    rows: list[tuple[int, list[str]]], path: Path
+) -> tuple[list[str], dict[str, int], list[int]]:
+    """(column names, column of each reserved name, data columns) of a CSV's header row."""
     header_line, header = rows[0]
     header = [h.strip() for h in header]
     lower = [h.lower() for h in header]
@@ -319,6 +330,19 @@ def _read_csv(path: Path) -> dict:
         )
     if len(rows) < 2:
         raise DataError("no data rows after the header", path, header_line)
+    return header, col, dims
+
+
+def _read_csv(path: Path) -> dict:
+    text = read_text(path, "a CSV file", encoding="utf-8-sig")
+    rows = [
+        (i + 1, row)
+        for i, row in enumerate(csv.reader(text.splitlines()))
+        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
+    ]
+    if not rows:
+        raise DataError("empty CSV file; expected a header row of column names", path)
+    header, col, dims = _csv_header(rows, path)
 
     order: list[str] = []  # demonstration ids in file order
     steps: dict[str, list[list[float]]] = {}

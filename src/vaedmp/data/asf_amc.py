@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from vaedmp.data.mocap import MocapClip, Skeleton, _axis_rotations
-from vaedmp.errors import DataError
+from vaedmp.errors import DataError, read_text
 
 CMU_FRAME_TIME = 1.0 / 120.0
 _DOFS = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -41,10 +41,7 @@ def _axis_frame(angles_deg: list[float], order: str, angle_unit: str) -> np.ndar
 
 
 def _lines(path: Path, what: str) -> list[str]:
-    try:
-        return path.read_text(errors="replace").splitlines()
-    except OSError as exc:
-        raise DataError(f"cannot read {what} file ({exc.strerror})", path) from exc
+    return read_text(path, f"{what} file", errors="replace").splitlines()
 
 
 def _floats(parts: list[str], n: int, what: str, path: Path, line: int) -> list[float]:
@@ -54,6 +51,139 @@ def _floats(parts: list[str], n: int, what: str, path: Path, line: int) -> list[
         return [float(v) for v in parts]
     except ValueError:
         raise DataError(f"{what}: expected numbers, got {' '.join(parts)!r}", path, line) from None
+
+
+_ASF_SECTIONS = ("version", "name", "documentation", "units", "root", "bonedata", "hierarchy")
+
+
+class _AsfParser:
+    """The state of reading an ASF file line by line (one method per section)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.section: str | None = None
+        self.length_unit, self.angle_unit = 1.0, "deg"
+        self.root_order = ["tx", "ty", "tz", "rx", "ry", "rz"]
+        self.root_axis, self.root_orientation = "XYZ", [0.0, 0.0, 0.0]
+        self.bones: dict[str, dict] = {}
+        self.children: dict[str, list[str]] = {}
+        self.current: dict | None = None
+        self.pending_limits = 0
+
+    def line(self, text: str, no: int) -> None:
+        parts = text.split()
+        key = parts[0].lower()
+        if self.pending_limits and not (key == "limits" or key.startswith("(")):
+            raise DataError(
+                f"bone {self.current['name']!r}: {self.pending_limits} more limits line(s) "
+                "expected, one per dof",
+                self.path,
+                no,
+            )
+        if key.startswith(":"):
+            self.section = key[1:]
+            if self.section not in _ASF_SECTIONS:
+                raise DataError(f"unknown ASF section {parts[0]!r}", self.path, no)
+        elif self.section == "units":
+            self.units(key, parts, no)
+        elif self.section == "root":
+            self.root(key, parts, no)
+        elif self.section == "bonedata":
+            self.bonedata(key, parts, text, no)
+        elif self.section == "hierarchy":
+            self.hierarchy(key, parts, no)
+
+    def units(self, key: str, parts: list[str], no: int) -> None:
+        if key == "length":
+            self.length_unit = _floats(parts[1:], 1, "length unit", self.path, no)[0]
+        elif key == "angle":
+            self.angle_unit = "rad" if parts[1].lower().startswith("rad") else "deg"
+
+    def root(self, key: str, parts: list[str], no: int) -> None:
+        if key == "order":
+            self.root_order = [p.lower() for p in parts[1:]]
+            bad = [p for p in self.root_order if p not in _DOFS]
+            if bad:
+                raise DataError(
+                    f"root order: unknown dof {bad[0]!r}; expected {_DOFS}", self.path, no
+                )
+        elif key == "axis":
+            self.root_axis = parts[1] if len(parts) > 1 else "XYZ"
+        elif key == "orientation":
+            self.root_orientation = _floats(parts[1:], 3, "root orientation", self.path, no)
+
+    def bonedata(self, key: str, parts: list[str], text: str, no: int) -> None:
+        path, current = self.path, self.current
+        if key == "begin":
+            self.current = {"line": no, "dof": [], "limits": [], "axis": ([0, 0, 0], "XYZ")}
+        elif current is None:
+            raise DataError(f"{parts[0]!r} outside a begin ... end block", path, no)
+        elif key == "end":
+            self.end_bone(current, no)
+        elif key == "id":
+            pass
+        elif key == "name":
+            current["name"] = parts[1]
+        elif key == "direction":
+            current["direction"] = _floats(parts[1:], 3, "direction", path, no)
+        elif key == "length":
+            current["length"] = _floats(parts[1:], 1, "length", path, no)[0]
+        elif key == "axis":
+            current["axis"] = (
+                _floats(parts[1:4], 3, "axis", path, no),
+                parts[4] if len(parts) > 4 else "XYZ",
+            )
+        elif key == "dof":
+            dof = [p.lower() for p in parts[1:]]
+            bad = [p for p in dof if p not in _DOFS]
+            if bad:
+                raise DataError(
+                    f"bone {current['name']!r}: unsupported dof {bad[0]!r}; expected "
+                    "rx, ry, rz (or tx, ty, tz)",
+                    path,
+                    no,
+                )
+            current["dof"] = dof
+            self.pending_limits = len(dof)
+        elif key == "limits" or key.startswith("("):
+            body = text[len("limits") :] if key == "limits" else text
+            nums = body.replace("(", " ").replace(")", " ").split()
+            lo, hi = (float(v) for v in _check_limit(nums, path, no))
+            current["limits"].append((lo, hi))
+            self.pending_limits -= 1
+        else:
+            raise DataError(f"unknown bone keyword {parts[0]!r}", path, no)
+
+    def end_bone(self, current: dict, no: int) -> None:
+        for req in ("name", "direction", "length"):
+            if req not in current:
+                raise DataError(f"bone block without {req!r}", self.path, current["line"])
+        if len(current["limits"]) != len(current["dof"]):
+            raise DataError(
+                f"bone {current['name']!r}: {len(current['dof'])} dof but "
+                f"{len(current['limits'])} limits",
+                self.path,
+                no,
+            )
+        self.bones[current["name"]] = current
+        self.current = None
+
+    def hierarchy(self, key: str, parts: list[str], no: int) -> None:
+        if key in ("begin", "end"):
+            return
+        if parts[0] != "root" and parts[0] not in self.bones:
+            raise DataError(f"hierarchy: unknown bone {parts[0]!r}", self.path, no)
+        for child in parts[1:]:
+            if child not in self.bones:
+                raise DataError(f"hierarchy: unknown bone {child!r}", self.path, no)
+            self.children.setdefault(parts[0], []).append(child)
+
+
+def _reversed_rotations(dof: list[str]) -> list[str]:
+    """Channel order of ASF dofs: translations, then the rotations reversed (see the module)."""
+    t = [d for d in dof if d.startswith("t")]
+    r = [d for d in dof if d.startswith("r")]
+    return t + r[::-1]
 
 
 def read_asf(path: str | Path) -> Skeleton:
@@ -70,137 +200,33 @@ def read_asf(path: str | Path) -> Skeleton:
     """
     path = Path(path)
     lines = _lines(path, "ASF")
-    section = None
-    length_unit, angle_unit = 1.0, "deg"
-    root_order = ["tx", "ty", "tz", "rx", "ry", "rz"]
-    root_axis, root_orientation = "XYZ", [0.0, 0.0, 0.0]
-    bones: dict[str, dict] = {}
-    children: dict[str, list[str]] = {}
-    child_line: dict[str, int] = {}
-    current: dict | None = None
-    pending_limits = 0
+    asf = _AsfParser(path)
     for no, raw in enumerate(lines, start=1):
         text = raw.split("#", 1)[0].strip()
-        if not text:
-            continue
-        parts = text.split()
-        key = parts[0].lower()
-        if pending_limits and not (key == "limits" or key.startswith("(")):
-            raise DataError(
-                f"bone {current['name']!r}: {pending_limits} more limits line(s) expected, one "
-                "per dof",
-                path,
-                no,
-            )
-        if key.startswith(":"):
-            section = key[1:]
-            if section in (
-                "version",
-                "name",
-                "documentation",
-                "units",
-                "root",
-                "bonedata",
-                "hierarchy",
-            ):
-                continue
-            raise DataError(f"unknown ASF section {parts[0]!r}", path, no)
-        if section == "units":
-            if key == "length":
-                length_unit = _floats(parts[1:], 1, "length unit", path, no)[0]
-            elif key == "angle":
-                angle_unit = "rad" if parts[1].lower().startswith("rad") else "deg"
-        elif section == "root":
-            if key == "order":
-                root_order = [p.lower() for p in parts[1:]]
-                bad = [p for p in root_order if p not in _DOFS]
-                if bad:
-                    raise DataError(
-                        f"root order: unknown dof {bad[0]!r}; expected {_DOFS}", path, no
-                    )
-            elif key == "axis":
-                root_axis = parts[1] if len(parts) > 1 else "XYZ"
-            elif key == "orientation":
-                root_orientation = _floats(parts[1:], 3, "root orientation", path, no)
-        elif section == "bonedata":
-            if key == "begin":
-                current = {"line": no, "dof": [], "limits": [], "axis": ([0, 0, 0], "XYZ")}
-            elif current is None:
-                raise DataError(f"{parts[0]!r} outside a begin ... end block", path, no)
-            elif key == "end":
-                for req in ("name", "direction", "length"):
-                    if req not in current:
-                        raise DataError(f"bone block without {req!r}", path, current["line"])
-                if len(current["limits"]) != len(current["dof"]):
-                    raise DataError(
-                        f"bone {current['name']!r}: {len(current['dof'])} dof but "
-                        f"{len(current['limits'])} limits",
-                        path,
-                        no,
-                    )
-                bones[current["name"]] = current
-                current = None
-            elif key == "id":
-                pass
-            elif key == "name":
-                current["name"] = parts[1]
-            elif key == "direction":
-                current["direction"] = _floats(parts[1:], 3, "direction", path, no)
-            elif key == "length":
-                current["length"] = _floats(parts[1:], 1, "length", path, no)[0]
-            elif key == "axis":
-                current["axis"] = (
-                    _floats(parts[1:4], 3, "axis", path, no),
-                    parts[4] if len(parts) > 4 else "XYZ",
-                )
-            elif key == "dof":
-                dof = [p.lower() for p in parts[1:]]
-                bad = [p for p in dof if p not in _DOFS]
-                if bad:
-                    raise DataError(
-                        f"bone {current['name']!r}: unsupported dof {bad[0]!r}; expected "
-                        "rx, ry, rz (or tx, ty, tz)",
-                        path,
-                        no,
-                    )
-                current["dof"] = dof
-                pending_limits = len(dof)
-            elif key == "limits" or key.startswith("("):
-                body = text[len("limits") :] if key == "limits" else text
-                nums = body.replace("(", " ").replace(")", " ").split()
-                lo, hi = (float(v) for v in _check_limit(nums, path, no))
-                current["limits"].append((lo, hi))
-                pending_limits -= 1
-            else:
-                raise DataError(f"unknown bone keyword {parts[0]!r}", path, no)
-        elif section == "hierarchy":
-            if key in ("begin", "end"):
-                continue
-            if parts[0] != "root" and parts[0] not in bones:
-                raise DataError(f"hierarchy: unknown bone {parts[0]!r}", path, no)
-            for child in parts[1:]:
-                if child not in bones:
-                    raise DataError(f"hierarchy: unknown bone {child!r}", path, no)
-                children.setdefault(parts[0], []).append(child)
-                child_line[child] = no
-    if current is not None:
-        raise DataError("truncated ASF: bone block without 'end'", path, current["line"])
-    if "root" not in children:
+        if text:
+            asf.line(text, no)
+    if asf.current is not None:
+        raise DataError("truncated ASF: bone block without 'end'", path, asf.current["line"])
+    if "root" not in asf.children:
         raise DataError("no ':hierarchy' below 'root'", path, len(lines))
+    return _asf_skeleton(asf)
 
+
+def _asf_skeleton(asf: _AsfParser) -> Skeleton:
+    """The BVH-style skeleton of a parsed ASF: a joint at each bone's start, end sites at leaves."""
+    bones, children, angle_unit = asf.bones, asf.children, asf.angle_unit
     names, parents, offsets, channels, pre, limits = [], [], [], [], [], []
 
-    def rev(dof: list[str]) -> list[str]:
-        t = [d for d in dof if d.startswith("t")]
-        r = [d for d in dof if d.startswith("r")]
-        return t + r[::-1]
+    def joint(name: str, parent: int, offset, chs: list[str], frame, lim) -> None:
+        names.append(name)
+        parents.append(parent)
+        offsets.append(offset)
+        channels.append(chs)
+        pre.append(frame)
+        limits.append(lim)
 
-    names.append("root")
-    parents.append(-1)
-    offsets.append([0.0, 0.0, 0.0])
-    channels.append(rev(root_order))
-    pre.append(_axis_frame(root_orientation, root_axis, angle_unit))
-    limits.append(None)
+    root_frame = _axis_frame(asf.root_orientation, asf.root_axis, angle_unit)
+    joint("root", -1, [0.0, 0.0, 0.0], _reversed_rotations(asf.root_order), root_frame, None)
     index = {"root": 0}
 
     def add(bone: str, parent: str) -> None:
@@ -208,29 +234,21 @@ def read_asf(path: str | Path) -> Skeleton:
         pb = bones.get(parent)
         off = [0.0, 0.0, 0.0] if pb is None else list(np.asarray(pb["direction"]) * pb["length"])
         index[bone] = len(names)
-        names.append(bone)
-        parents.append(index[parent])
-        offsets.append(off)
-        chs = rev(b["dof"])
-        channels.append(chs)
-        pre.append(_axis_frame(b["axis"][0], b["axis"][1], angle_unit))
+        chs = _reversed_rotations(b["dof"])
         lim = dict(zip(b["dof"], b["limits"]))
-        limits.append([lim[c] for c in chs])
+        frame = _axis_frame(b["axis"][0], b["axis"][1], angle_unit)
+        joint(bone, index[parent], off, chs, frame, [lim[c] for c in chs])
         kids = children.get(bone, [])
         for kid in kids:
             add(kid, bone)
         if not kids:
-            names.append(f"{bone}_end")
-            parents.append(index[bone])
-            offsets.append(list(np.asarray(b["direction"]) * b["length"]))
-            channels.append([])
-            pre.append(None)
-            limits.append(None)
+            end = list(np.asarray(b["direction"]) * b["length"])
+            joint(f"{bone}_end", index[bone], end, [], None, None)
 
     for kid in children["root"]:
         add(kid, "root")
-    scale = 0.0254 / length_unit if length_unit > 0 else None
-    skel = Skeleton(
+    length_unit = asf.length_unit
+    return Skeleton(
         names,
         parents,
         np.array(offsets),
@@ -238,12 +256,11 @@ def read_asf(path: str | Path) -> Skeleton:
         pre_rotations=pre,
         limits=limits,
         units=f"inches/{length_unit:g}" if length_unit != 1.0 else "inches",
-        scale_to_metres=scale,
+        scale_to_metres=0.0254 / length_unit if length_unit > 0 else None,
         angle_unit=angle_unit,
-        dof_order={"root": root_order, **{b: v["dof"] for b, v in bones.items()}},
-        source=str(path),
+        dof_order={"root": asf.root_order, **{b: v["dof"] for b, v in bones.items()}},
+        source=str(asf.path),
     )
-    return skel
 
 
 def _check_limit(nums: list[str], path: Path, line: int) -> list[str]:
@@ -255,6 +272,28 @@ def _check_limit(nums: list[str], path: Path, line: int) -> list[str]:
         except ValueError:
             raise DataError(f"limits: {v!r} is not a number", path, line) from None
     return nums
+
+
+def _amc_bone_values(
+    parts: list[str], dof_order: dict[str, list[str]], path: Path, no: int
+) -> tuple[list[str], list[float]]:
+    """The dofs and values of an AMC ``bone v1 v2 ...`` line, checked against the skeleton."""
+    bone, vals = parts[0], parts[1:]
+    if bone not in dof_order:
+        raise DataError(f"unknown bone {bone!r} (not in the ASF skeleton)", path, no)
+    dofs = dof_order[bone]
+    if len(vals) != len(dofs):
+        raise DataError(
+            f"bone {bone!r}: expected {len(dofs)} values ({' '.join(dofs)}), got {len(vals)}",
+            path,
+            no,
+        )
+    try:
+        return dofs, [float(v) for v in vals]
+    except ValueError:
+        raise DataError(
+            f"bone {bone!r}: non-numeric value in {' '.join(vals)!r}", path, no
+        ) from None
 
 
 def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME_TIME) -> MocapClip:
@@ -274,13 +313,13 @@ def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME
         raise DataError("read_amc needs a skeleton from read_asf", path)
     angle_unit = skeleton.angle_unit
     # column of each (bone, dof) in the channel vector
-    col = {}
-    k = 0
-    for name, chs in zip(skeleton.names, skeleton.channels):
-        for ch in chs:
-            col[(name, ch)] = k
-            k += 1
-    n_channels = k
+    col = {
+        key: k
+        for k, key in enumerate(
+            (name, ch) for name, chs in zip(skeleton.names, skeleton.channels) for ch in chs
+        )
+    }
+    n_channels = len(col)
     needed = {b for b, d in dof_order.items() if d}
     frames: list[np.ndarray] = []
     seen: set[str] = set()
@@ -317,22 +356,7 @@ def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME
         bone = parts[0]
         if current is None:
             raise DataError(f"expected a frame number before bone {bone!r}", path, no)
-        if bone not in dof_order:
-            raise DataError(f"unknown bone {bone!r} (not in the ASF skeleton)", path, no)
-        dofs = dof_order[bone]
-        vals = parts[1:]
-        if len(vals) != len(dofs):
-            raise DataError(
-                f"bone {bone!r}: expected {len(dofs)} values ({' '.join(dofs)}), got {len(vals)}",
-                path,
-                no,
-            )
-        try:
-            nums = [float(v) for v in vals]
-        except ValueError:
-            raise DataError(
-                f"bone {bone!r}: non-numeric value in {' '.join(vals)!r}", path, no
-            ) from None
+        dofs, nums = _amc_bone_values(parts, dof_order, path, no)
         for d, v in zip(dofs, nums):
             current[col[(bone, d)]] = v
         seen.add(bone)

@@ -40,10 +40,12 @@ class Batch:
         return self.x.shape[0]
 
     def to(self, device: torch.device | str) -> Batch:
+        """The batch with every tensor on ``device``."""
         return Batch(**{k: v.to(device) for k, v in self.__dict__.items()})
 
     @property
     def l_sub(self) -> int:
+        """L, the subsequence length."""
         return self.x.shape[1]
 
     @classmethod

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from vaedmp.data.mocap import MocapClip, Skeleton, channel_kind
-from vaedmp.errors import DataError
+from vaedmp.errors import DataError, read_text
 
 
 class _Tokens:
@@ -55,6 +55,25 @@ class _Tokens:
             raise DataError(f"expected a number ({what}), got {tok!r}", self.path, line) from None
 
 
+def _read_channels(toks: _Tokens, name: str, line: int, path: Path) -> list[str]:
+    """The channel names after ``CHANNELS`` in joint ``name`` (a count, then the names)."""
+    n = toks.number(f"channel count of {name}")
+    if n != int(n) or n < 0:
+        raise DataError(f"bad channel count {n}", path, line)
+    out = []
+    for _ in range(int(n)):
+        ch, ch_line = toks.next(f"channel name of {name}")
+        if channel_kind(ch) is None or ch.lower()[1:] not in ("position", "rotation"):
+            raise DataError(
+                f"unknown channel {ch!r} in joint {name!r}; expected Xposition, "
+                "Yposition, Zposition, Xrotation, Yrotation or Zrotation",
+                path,
+                ch_line,
+            )
+        out.append(ch)
+    return out
+
+
 def read_bvh(path: str | Path) -> MocapClip:
     """Read a BVH file.
 
@@ -68,10 +87,7 @@ def read_bvh(path: str | Path) -> MocapClip:
             ``Frames:`` announces.
     """
     path = Path(path)
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError as exc:
-        raise DataError(f"cannot read BVH file ({exc.strerror})", path) from exc
+    lines = read_text(path, "BVH file", errors="replace").splitlines()
     toks = _Tokens(lines, path)
     toks.expect("HIERARCHY")
     names: list[str] = []
@@ -102,19 +118,7 @@ def read_bvh(path: str | Path) -> MocapClip:
                     line,
                 )
             if key == "CHANNELS" and not end_site:
-                n = toks.number(f"channel count of {name}")
-                if n != int(n) or n < 0:
-                    raise DataError(f"bad channel count {n}", path, line)
-                for _ in range(int(n)):
-                    ch, ch_line = toks.next(f"channel name of {name}")
-                    if channel_kind(ch) is None or ch.lower()[1:] not in ("position", "rotation"):
-                        raise DataError(
-                            f"unknown channel {ch!r} in joint {name!r}; expected Xposition, "
-                            "Yposition, Zposition, Xrotation, Yrotation or Zrotation",
-                            path,
-                            ch_line,
-                        )
-                    channels[index].append(ch)
+                channels[index].extend(_read_channels(toks, name, line, path))
             elif key == "JOINT" and not end_site:
                 child, _ = toks.next("joint name")
                 joint(index, line, False, child)

@@ -76,6 +76,7 @@ class DemoCache:
         self.dir = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
 
     def path(self, key: str) -> Path:
+        """The file of the entry ``key``."""
         return self.dir / f"demos-{key}.npz"
 
     def get(self, key: str) -> Demonstrations | None:

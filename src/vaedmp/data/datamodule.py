@@ -29,7 +29,7 @@ from torch import Tensor
 
 from vaedmp.data.batch import Batch
 from vaedmp.data.demos import Demonstrations
-from vaedmp.errors import ConfigError, DataError
+from vaedmp.errors import ConfigError, DataError, VaedmpError
 
 Split = Literal["demo", "time", "leave_one_out"]
 SPLITS = ("demo", "time", "leave_one_out")
@@ -37,8 +37,10 @@ SPLITS = ("demo", "time", "leave_one_out")
 
 # ---------------------------------------------------------------------------------- index
 def subsequence_count(n_steps: int, l_sub: int, stride: int = 1) -> int:
-    """Number of subsequences of length ``l_sub`` with ``stride`` in ``n_steps`` steps:
-    floor((T - l_sub) / stride) + 1, or 0 when T < l_sub."""
+    """Number of subsequences of length ``l_sub`` with ``stride`` in ``n_steps`` steps.
+
+    floor((T - l_sub) / stride) + 1, or 0 when T < l_sub.
+    """
     if n_steps < l_sub:
         return 0
     return (n_steps - l_sub) // stride + 1
@@ -68,8 +70,10 @@ class SubsequenceIndex:
         t_end: int | None = None,
         n_steps: int | None = None,
     ) -> SubsequenceIndex:
-        """All windows [t0, t0 + l_sub) inside [t_begin, t_end) of each demonstration in ``demos``,
-        t0 = t_begin, t_begin + stride, ...; ordered by demonstration, then t0."""
+        """All windows [t0, t0 + l_sub) inside [t_begin, t_end) of each demonstration in ``demos``.
+
+        t0 = t_begin, t_begin + stride, ...; ordered by demonstration, then t0.
+        """
         if l_sub < 1:
             raise ConfigError("data.l_sub", l_sub, "an integer >= 1")
         if stride < 1:
@@ -113,6 +117,7 @@ class SubsequenceDataset:
 
     @property
     def l_sub(self) -> int:
+        """L, the subsequence length."""
         return self.index.l_sub
 
     def batch(self, items: Tensor | np.ndarray | list[int]) -> Batch:
@@ -146,6 +151,7 @@ class EpochSampler:
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
+        """Set the epoch whose shuffled order the loader yields next."""
         self.epoch = int(epoch)
 
 
@@ -174,7 +180,6 @@ class BatchLoader:
         self.drop_last = drop_last
         self.sampler = EpochSampler()
         self.batch_sampler = None  # Lightning looks for it next to ``sampler``
-        self._iterations = 0
 
     def __len__(self) -> int:
         n = len(self.dataset)
@@ -190,7 +195,6 @@ class BatchLoader:
 
     def __iter__(self) -> Iterator[Batch]:
         order = self.order(self.sampler.epoch)
-        self._iterations += 1
         for k in range(len(self)):
             yield self.dataset.batch(order[k * self.batch_size : (k + 1) * self.batch_size])
 
@@ -227,9 +231,11 @@ def split_by_demo(
 
 
 def split_leave_one_out(labels: list[str], seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """One demonstration of every movement type with two or more held out (seeded choice)
-    -> (train, val) sorted index arrays: generalisation to an unseen demonstration of a known
-    movement type."""
+    """One demonstration of every movement type with two or more held out (seeded choice).
+
+    Generalisation to an unseen demonstration of a known movement type. Returns (train, val)
+    sorted index arrays.
+    """
     rng = np.random.default_rng(seed)
     labels_arr = np.asarray(labels)
     val = []
@@ -242,8 +248,11 @@ def split_leave_one_out(labels: list[str], seed: int) -> tuple[np.ndarray, np.nd
 
 
 def time_cut(n_steps: int, l_sub: int, val_fraction: float) -> int:
-    """The first validation step T_cut of a split by time: training windows lie in [0, T_cut),
-    validation windows in [T_cut, T); both parts must hold at least one window of l_sub steps."""
+    """The first validation step T_cut of a split by time.
+
+    Training windows lie in [0, T_cut), validation windows in [T_cut, T); both parts must hold
+    at least one window of l_sub steps.
+    """
     t_cut = int(round(n_steps * (1.0 - val_fraction)))
     if t_cut < l_sub or n_steps - t_cut < l_sub:
         raise DataError(
@@ -371,29 +380,50 @@ class MotionDataModule:
         self._ready = True
         return self
 
+    def set_statistics(self, mean: np.ndarray, scale: np.ndarray) -> MotionDataModule:
+        """Use given training statistics (a trained run's) in place of the ones computed here.
+
+        The demonstrations and both splits are renormalised; the subsequence loaders are not
+        touched (evaluation and prediction work on whole demonstrations). Returns self.
+
+        Raises:
+            VaedmpError: the statistics are for another number of dimensions than the data.
+        """
+        self.setup()
+        if len(mean) != self.n_dims:
+            raise VaedmpError(
+                f"the data has D={self.n_dims} dims but the run was trained on D={len(mean)}"
+            )
+        self.stats = (mean, scale)
+        self.demos = self.demos.with_statistics(mean, scale)
+        self.demos_train = self.demos.subset(self.train_index)
+        self.demos_val = self.demos.subset(self.val_index) if len(self.val_index) else None
+        return self
+
     # ------------------------------------------------------------------ shape
     @property
     def n_dims(self) -> int:
+        """D, the joint dimensions of the data."""
         return self.setup().demos.n_dims
 
     @property
     def n_steps(self) -> int:
+        """T, the steps of every demonstration."""
         return self.setup().demos.n_steps
 
     @property
     def classes(self) -> list[str]:
+        """The movement types of the data, sorted."""
         return self.setup().demos.classes
-
-    @property
-    def has_validation(self) -> bool:
-        return self.setup().val_set is not None
 
     # ------------------------------------------------------------------ loaders
     def train_dataloader(self) -> BatchLoader:
+        """Shuffled (seeded per epoch) batches of training subsequences."""
         self.setup()
         return BatchLoader(self.train_set, self.batch_size, shuffle=True, seed=self.seed)
 
     def val_dataloader(self) -> BatchLoader | None:
+        """Batches of validation subsequences in order (None without a validation split)."""
         self.setup()
         if self.val_set is None:
             return None

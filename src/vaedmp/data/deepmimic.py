@@ -41,7 +41,7 @@ from vaedmp.data.resample import (
     rotvec_continuity,
     uniform_grid,
 )
-from vaedmp.errors import DataError
+from vaedmp.errors import DataError, read_text
 
 FRAME_WIDTH = 44
 
@@ -151,6 +151,7 @@ class MotionClip:
 
     @property
     def duration(self) -> float:
+        """Length of the clip in seconds."""
         return float(self.times[-1])
 
 
@@ -203,10 +204,7 @@ def read_motion_file(path: str | Path, name: str | None = None) -> MotionClip:
             (with its index and line), non-positive durations.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise DataError(f"cannot read DeepMimic clip ({exc.strerror})", path) from exc
+    text = read_text(path, "DeepMimic clip")
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -301,6 +299,41 @@ def clip_angles(clip: MotionClip, new_times: np.ndarray, include_root: bool = Fa
     return np.concatenate(rotvecs + [hinges], axis=1)  # (n, D)
 
 
+def _selected_clips(clips: list[str] | None, classes: list[str] | None) -> list[MotionClip]:
+    """The clips of :func:`load_deepmimic`'s ``clips`` and ``classes``, loaded."""
+    if clips is None:
+        names = [c for c, k in CLIP_CLASSES.items() if k in (classes or DEFAULT_CLASSES)]
+        if classes is not None:
+            names += [c.name for c in list_clips() if c.movement in classes and c.name not in names]
+    else:
+        names = list(clips)
+    loaded = [load_clip(n) for n in names]
+    if classes is not None:
+        known = {clip_class(c.name) for c in loaded} | {c.movement for c in list_clips()}
+        unknown = sorted(set(classes) - known)
+        if unknown:
+            raise DataError(
+                f"unknown movement class(es) {unknown}; valid classes: {sorted(known)}", "deepmimic"
+            )
+        loaded = [c for c in loaded if clip_class(c.name) in classes]
+    if not loaded:
+        raise DataError(f"no clips selected (clips={clips!r}, classes={classes!r})", "deepmimic")
+    return loaded
+
+
+def _joint_limits(names: list[str]) -> np.ndarray:
+    """(D, 2) limits: knees [-pi, 0], elbows [0, pi], the root unbounded, others [-pi, pi]."""
+    limits = np.tile([-np.pi, np.pi], (len(names), 1))
+    for j, name in enumerate(names):
+        if name.startswith("root_"):
+            limits[j] = [-np.inf, np.inf]  # the root may turn by more than pi (spinkick)
+        elif name.endswith("_knee"):
+            limits[j] = [-np.pi, 0.0]
+        elif name.endswith("_elbow"):
+            limits[j] = [0.0, np.pi]
+    return limits
+
+
 def load_deepmimic(
     clips: list[str] | None = None,
     n_steps: int = 70,
@@ -343,23 +376,7 @@ def load_deepmimic(
         raise DataError(f"n_steps must be an integer >= 2, got {n_steps!r}", "deepmimic")
     if int(windows) != windows or windows < 1:
         raise DataError(f"windows must be an integer >= 1, got {windows!r}", "deepmimic")
-    if clips is None:
-        names = [c for c, k in CLIP_CLASSES.items() if k in (classes or DEFAULT_CLASSES)]
-        if classes is not None:
-            names += [c.name for c in list_clips() if c.movement in classes and c.name not in names]
-    else:
-        names = list(clips)
-    loaded = [load_clip(n) for n in names]
-    if classes is not None:
-        known = {clip_class(c.name) for c in loaded} | {c.movement for c in list_clips()}
-        unknown = sorted(set(classes) - known)
-        if unknown:
-            raise DataError(
-                f"unknown movement class(es) {unknown}; valid classes: {sorted(known)}", "deepmimic"
-            )
-        loaded = [c for c in loaded if clip_class(c.name) in classes]
-    if not loaded:
-        raise DataError(f"no clips selected (clips={clips!r}, classes={classes!r})", "deepmimic")
+    loaded = _selected_clips(clips, classes)
 
     values, labels, sources, durations = [], [], [], []
     for clip in loaded:
@@ -372,14 +389,7 @@ def load_deepmimic(
             sources.append(f"deepmimic:{clip.name}" + (f"@{off:.4f}" if k > 0 else ""))
             durations.append(period)
     names_out = (ROOT_NAMES if include_root else []) + JOINT_NAMES
-    limits = np.tile([-np.pi, np.pi], (len(names_out), 1))
-    for j, name in enumerate(names_out):
-        if name.startswith("root_"):
-            limits[j] = [-np.inf, np.inf]  # the root may turn by more than pi (spinkick)
-        elif name.endswith("_knee"):
-            limits[j] = [-np.pi, 0.0]
-        elif name.endswith("_elbow"):
-            limits[j] = [0.0, np.pi]
+    limits = _joint_limits(names_out)
     return Demonstrations(
         name="deepmimic",
         values=np.stack(values),  # (N, T, D)

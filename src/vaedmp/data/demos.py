@@ -15,6 +15,7 @@ import io
 import json
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -112,14 +113,17 @@ class Demonstrations:
     # ------------------------------------------------------------------ shape and classes
     @property
     def n_demos(self) -> int:
+        """N, the number of demonstrations."""
         return self.values.shape[0]
 
     @property
     def n_steps(self) -> int:
+        """T, the steps of every demonstration."""
         return self.values.shape[1]
 
     @property
     def n_dims(self) -> int:
+        """D, the joint dimensions."""
         return self.values.shape[2]
 
     @property
@@ -206,6 +210,7 @@ class Demonstrations:
         return "\n".join(lines)
 
     def to_npz_bytes(self) -> bytes:
+        """The data set as an .npz archive (arrays plus a JSON header), as bytes."""
         header = {
             "name": self.name,
             "dt": self.dt,
@@ -252,7 +257,7 @@ class Demonstrations:
                     joint_names=header["joint_names"],
                     labels=header["labels"],
                     sources=header["sources"],
-                    joint_limits=z["joint_limits"] if "joint_limits" in z else None,
+                    joint_limits=z.get("joint_limits"),
                     pose=header["pose"],
                     mean=z["mean"],
                     scale=z["scale"],
@@ -261,7 +266,7 @@ class Demonstrations:
                 )
         except DataError:
             raise
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is a data error
+        except Exception as exc:
             raise DataError(f"not a vaedmp demonstrations file ({exc})", path) from exc
 
 
@@ -278,3 +283,35 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def most_moving_joints(values: np.ndarray, n: int) -> list[int]:
+    """The indices of the ``n`` joints (last axis) that vary most over everything else.
+
+    The one rule for "which joints to show" in figures and recordings: the variance of each
+    joint over all demonstrations and steps, largest first (ties keep the lower index first).
+
+    Args:
+        values: (..., D) joint values.
+        n: how many joints; at most D are returned.
+
+    Returns:
+        Joint indices, ordered by decreasing variance.
+    """
+    var = np.asarray(values, dtype=np.float64).reshape(-1, np.shape(values)[-1]).var(axis=0)
+    return np.argsort(-var, kind="stable")[: max(0, min(int(n), var.shape[0]))].tolist()
+
+
+def one_per_class(labels: Sequence[str]) -> list[int]:
+    """The index of the first demonstration of each movement type, in class order.
+
+    Args:
+        labels: (N,) the movement type of every demonstration (``Demonstrations.labels``).
+
+    Returns:
+        One index per distinct label, ordered by label.
+    """
+    first: dict[str, int] = {}
+    for i, c in enumerate(labels):
+        first.setdefault(c, i)
+    return [first[c] for c in sorted(first)]

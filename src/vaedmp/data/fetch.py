@@ -25,7 +25,7 @@ FORMATS = ("asf", "amc", "c3d")
 
 def _get(url: str, timeout: float) -> bytes:
     try:
-        with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - user-given URL
+        with urllib.request.urlopen(url, timeout=timeout) as resp:
             return resp.read()
     except urllib.error.HTTPError as exc:
         raise VaedmpError(f"download failed: HTTP {exc.code} {exc.reason} for {url}") from exc
@@ -38,7 +38,7 @@ def _download(url: str, dest: Path, timeout: float) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent)
     try:
         try:
-            with urllib.request.urlopen(url, timeout=timeout) as resp, os.fdopen(fd, "wb") as fh:  # noqa: S310
+            with urllib.request.urlopen(url, timeout=timeout) as resp, os.fdopen(fd, "wb") as fh:
                 while chunk := resp.read(1 << 16):
                     fh.write(chunk)
                 fh.flush()

@@ -130,10 +130,12 @@ class MocapClip:
 
     @property
     def n_frames(self) -> int:
+        """F, the number of frames."""
         return int(self.frames.shape[0])
 
     @property
     def duration(self) -> float:
+        """Length of the clip in seconds."""
         return self.frame_time * (self.n_frames - 1)
 
     def radians(self) -> np.ndarray:
@@ -262,6 +264,67 @@ def read_clip(
     raise DataError(f"unknown motion capture format {suffix!r}; expected .bvh or .amc", path)
 
 
+def _read_clips(paths: list[str | Path], asf: str | Path | None) -> list[MocapClip]:
+    """The clips of ``paths``: one channel layout, at least 2 frames each."""
+    clips = [read_clip(p, asf=asf) for p in paths]
+    layout = clips[0].skeleton.channel_names
+    for clip in clips[1:]:
+        if clip.skeleton.channel_names != layout:
+            missing = sorted(set(layout) ^ set(clip.skeleton.channel_names))[:6]
+            raise DataError(
+                f"channel layout differs from {clips[0].path} (e.g. {missing}); all files must "
+                "share one skeleton",
+                clip.path,
+            )
+    for clip in clips:
+        if clip.n_frames < 2:
+            raise DataError(f"need at least 2 frames, got {clip.n_frames}", clip.path)
+    return clips
+
+
+def _unwrapped_radians(clip: MocapClip, rot: np.ndarray) -> np.ndarray:
+    """(F, C) frames in radians, rotation channels ``rot`` unwrapped, their means in [-pi, pi]."""
+    f = clip.radians()  # (F, C)
+    unwrapped = np.unwrap(f[:, rot], axis=0)  # no 2 pi jumps between frames
+    # whole turns back so that each channel's mean lies in [-pi, pi]
+    turns = np.round(unwrapped.mean(axis=0) / (2 * np.pi))
+    f[:, rot] = unwrapped - 2 * np.pi * turns
+    return f
+
+
+def _kept_limits(skel: Skeleton, angle_unit: str, keep: np.ndarray) -> np.ndarray | None:
+    """(D, 2) limits of the kept channels in radians (+-inf where none); None without limits."""
+    lims = skel.channel_limits()
+    if not any(x is not None for x in lims):
+        return None
+    limits = np.array([x if x is not None else (-np.inf, np.inf) for x in lims], float)  # (C, 2)
+    if angle_unit == "deg":
+        limits[skel.rotation_mask] = np.deg2rad(limits[skel.rotation_mask])
+    return limits[keep]
+
+
+def _skeleton_pose(
+    skel: Skeleton, keep: np.ndarray, fill: np.ndarray, scale: float | None
+) -> dict[str, Any]:
+    """The ``"skeleton"`` pose spec (see :mod:`vaedmp.data.pose`) of the kept channels."""
+    layout = skel.channel_names
+    return {
+        "kind": "skeleton",
+        "names": list(skel.names),
+        "parents": [int(p) for p in skel.parents],
+        "offsets": skel.offsets.tolist(),
+        "channels": [list(ch) for ch in skel.channels],
+        "pre_rotations": None
+        if skel.pre_rotations is None
+        else [None if r is None else np.asarray(r).tolist() for r in skel.pre_rotations],
+        "kept": [int(i) for i in np.flatnonzero(keep)],
+        "fill": [float(v) for v in fill],
+        "units": skel.units,
+        "scale_to_metres": None if scale is None else float(scale),
+        "joint_names": [layout[i] for i in np.flatnonzero(keep)],
+    }
+
+
 def load_mocap(
     paths: list[str | Path],
     n_steps: int = 70,
@@ -297,29 +360,10 @@ def load_mocap(
         raise DataError(f"n_steps must be an integer >= 2, got {n_steps!r}", str(paths[0]))
     if labels is not None and len(labels) != len(paths):
         raise DataError(f"{len(labels)} labels for {len(paths)} files", str(paths[0]))
-    clips = [read_clip(p, asf=asf) for p in paths]
+    clips = _read_clips(paths, asf)
     skel = clips[0].skeleton
     layout = skel.channel_names
-    for clip in clips[1:]:
-        if clip.skeleton.channel_names != layout:
-            missing = sorted(set(layout) ^ set(clip.skeleton.channel_names))[:6]
-            raise DataError(
-                f"channel layout differs from {clips[0].path} (e.g. {missing}); all files must "
-                "share one skeleton",
-                clip.path,
-            )
-    for clip in clips:
-        if clip.n_frames < 2:
-            raise DataError(f"need at least 2 frames, got {clip.n_frames}", clip.path)
-    full = []
-    for clip in clips:
-        f = clip.radians()  # (F, C)
-        rot = skel.rotation_mask
-        unwrapped = np.unwrap(f[:, rot], axis=0)  # no 2 pi jumps between frames
-        # whole turns back so that each channel's mean lies in [-pi, pi]
-        turns = np.round(unwrapped.mean(axis=0) / (2 * np.pi))
-        f[:, rot] = unwrapped - 2 * np.pi * turns
-        full.append(f)
+    full = [_unwrapped_radians(clip, skel.rotation_mask) for clip in clips]
     c = len(layout)
     stacked = np.concatenate(full, axis=0)  # (sum F, C)
     root = skel.channel_joint == 0
@@ -334,31 +378,9 @@ def load_mocap(
         grid = uniform_grid(0.0, times[-1], n_steps)
         values.append(resample_linear_at(f[:, keep], times, grid))  # (T, D)
         durations.append(clip.duration)
-    limits = None
-    lims = skel.channel_limits()
-    if any(x is not None for x in lims):
-        limits = np.array(
-            [x if x is not None else (-np.inf, np.inf) for x in lims], float
-        )  # (C, 2)
-        if clips[0].angle_unit == "deg":
-            limits[skel.rotation_mask] = np.deg2rad(limits[skel.rotation_mask])
-        limits = limits[keep]
+    limits = _kept_limits(skel, clips[0].angle_unit, keep)
     scale = scale_to_metres if scale_to_metres is not None else skel.scale_to_metres
-    pose = {
-        "kind": "skeleton",
-        "names": list(skel.names),
-        "parents": [int(p) for p in skel.parents],
-        "offsets": skel.offsets.tolist(),
-        "channels": [list(ch) for ch in skel.channels],
-        "pre_rotations": None
-        if skel.pre_rotations is None
-        else [None if r is None else np.asarray(r).tolist() for r in skel.pre_rotations],
-        "kept": [int(i) for i in np.flatnonzero(keep)],
-        "fill": [float(v) for v in fill],
-        "units": skel.units,
-        "scale_to_metres": None if scale is None else float(scale),
-        "joint_names": [layout[i] for i in np.flatnonzero(keep)],
-    }
+    pose = _skeleton_pose(skel, keep, fill, scale)
     return Demonstrations(
         name=name or str(paths[0]),
         values=np.stack(values),  # (N, T, D)

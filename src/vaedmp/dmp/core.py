@@ -36,11 +36,12 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import Tensor
 
+from vaedmp.dmp.checks import check_choice, check_int, check_optional_positive, check_positive
 from vaedmp.errors import ConfigError
 
 BasisKind = Literal["time", "phase"]
@@ -78,22 +79,14 @@ class DMPConfig:
     eta: float = 1e-3
 
     def __post_init__(self) -> None:
-        if not self.alpha > 0:
-            raise ConfigError("alpha", self.alpha, "a positive number")
-        if self.beta is not None and not self.beta > 0:
-            raise ConfigError("beta", self.beta, "a positive number or null (alpha / 4)")
-        if not self.tau > 0:
-            raise ConfigError("tau", self.tau, "a positive number")
-        if int(self.n_basis) != self.n_basis or self.n_basis < 1:
-            raise ConfigError("n_basis", self.n_basis, "a positive integer")
-        if self.basis not in ("time", "phase"):
-            raise ConfigError("basis", self.basis, "'time' or 'phase'")
-        if not self.width > 0:
-            raise ConfigError("width", self.width, "a positive number")
-        if self.goal_scaling not in ("none", "delta", "normalised"):
-            raise ConfigError("goal_scaling", self.goal_scaling, "'none', 'delta' or 'normalised'")
-        if not self.eta > 0:
-            raise ConfigError("eta", self.eta, "a small positive number")
+        check_positive("alpha", self.alpha)
+        check_optional_positive("beta", self.beta)
+        check_positive("tau", self.tau)
+        check_int("n_basis", self.n_basis, 1)
+        check_choice("basis", self.basis, get_args(BasisKind))
+        check_positive("width", self.width)
+        check_choice("goal_scaling", self.goal_scaling, get_args(GoalScaling))
+        check_positive("eta", self.eta)
 
     @property
     def beta_(self) -> float:
@@ -193,6 +186,42 @@ def goal_scale(
     return delta / ((g_fit - y_fit).abs() + cfg.eta)
 
 
+def scaled_forcing(
+    cfg: DMPConfig,
+    phi: Tensor,
+    w: Tensor,
+    z_goal: Tensor,
+    z0: Tensor,
+    z_goal_fit: Tensor | None = None,
+    z0_fit: Tensor | None = None,
+) -> Tensor:
+    """The goal-scaled forcing term ``goal_scale * Phi w`` that drives eq. (8), shape (B, T, Z).
+
+    The one place where the forcing term (eq. 2) meets the goal scaling (sec. II-G), for the
+    latent and the joint-space models alike.
+
+    Args:
+        cfg: the DMP configuration (its goal scaling and eta).
+        phi: (T, K) or (B, T, K) basis activations.
+        w: (B, K, Z) weights, or (B, T, K, Z) one set per step (movement switching, eq. 23).
+        z_goal: (B, Z) goal, or (B, T, Z) one per step.
+        z0: (B, Z) start.
+        z_goal_fit: (B, Z) goal the weights were fitted to, or (B, T, Z) one per step; default
+            ``z_goal``.
+        z0_fit: (B, Z) start the weights were fitted to; default ``z0``.
+
+    Returns:
+        (B, T, Z) forcing term for the transitions t -> t+1.
+    """
+    f = forcing(phi, w)  # (B, T, Z)
+    if z_goal.dim() == 2:
+        return f * goal_scale(cfg, z_goal, z0, z_goal_fit, z0_fit)[:, None]  # (B, 1, Z)
+    per_step_fit = z_goal_fit is not None and z_goal_fit.dim() == 3
+    g_fit = z_goal_fit if z_goal_fit is None or per_step_fit else z_goal_fit[:, None]
+    y_fit = None if z0_fit is None else z0_fit[:, None]
+    return f * goal_scale(cfg, z_goal, z0[:, None], g_fit, y_fit)  # (B, T, Z)
+
+
 # ---------------------------------------------------------------------------- transition (eq. 8-11)
 def transition_matrix(cfg: DMPConfig, dt: float, *, device=None, dtype=None) -> Tensor:
     """A of eq. (10) for the state (z, z_dot) of one dimension, shape (2, 2)."""
@@ -220,6 +249,8 @@ def control_input(
     """b_t of eq. (11): [dt, 1]^T (alpha beta z_goal + f_t + eps_t) dt / tau^2.
 
     Args:
+        cfg: alpha, beta and tau are used.
+        dt: step duration.
         z_goal: (B, Z) goal, or (B, T, Z) a goal per step (movement switching, eq. 23).
         f: (B, T, Z) forcing term (already goal-scaled).
         eps: (B, T, Z) noise or None for zero noise.
@@ -298,8 +329,11 @@ def _operator(
 def _combined(
     alpha: float, beta: float, tau: float, dt: float, n_steps: int, dtype: torch.dtype, device
 ) -> Tensor:
-    """(T+2, 2T) operator mapping the inputs [z0, z_dot0, z_goal, u_0 .. u_{T-2}] (with
-    u_k = f_k + eps_k) to the outputs [z_0 .. z_{T-1}, z_dot_0 .. z_dot_{T-1}] (read-only)."""
+    """The (T+2, 2T) read-only operator of :func:`rollout`, cached.
+
+    It maps the inputs [z0, z_dot0, z_goal, u_0 .. u_{T-2}] (with u_k = f_k + eps_k) to the
+    outputs [z_0 .. z_{T-1}, z_dot_0 .. z_dot_{T-1}].
+    """
     free, forced = _operator(alpha, beta, tau, dt, n_steps, torch.float64, torch.device("cpu"))
     with torch.inference_mode(False), torch.no_grad():
         n = n_steps
@@ -322,6 +356,8 @@ def rollout_operator(
         cfg: alpha, beta and tau are used.
         dt: step duration.
         n_steps: T, the number of states (T - 1 transitions).
+        device: the device of the result (default the CPU).
+        dtype: the dtype of the result (default torch's default dtype).
 
     Returns:
         free: (2, 2, T) with free[i, j, t] = (A^t)_ij.
@@ -368,21 +404,30 @@ def rollout(
     z_goal: Tensor,
     f: Tensor,
     eps: Tensor | None = None,
+    *,
+    reference: bool = False,
 ) -> tuple[Tensor, Tensor]:
-    """Roll the DMP out in closed form when the controls do not depend on the state.
+    """Roll the DMP out when the controls do not depend on the state.
 
-    One matrix product with the cached operator of :func:`rollout_operator` (eq. 9); equal to
-    :func:`rollout_reference` up to rounding, differentiable in every tensor argument.
+    One matrix product with the cached operator of :func:`rollout_operator` (eq. 9),
+    differentiable in every tensor argument; ``reference=True`` runs the plain step-by-step loop
+    of eq. (8) instead (the same result up to rounding: the check of the closed form).
 
     Args:
-        z0, z_dot0: (B, Z) initial state.
+        cfg: alpha, beta and tau are used.
+        dt: step duration.
+        z0: (B, Z) initial position.
+        z_dot0: (B, Z) initial velocity.
         z_goal: (B, Z), or (B, T-1, Z) a goal per transition (movement switching, eq. 23).
         f: (B, T-1, Z) goal-scaled forcing term for the transitions t -> t+1.
         eps: (B, T-1, Z) noise, or None.
+        reference: use the step loop of :func:`transition_step`.
 
     Returns:
         z, z_dot: (B, T, Z) each, with z[:, 0] = z0.
     """
+    if reference:
+        return _rollout_steps(cfg, dt, z0, z_dot0, z_goal, f, eps)
     n = f.shape[1] + 1
     op = _combined(
         float(cfg.alpha), float(cfg.beta_), float(cfg.tau), float(dt), n, z0.dtype, z0.device
@@ -396,16 +441,8 @@ def rollout(
     return out[..., :n].transpose(1, 2), out[..., n:].transpose(1, 2)  # (B, T, Z) each
 
 
-def rollout_reference(
-    cfg: DMPConfig,
-    dt: float,
-    z0: Tensor,
-    z_dot0: Tensor,
-    z_goal: Tensor,
-    f: Tensor,
-    eps: Tensor | None = None,
-) -> tuple[Tensor, Tensor]:
-    """The plain step-by-step loop of eq. (8); same contract as :func:`rollout` (for tests)."""
+def _rollout_steps(cfg, dt, z0, z_dot0, z_goal, f, eps) -> tuple[Tensor, Tensor]:
+    """The plain loop of eq. (8) behind ``rollout(..., reference=True)``."""
     zs, zds = [z0], [z_dot0]
     z, zd = z0, z_dot0
     for t in range(f.shape[1]):

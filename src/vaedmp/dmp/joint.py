@@ -11,8 +11,9 @@ Everything is batched over demonstrations and joints (no Python loop over either
 
 Conventions: a demonstration of T steps spans the canonical time s in [0, 1] at tau = 1, and the
 DMP's step is dt = 1 / (T - 1) (normalised duration 1) unless given; the data's real dt only
-matters for exported time stamps. The demonstration defines tau = 1: ``cfg.tau`` is the default
-time constant of the *rollout* and does not enter the fit.
+matters for exported time stamps. The demonstration defines tau = 1: ``cfg.tau`` is the time
+constant of the *rollout* (scaled by its ``tau`` argument, as in
+:meth:`vaedmp.models.base.DynamicsModel.rollout_latent`) and does not enter the fit.
 
 Shapes: N demonstrations, T steps, D joints, K basis functions.
 """
@@ -24,14 +25,15 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
+from vaedmp.dmp.checks import check_positive
 from vaedmp.dmp.core import (
     DMPConfig,
     basis_matrix,
     canonical_time,
-    forcing,
     goal_scale,
     n_steps_for_tau,
     rollout,
+    scaled_forcing,
 )
 from vaedmp.errors import ConfigError, DataError
 
@@ -78,6 +80,8 @@ def forcing_target(y: Tensor, cfg: DMPConfig, dt: float) -> Tensor:
 
     Args:
         y: (N, T, D) demonstrations.
+        cfg: the DMP configuration (alpha, beta).
+        dt: the DMP's step duration.
 
     Returns:
         (N, T-1, D) target forcing term for the transitions t -> t+1.
@@ -158,7 +162,7 @@ def rollout_joint(
     n_steps: int | None = None,
     goal: Tensor | None = None,
     start: Tensor | None = None,
-    tau: float | None = None,
+    tau: float = 1.0,
     dt: float | None = None,
 ) -> Tensor:
     """Roll the fitted DMPs out in closed form (eq. 9), with zero noise.
@@ -167,24 +171,25 @@ def rollout_joint(
     goal_scale(g, y0) against the fit's, and the initial velocity by the same ratio, so that
     ``"delta"`` is exactly invariant: y' - y0' = k (y - y0) with k = (g' - y0') / (g - y0) per
     joint (e.g. a mirrored goal mirrors the movement). Columns whose fit factor is 0 keep their
-    velocity. The initial velocity is divided by tau (the same path, traced tau times slower).
+    velocity. The rollout's time constant is ``cfg.tau * tau``; the initial velocity of the fit
+    (the demonstration's, at time constant 1) is divided by it: the same path, traced that many
+    times slower.
 
     Args:
         fit: the result of :func:`fit_weights` with the same ``cfg``.
         cfg: the DMP configuration of the fit.
-        n_steps: steps to roll out; default ``n_steps_for_tau(fit.n_steps, tau)`` (tau = 2
-            doubles the duration). Beyond s = 1 the forcing term fades out.
+        n_steps: steps to roll out; default ``n_steps_for_tau(fit.n_steps, cfg.tau * tau)``
+            (a time constant of 2 doubles the duration). Beyond s = 1 the forcing term fades out.
         goal: (N, D) new goal; default the demonstrations' goals.
         start: (N, D) new start; default the demonstrations' starts.
-        tau: time constant; default ``cfg.tau``.
+        tau: time scaling of ``cfg.tau`` (> 0).
         dt: step duration; default the fit's.
 
     Returns:
         (N, T', D) positions, first row the start.
     """
-    tau = cfg.tau if tau is None else float(tau)
-    if not tau > 0:
-        raise ConfigError("tau", tau, "a positive number")
+    check_positive("tau", tau)
+    tau = cfg.tau * float(tau)  # the rollout's time constant
     dt = fit.dt if dt is None else float(dt)
     n = n_steps_for_tau(fit.n_steps, tau) if n_steps is None else int(n_steps)
     if n < 1:
@@ -205,6 +210,6 @@ def rollout_joint(
     z_dot0 = fit.z_dot0 * ratio / tau
     s_t = canonical_time(n - 1, fit.n_steps, tau, device=fit.w.device, dtype=fit.w.dtype)
     phi = basis_matrix(s_t, cfg_r)  # (T'-1, K)
-    f = s_new[:, None, :] * forcing(phi, fit.w)  # (N, T'-1, D)
+    f = scaled_forcing(cfg, phi, fit.w, goal, start, fit.g_fit, fit.y0_fit)  # (N, T'-1, D)
     z, _ = rollout(cfg_r, dt, start, z_dot0, goal, f)
     return z

@@ -8,7 +8,7 @@ plain-Python entry point; ``vaedmp experiment NAME`` the command.
 - ``config`` (``-c``): a run config (YAML path or dict) applied to *every* model the experiment
   trains (VAE-DMP, VAE-DMP single, AE-DMP, VAE): its model sizes, data and trainer sections
   replace the mode's defaults; the experiment keeps its design (family, latent size, movement
-  types, seeds). See :func:`vaedmp.experiments.common.run_config`.
+  types, seeds). See :func:`vaedmp.experiments.training.run_config`.
 - ``runs``: ``{role: MLflow run id}`` (or ``{"*": id}``) to reuse trained models.
 - Outputs in ``out_dir/<name>/``: PNG figures, ``table.md``, ``result.json`` and the Rerun
   recording(s) ``<name>*.rrd``, all logged to the MLflow experiment ``experiment-<name>``.
@@ -34,6 +34,7 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
 
 
 def experiment_module(name: str):
+    """The module of experiment ``name`` (ConfigError for an unknown name)."""
     if name not in EXPERIMENTS:
         raise ConfigError("experiment", name, "one of " + ", ".join(EXPERIMENTS))
     return importlib.import_module(EXPERIMENTS[name][0])

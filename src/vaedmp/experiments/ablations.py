@@ -21,12 +21,14 @@ measured reason.
 
 from __future__ import annotations
 
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from vaedmp.experiments import common as C
+from vaedmp.experiments import training as T
+from vaedmp.experiments.measures import dxdz_ratios, encoded, silhouette, spacing_cv
 
 NAME = "ablations"
 TITLE = "Ablations: what each part of VAE-DMP does"
@@ -82,34 +84,30 @@ def variants(mode: str) -> list[tuple[str, str, dict, dict, dict]]:
         ),
         ("no_anneal", "no annealing, T_a = 0 (baseline: T_a = 30)", {}, {}, {"anneal_epochs": 0}),
     ]
-    base_l = C.HUMANOID_DATA[mode]["l_sub"]
+    base_l = T.HUMANOID_DATA[mode]["l_sub"]
     for k in SIZES[mode]["l_sub"]:
         out.append((f"lsub{k}", f"l_sub = {k} (baseline {base_l})", {}, {"l_sub": k}, {}))
     return out
 
 
 def _jobs(mode: str, config: Any, tracking_uri: str | None):
+    """([(run config, role)], {role: kind}) of every run, kinds: baseline, <ablation>, ..."""
     size = SIZES[mode]
-    data = C.humanoid_data(mode)
+    data = T.humanoid_data(mode)
     jobs: list[tuple[dict, str]] = []
-    labels: dict[str, str] = {}
+    kinds: dict[str, str] = {}
+
+    def add(cfg: dict, role: str, kind: str) -> None:
+        jobs.append((cfg, role))
+        kinds[role] = kind
+
     for seed in size["baseline_seeds"]:
         # the baseline: the same config as the learning experiment's VAE-DMP 5D
-        cfg = C.run_config(
-            "learning",
-            mode,
-            model={"latent_dim": 5},
-            data=data,
-            seed=seed,
-            base=config,
-            tracking_uri=tracking_uri,
-        )
-        cfg["name"] = cfg["tracking"]["experiment"] = f"experiment-{NAME}"
-        jobs.append((cfg, f"vae_dmp_5d_s{seed}"))
-        labels[f"vae_dmp_5d_s{seed}"] = "baseline"
+        cfg = T.humanoid_config(NAME, mode, 5, seed=seed, config=config, tracking_uri=tracking_uri)
+        add(cfg, f"vae_dmp_5d_s{seed}", "baseline")
     for seed in size["seeds"]:
         for key, _label, model, d, trainer in variants(mode):
-            cfg = C.run_config(
+            cfg = T.run_config(
                 NAME,
                 mode,
                 model={"latent_dim": 5, **model},
@@ -119,9 +117,8 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
                 base=config,
                 tracking_uri=tracking_uri,
             )
-            jobs.append((cfg, f"{key}_s{seed}"))
-            labels[f"{key}_s{seed}"] = key
-        cfg = C.run_config(
+            add(cfg, f"{key}_s{seed}", key)
+        cfg = T.run_config(
             NAME,
             mode,
             model={"latent_dim": 5},
@@ -131,35 +128,15 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
             base=config,
             tracking_uri=tracking_uri,
         )
-        jobs.append((cfg, f"heldout_s{seed}"))
-        labels[f"heldout_s{seed}"] = "heldout"
+        add(cfg, f"heldout_s{seed}", "heldout")
     for seed in size["latent_seeds"]:
         suffix = "" if seed == 0 else f"_s{seed}"  # seed 0: the latent experiment's runs
         for family in ("vae_dmp", "vae"):
-            cfg = C.run_config(
-                "latent",
-                mode,
-                family=family,
-                model={"latent_dim": 2},
-                data=data,
-                seed=seed,
-                base=config,
-                tracking_uri=tracking_uri,
+            cfg = T.humanoid_config(
+                NAME, mode, 2, family=family, seed=seed, config=config, tracking_uri=tracking_uri
             )
-            cfg["name"] = cfg["tracking"]["experiment"] = f"experiment-{NAME}"
-            role = f"{family}_2d{suffix}"
-            jobs.append((cfg, role))
-            labels[role] = f"{family}_2d"
-    return jobs, labels
-
-
-def _effect_word(per_kind: dict[str, dict[str, list[float]]], key: str) -> str:
-    a, b = per_kind[key]["gen"], per_kind["baseline"]["gen"]
-    if clearly_greater(a, b):
-        return "worse"
-    if clearly_greater(b, a):
-        return "better"
-    return "same"
+            add(cfg, f"{family}_2d{suffix}", f"{family}_2d")
+    return jobs, kinds
 
 
 def _mean_errors(model, demos) -> tuple[float, float]:
@@ -169,77 +146,55 @@ def _mean_errors(model, demos) -> tuple[float, float]:
     return float(e["recon"].mean()), float(e["gen"].mean())
 
 
-def _ms(values: list[float]) -> tuple[float, float]:
-    a = np.asarray(values, dtype=np.float64)
-    return float(a.mean()), float(a.std())
-
-
 def job_configs(mode: str) -> dict[str, dict]:
     """{role: run config} of every run the experiment trains (for checks of shared runs)."""
     return {role: cfg for cfg, role in _jobs(mode, None, None)[0]}
 
 
-def clearly_greater(a: list[float], b: list[float], margin: float = 0.05) -> bool:
-    """mean(a) exceeds mean(b) by more than the seeds' spread (SD of a + SD of b) and by more
-    than ``margin`` of |mean(b)|: a difference that a different seed would not undo. A side
-    with one seed takes the other side's SD as its own (the same seed-to-seed noise)."""
-    (ma, sa), (mb, sb) = _ms(a), _ms(b)
-    if len(a) < 2:
-        sa = sb
-    if len(b) < 2:
-        sb = sa
-    return ma - mb > max(sa + sb, margin * abs(mb))
+@dataclass
+class _Found:
+    """What the experiment measured, for the tables, the verdicts and the metrics."""
+
+    #: {kind: {"recon": [per seed], "gen": [per seed]}} of the training-set errors
+    per_kind: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    #: {"train_recon" | "train_gen" | "val_recon" | "val_gen": [per seed]} of the held-out run
+    held: dict[str, list[float]] = field(default_factory=dict)
+    n_held: int = 0
+    #: {"vae_dmp_2d" | "vae_2d": [per seed]}: silhouette and step CV of the latent trajectories
+    sil: dict[str, list[float]] = field(default_factory=dict)
+    spacing: dict[str, list[float]] = field(default_factory=dict)
+    #: per latent seed, the ||dx/dz|| ratios of :func:`~vaedmp.experiments.measures.dxdz_ratios`
+    dx: list[dict[str, float]] = field(default_factory=list)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    def gen_of(self, key: str) -> list[float]:
+        """The generation MSE per seed of the ablation ``key`` (or ``baseline``)."""
+        return self.per_kind[key]["gen"]
+
+    def ratio(self, key: str) -> float:
+        """The ablation's mean generation MSE over the baseline's."""
+        return C.mean_sd(self.gen_of(key))[0] / max(C.mean_sd(self.gen_of("baseline"))[0], 1e-30)
+
+    def changed(self, key: str) -> str:
+        """``<ratio>x the baseline's generation MSE``."""
+        return f"{self.ratio(key):.2f}x the baseline's generation MSE"
+
+    def effect(self, key: str) -> str:
+        """``worse``, ``better`` or ``same``: the ablation's generation MSE against the baseline."""
+        if C.clearly_greater(self.gen_of(key), self.gen_of("baseline")):
+            return "worse"
+        if C.clearly_greater(self.gen_of("baseline"), self.gen_of(key)):
+            return "better"
+        return "same"
+
+    def gap(self, key: str) -> list[float]:
+        """The ratio gen / recon per seed: how much the inferred noise carries (generation: eps = 0)."""
+        return [g / max(r, 1e-30) for r, g in zip(self.per_kind[key]["recon"], self.gen_of(key))]
 
 
-def ms_text(values: list[float], digits: int = 4) -> str:
-    """mean ± SD over seeds, or the value alone with one seed."""
-    if len(values) < 2:
-        return C.fmt(float(values[0]), digits) if values else "-"
-    return C.pm(*_ms(values), digits)
-
-
-def _dxdz(model, demos, n: int) -> dict[str, float]:
-    """||dx/dz||_F range on the grid (Fig. 8), on the demonstrations and within |z| <= 1."""
-    from vaedmp.experiments.latent import encoded
-    from vaedmp.experiments.smoothness import decoder_jacobian_norms, latent_grid
-
-    z = encoded(model, demos)
-    pts, _ = latent_grid(z, n)
-    grid = decoder_jacobian_norms(model, pts, demos.scale)["frobenius"]
-    on = decoder_jacobian_norms(model, z.reshape(-1, 2), demos.scale)["frobenius"]
-    inner = grid[np.linalg.norm(pts, axis=-1) <= 1.0]
-    return {
-        "grid_ratio": float(grid.max() / max(grid.min(), 1e-12)),
-        "grid_min": float(grid.min()),
-        "grid_max": float(grid.max()),
-        "demo_ratio": float(on.max() / max(on.min(), 1e-12)),
-        "unit_disk_ratio": float(inner.max() / max(inner.min(), 1e-12)) if inner.size else np.nan,
-    }
-
-
-def run(
-    mode: str = "reduced",
-    runs: dict[str, str] | None = None,
-    out_dir: str | Path = "reports",
-    tracking_uri: str | None = None,
-    config: Any = None,
-) -> C.ExperimentResult:
-    from vaedmp.data.datamodule import MotionDataModule
-    from vaedmp.experiments.latent import encoded, silhouette, spacing_cv
-
-    C.check_mode(mode)
-    timer = C.Timer()
-    size = SIZES[mode]
-    folder = C.experiment_dir(out_dir, NAME)
-    jobs, kinds = _jobs(mode, config, tracking_uri)
-    trained = C.train_all(
-        jobs, runs=runs, tracking_uri=tracking_uri, workers=1 if mode == "reduced" else None
-    )
-    used = {role: tr.run_id for role, tr in trained.items()}
-    metrics: dict[str, float] = {}
-
-    # ---- the ablation rows: mean +- SD over seeds of the training-set errors
-    per_kind: dict[str, dict[str, list[float]]] = {}
+def _ablation_table(found: _Found, trained: dict, kinds: dict[str, str], mode: str) -> str:
+    """The one-change-at-a-time table (fills ``found.per_kind`` and its metrics)."""
+    per_kind = found.per_kind
     for role, tr in trained.items():
         kind = kinds[role]
         if kind in ("heldout", "vae_dmp_2d", "vae_2d"):
@@ -248,34 +203,31 @@ def run(
         per_kind.setdefault(kind, {"recon": [], "gen": []})
         per_kind[kind]["recon"].append(r)
         per_kind[kind]["gen"].append(g)
-    base_r, base_g = _ms(per_kind["baseline"]["recon"]), _ms(per_kind["baseline"]["gen"])
+    base = per_kind["baseline"]
     rows = [
         [
-            f"VAE-DMP 5D (baseline, {len(per_kind['baseline']['gen'])} seed(s))",
-            ms_text(per_kind["baseline"]["recon"]),
-            ms_text(per_kind["baseline"]["gen"]),
+            f"VAE-DMP 5D (baseline, {len(base['gen'])} seed(s))",
+            C.ms_text(base["recon"]),
+            C.ms_text(base["gen"]),
             "1.00",
             "-",
         ]
     ]
-    labels = {key: label for key, label, *_ in variants(mode)}
-    verdict_of: dict[str, float] = {}
-    for key, label in labels.items():
-        r, g = _ms(per_kind[key]["recon"]), _ms(per_kind[key]["gen"])
-        ratio = g[0] / max(base_g[0], 1e-30)
-        verdict_of[key] = ratio
+    for key, label, *_ in variants(mode):
         rows.append(
             [
                 label,
-                ms_text(per_kind[key]["recon"]),
-                ms_text(per_kind[key]["gen"]),
-                f"{ratio:.2f}",
-                _effect_word(per_kind, key),
+                C.ms_text(per_kind[key]["recon"]),
+                C.ms_text(per_kind[key]["gen"]),
+                f"{found.ratio(key):.2f}",
+                found.effect(key),
             ]
         )
-        metrics[f"{key}/recon_mse"], metrics[f"{key}/gen_mse"] = r[0], g[0]
-    metrics["baseline/recon_mse"], metrics["baseline/gen_mse"] = base_r[0], base_g[0]
-    table = C.markdown_table(
+        found.metrics[f"{key}/recon_mse"] = C.mean_sd(per_kind[key]["recon"])[0]
+        found.metrics[f"{key}/gen_mse"] = C.mean_sd(per_kind[key]["gen"])[0]
+    found.metrics["baseline/recon_mse"] = C.mean_sd(base["recon"])[0]
+    found.metrics["baseline/gen_mse"] = C.mean_sd(base["gen"])[0]
+    return C.markdown_table(
         [
             "VAE-DMP 5D",
             "recon MSE (rad²), mean ± SD over seeds",
@@ -286,67 +238,64 @@ def run(
         rows,
     )
 
-    # ---- held-out demonstrations
-    held: dict[str, list[float]] = {
-        "train_recon": [],
-        "train_gen": [],
-        "val_recon": [],
-        "val_gen": [],
-    }
-    for seed in size["seeds"]:
+
+def _heldout_table(found: _Found, trained: dict, seeds) -> str:
+    """The held-out table: training vs left-out demonstrations (fills ``found.held``)."""
+    from vaedmp.data.datamodule import MotionDataModule
+
+    held = found.held = {"train_recon": [], "train_gen": [], "val_recon": [], "val_gen": []}
+    for seed in seeds:
         tr = trained[f"heldout_s{seed}"]
         dm = MotionDataModule(**tr.config.to_dict()["data"]).setup()
-        demos = tr.demos
-        r, g = _mean_errors(tr.model, demos.subset(list(dm.train_index)))
-        held["train_recon"].append(r)
-        held["train_gen"].append(g)
-        r, g = _mean_errors(tr.model, demos.subset(list(dm.val_index)))
-        held["val_recon"].append(r)
-        held["val_gen"].append(g)
-    n_held = len(dm.val_index)
-    held_rows = [
+        for part, index in (("train", dm.train_index), ("val", dm.val_index)):
+            r, g = _mean_errors(tr.model, tr.demos.subset(list(index)))
+            held[f"{part}_recon"].append(r)
+            held[f"{part}_gen"].append(g)
+        found.n_held = len(dm.val_index)
+    for k, v in held.items():
+        found.metrics[f"heldout/{k}_mse"] = C.mean_sd(v)[0]
+    rows = [
+        ["training demonstrations", C.ms_text(held["train_recon"]), C.ms_text(held["train_gen"])],
         [
-            "training demonstrations",
-            ms_text(held["train_recon"]),
-            ms_text(held["train_gen"]),
-        ],
-        [
-            f"held-out demonstrations ({n_held}, one per movement type)",
-            ms_text(held["val_recon"]),
-            ms_text(held["val_gen"]),
+            f"held-out demonstrations ({found.n_held}, one per movement type)",
+            C.ms_text(held["val_recon"]),
+            C.ms_text(held["val_gen"]),
         ],
     ]
-    for k, v in held.items():
-        metrics[f"heldout/{k}_mse"] = _ms(v)[0]
-    held_table = C.markdown_table(
-        ["VAE-DMP 5D, leave one out", "recon MSE (rad²)", "gen MSE (rad²)"], held_rows
+    return C.markdown_table(
+        ["VAE-DMP 5D, leave one out", "recon MSE (rad²)", "gen MSE (rad²)"], rows
     )
 
-    # ---- latent claims per seed
-    lat_rows = []
-    sil: dict[str, list[float]] = {"vae_dmp_2d": [], "vae_2d": []}
-    spacing: dict[str, list[float]] = {"vae_dmp_2d": [], "vae_2d": []}
-    dx: list[dict[str, float]] = []
+
+def _latent_table(found: _Found, trained: dict, size: dict) -> str:
+    """Silhouette, step CV and ||dx/dz|| ratios per latent seed (fills ``found``)."""
+    found.sil = {"vae_dmp_2d": [], "vae_2d": []}
+    found.spacing = {"vae_dmp_2d": [], "vae_2d": []}
+    rows = []
     for seed in size["latent_seeds"]:
         suffix = "" if seed == 0 else f"_s{seed}"
         row = [str(seed)]
         for fam in ("vae_dmp_2d", "vae_2d"):
             tr = trained[f"{fam.replace('_2d', '')}_2d{suffix}"]
             z = encoded(tr.model, tr.demos)
-            sil[fam].append(silhouette(z, tr.demos.labels))
-            spacing[fam].append(spacing_cv(z))
-            row += [C.fmt(sil[fam][-1], 3), C.fmt(spacing[fam][-1], 3)]
+            found.sil[fam].append(silhouette(z, tr.demos.labels))
+            found.spacing[fam].append(spacing_cv(z))
+            row += [C.fmt(found.sil[fam][-1], 3), C.fmt(found.spacing[fam][-1], 3)]
         tr = trained[f"vae_dmp_2d{suffix}"]
-        dx.append(_dxdz(tr.model, tr.demos, size["grid"]))
-        row += [
-            C.fmt(dx[-1]["grid_ratio"], 3),
-            C.fmt(dx[-1]["unit_disk_ratio"], 3),
-            C.fmt(dx[-1]["demo_ratio"], 3),
-        ]
-        lat_rows.append(row)
-    paper_ratio = PAPER_DXDZ[1] / PAPER_DXDZ[0]
-    lat_rows.append(["paper", "-", "-", "-", "-", f"{paper_ratio:.2f}", "-", "-"])
-    lat_table = C.markdown_table(
+        found.dx.append(dxdz_ratios(tr.model, tr.demos, size["grid"]))
+        row += [C.fmt(found.dx[-1][k], 3) for k in ("grid_ratio", "unit_disk_ratio", "demo_ratio")]
+        rows.append(row)
+    rows.append(["paper", "-", "-", "-", "-", f"{PAPER_DXDZ[1] / PAPER_DXDZ[0]:.2f}", "-", "-"])
+    found.metrics.update(
+        {
+            "silhouette/vae_dmp_2d": C.mean_sd(found.sil["vae_dmp_2d"])[0],
+            "silhouette/vae_2d": C.mean_sd(found.sil["vae_2d"])[0],
+            "spacing_cv/vae_dmp_2d": C.mean_sd(found.spacing["vae_dmp_2d"])[0],
+            "spacing_cv/vae_2d": C.mean_sd(found.spacing["vae_2d"])[0],
+            **{f"dxdz/{k}": C.mean_sd([d[k] for d in found.dx])[0] for k in DX_RATIOS},
+        }
+    )
+    return C.markdown_table(
         [
             "seed",
             "silhouette VAE-DMP 2D",
@@ -357,75 +306,59 @@ def run(
             "max/min within ‖z‖ ≤ 1",
             "max/min on the demonstrations",
         ],
-        lat_rows,
-    )
-    sil_d, sil_v = _ms(sil["vae_dmp_2d"]), _ms(sil["vae_2d"])
-    sp_d, sp_v = _ms(spacing["vae_dmp_2d"]), _ms(spacing["vae_2d"])
-    grid_r = _ms([d["grid_ratio"] for d in dx])
-    disk_r = _ms([d["unit_disk_ratio"] for d in dx])
-    demo_r = _ms([d["demo_ratio"] for d in dx])
-    metrics.update(
-        {
-            "silhouette/vae_dmp_2d": sil_d[0],
-            "silhouette/vae_2d": sil_v[0],
-            "spacing_cv/vae_dmp_2d": sp_d[0],
-            "spacing_cv/vae_2d": sp_v[0],
-            "dxdz/grid_ratio": grid_r[0],
-            "dxdz/unit_disk_ratio": disk_r[0],
-            "dxdz/demo_ratio": demo_r[0],
-        }
+        rows,
     )
 
-    # ---- verdicts, each with its measured reason
-    def gen_of(key: str) -> list[float]:
-        return per_kind[key]["gen"]
 
-    def gap(key: str) -> list[float]:  # gen / recon per seed: how much eps carries (gen: eps = 0)
-        return [g / max(r, 1e-30) for r, g in zip(per_kind[key]["recon"], gen_of(key))]
+#: the ||dx/dz|| ratios of the latent rows (metrics ``dxdz/<ratio>``)
+DX_RATIOS = ("grid_ratio", "unit_disk_ratio", "demo_ratio")
 
-    def changed(key: str) -> str:
-        return f"{verdict_of[key]:.2f}x the baseline's generation MSE"
 
-    def effect(key: str) -> str:
-        if clearly_greater(gen_of(key), gen_of("baseline")):
-            return "worse"
-        if clearly_greater(gen_of("baseline"), gen_of(key)):
-            return "better"
-        return "same"
-
+def _training_verdicts(found: _Found, size: dict) -> list[str]:
+    """The verdicts on annealing and on the subsequence length."""
     lsubs = list(size["l_sub"])
     shortest = f"lsub{min(lsubs)}"
-    gap_b, gap_n = gap("baseline"), gap("no_anneal")
-    anneal = effect("no_anneal")
-    verdicts = [
-        f"Annealing: without it (T_a = 0) VAE-DMP reaches {changed('no_anneal')}, and the ratio "
-        f"gen/recon (how much of the movement the inferred noise carries; generation sets "
-        f"eps = 0) is {ms_text(gap_n, 3)} vs {ms_text(gap_b, 3)} with annealing: "
+    gap_b, gap_n = found.gap("baseline"), found.gap("no_anneal")
+    return [
+        f"Annealing: without it (T_a = 0) VAE-DMP reaches {found.changed('no_anneal')}, and the "
+        f"ratio gen/recon (how much of the movement the inferred noise carries; generation sets "
+        f"eps = 0) is {C.ms_text(gap_n, 3)} vs {C.ms_text(gap_b, 3)} with annealing: "
         + (
             "**reproduced**: without annealing generation is worse and the noise carries more."
-            if anneal == "worse"
+            if found.effect("no_anneal") == "worse"
             else "**partly reproduced**: without annealing the inferred noise carries more of the "
             "movement (the short cut the paper describes), but generation is not worse here."
-            if clearly_greater(gap_n, gap_b)
+            if C.clearly_greater(gap_n, gap_b)
             else "**not reproduced**: the measured reason is that eps does not short-cut the "
             "forcing term here even without annealing (gen/recon stays near 1), so there is "
             "nothing for annealing to prevent."
         ),
-        f"Subsequence length: l_sub = {min(lsubs)} gives {changed(shortest)} (the latent DMP "
-        "is never trained), "
-        + ", ".join(f"l_sub = {k} {changed(f'lsub{k}')}" for k in lsubs if k != min(lsubs))
+        f"Subsequence length: l_sub = {min(lsubs)} gives {found.changed(shortest)} (the latent "
+        "DMP is never trained), "
+        + ", ".join(f"l_sub = {k} {found.changed(f'lsub{k}')}" for k in lsubs if k != min(lsubs))
         + ": "
         + (
             "**reproduced** (too short subsequences fail)."
-            if effect(shortest) == "worse"
+            if found.effect(shortest) == "worse"
             else "**not reproduced** (no measurable loss with too short subsequences)."
         ),
+    ]
+
+
+def _latent_verdicts(found: _Found, size: dict) -> list[str]:
+    """The verdicts on the meaning (Fig. 6) and the smoothness (Fig. 8) of the latent space."""
+    sil, spacing = found.sil, found.spacing
+    sil_d, sil_v = C.mean_sd(sil["vae_dmp_2d"]), C.mean_sd(sil["vae_2d"])
+    sp_d, sp_v = C.mean_sd(spacing["vae_dmp_2d"]), C.mean_sd(spacing["vae_2d"])
+    grid_r, disk_r, demo_r = (C.mean_sd([d[k] for d in found.dx]) for k in DX_RATIOS)
+    paper_ratio = PAPER_DXDZ[1] / PAPER_DXDZ[0]
+    return [
         f"Latent space more meaningful than the VAE's (Fig. 6): silhouette of the movement types "
         f"VAE-DMP 2D {C.pm(*sil_d, 3)} vs VAE 2D {C.pm(*sil_v, 3)} over "
         f"{len(size['latent_seeds'])} seed(s): "
         + (
             "**reproduced** for separation"
-            if clearly_greater(sil["vae_dmp_2d"], sil["vae_2d"])
+            if C.clearly_greater(sil["vae_dmp_2d"], sil["vae_2d"])
             else "**not reproduced** for separation (the difference is within the seeds' SD "
             "or below 5 %)"
         )
@@ -434,7 +367,7 @@ def run(
         + (
             "VAE-DMP spaces its trajectories more evenly, the spacing part of the claim is "
             "**reproduced**."
-            if clearly_greater(spacing["vae_2d"], spacing["vae_dmp_2d"])
+            if C.clearly_greater(spacing["vae_2d"], spacing["vae_dmp_2d"])
             else "not measurably more even, the spacing part is **not reproduced**."
         ),
         f"Smoothness (Fig. 8: 4.7-7.4, max/min {paper_ratio:.2f}): max/min of ‖dx/dz‖ is "
@@ -452,65 +385,89 @@ def run(
                 else "on the demonstrations too."
             )
         ),
+    ]
+
+
+def _design_verdicts(found: _Found) -> list[str]:
+    """The design choices of this implementation and the held-out demonstrations."""
+    return [
         "Design choices of this implementation (not claims of the paper): the encoder KL term "
         f"(not in eq. 21; it makes Fig. 9's density a standard normal): without it "
-        f"{changed('encoder_kl0')} ({effect('encoder_kl0')}); the alpha beta scaling of w and "
-        f"eps: without it {changed('no_ab_scale')} ({effect('no_ab_scale')}); the residual "
-        f"transition g: the identity gives {changed('g_identity')} ({effect('g_identity')}).",
-        f"Held-out demonstrations: generation MSE {ms_text(held['val_gen'])} rad² on "
-        f"{n_held} unseen demonstrations vs {ms_text(held['train_gen'])} on the training "
-        "ones.",
+        f"{found.changed('encoder_kl0')} ({found.effect('encoder_kl0')}); the alpha beta scaling "
+        f"of w and eps: without it {found.changed('no_ab_scale')} "
+        f"({found.effect('no_ab_scale')}); the residual transition g: the identity gives "
+        f"{found.changed('g_identity')} ({found.effect('g_identity')}).",
+        f"Held-out demonstrations: generation MSE {C.ms_text(found.held['val_gen'])} rad² on "
+        f"{found.n_held} unseen demonstrations vs {C.ms_text(found.held['train_gen'])} on the "
+        "training ones.",
     ]
-    # ---- figure and recording (first seed of every variant)
-    from vaedmp.experiments.learning import one_per_class
-    from vaedmp.viz import plots
-    from vaedmp.viz.recording import record_models
 
+
+def _figure_and_recording(frame: C.Frame, found: _Found, trained: dict, used: dict, seed0: int):
+    """The generation MSE of every ablation and the recording of their first seeds."""
+    from vaedmp.data.demos import one_per_class
+    from vaedmp.viz import plots
+    from vaedmp.viz.compare import record_models
+
+    labels = {key: label for key, label, *_ in variants(frame.mode)}
     names = ["VAE-DMP 5D (baseline)", *labels.values()]
     keys = ["baseline", *labels]
-    gen = np.array([[_ms(per_kind[k]["gen"])[0]] for k in keys])
-    gen_sd = np.array([[_ms(per_kind[k]["gen"])[1]] for k in keys])
     f = plots.error_bars(
-        folder / "ablations_gen.png",
+        frame.folder / "ablations_gen.png",
         ["all movement types"],
         names,
-        gen,
-        gen_sd,
+        np.array([[C.mean_sd(found.gen_of(k))[0]] for k in keys]),
+        np.array([[C.mean_sd(found.gen_of(k))[1]] for k in keys]),
         title="generation MSE of each ablation (error bars: SD over seeds)",
     )
-    seed0 = size["seeds"][0]
     first = {
         label: trained[f"{key}_s{seed0}" if key != "baseline" else f"vae_dmp_5d_s{seed0}"].model
         for key, label in zip(keys, names)
     }
     base_demos = trained[f"vae_dmp_5d_s{seed0}"].demos
     rrd = record_models(
-        C.recording_path(folder, NAME),
+        frame.recording,
         base_demos,
         first,
         indices=one_per_class(base_demos.labels),
         metadata={"experiment": NAME, "seed": seed0, "runs": used},
     )
-    metrics = {k: v for k, v in metrics.items() if np.isfinite(v)}
-    result = C.ExperimentResult(
-        name=NAME,
-        title=TITLE,
-        tables={
-            "One change at a time (VAE-DMP 5D, all movement types, training demonstrations)": table,
-            "Held-out demonstrations": held_table,
-            "Latent space per seed (Fig. 6, 8)": lat_table,
-        },
+    return f, rrd
+
+
+@C.experiment(NAME, TITLE, CLAIM)
+def run(frame: C.Frame) -> C.ExperimentResult:
+    """Train every ablation, the held-out run and the latent rows; tables and verdicts."""
+    size = SIZES[frame.mode]
+    jobs, kinds = _jobs(frame.mode, frame.config, frame.tracking_uri)
+    trained = T.train_all(
+        jobs, runs=frame.runs, tracking_uri=frame.tracking_uri, workers=frame.workers
+    )
+    used = {role: tr.run_id for role, tr in trained.items()}
+    found = _Found()
+    tables = {
+        "One change at a time (VAE-DMP 5D, all movement types, training demonstrations)": (
+            _ablation_table(found, trained, kinds, frame.mode)
+        ),
+        "Held-out demonstrations": _heldout_table(found, trained, size["seeds"]),
+        "Latent space per seed (Fig. 6, 8)": _latent_table(found, trained, size),
+    }
+    verdicts = [
+        *_training_verdicts(found, size),
+        *_latent_verdicts(found, size),
+        *_design_verdicts(found),
+    ]
+    f, rrd = _figure_and_recording(frame, found, trained, used, size["seeds"][0])
+    return frame.finish(
+        tables=tables,
         figures={"Generation MSE of every ablation, mean ± SD over seeds": f.name},
         recordings={
             "the generated movements of the baseline and of every ablation (first seed), one "
             "demonstration per movement type": rrd.name
         },
-        metrics=metrics,
-        claim=CLAIM,
+        metrics={k: v for k, v in found.metrics.items() if np.isfinite(v)},
         measured=" ".join(verdicts),
-        mode=mode,
         runs=used,
-        elapsed_s=timer.elapsed,
         notes=[
             f"{len(size['seeds'])} seed(s) per ablation and for the held-out run, "
             f"{len(size['baseline_seeds'])} for the baseline (the learning experiment's VAE-DMP "
@@ -524,4 +481,3 @@ def run(
             "and the noise network is empty.",
         ],
     )
-    return C.finish(result, folder, tracking_uri)

@@ -1,24 +1,27 @@
-"""What every experiment shares: the result record, sizes per mode, training or reusing runs,
-tables, and logging to MLflow (experiment ``experiment-<name>``).
+"""What every experiment shares: the result record, the frame of ``run()``, tables, MLflow.
 
 An experiment module exposes ``NAME``, ``TITLE``, ``CLAIM`` and
 ``run(mode="reduced"|"full", runs=None, out_dir="reports", tracking_uri=None, config=None)
--> ExperimentResult``; it writes PNG figures, ``table.md`` and ``result.json`` into
-``out_dir/<name>/``.
+-> ExperimentResult``, made by :func:`experiment` from a body that receives a :class:`Frame`;
+it writes PNG figures, ``table.md`` and ``result.json`` into ``out_dir/<name>/``. Run configs
+and training live in :mod:`vaedmp.experiments.training`, the latent-space measures that several
+experiments take in :mod:`vaedmp.experiments.measures`.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vaedmp.errors import ConfigError, VaedmpError
+from vaedmp.errors import ConfigError, DataError, VaedmpError
 
 MODES = ("reduced", "full")
 
@@ -77,6 +80,7 @@ class ExperimentResult:
         return text
 
     def save(self, folder: str | Path) -> Path:
+        """Write ``<folder>/result.json``; returns its path."""
         path = Path(folder) / "result.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(asdict(self), indent=1, sort_keys=True))
@@ -84,8 +88,7 @@ class ExperimentResult:
 
     @classmethod
     def load(cls, folder: str | Path) -> ExperimentResult:
-        from vaedmp.errors import DataError
-
+        """Read ``<folder>/result.json`` back (DataError where it is not a result)."""
         path = Path(folder) / "result.json"
         try:
             return cls(**json.loads(path.read_text()))
@@ -94,353 +97,27 @@ class ExperimentResult:
 
 
 def check_mode(mode: str) -> str:
+    """``mode`` itself where it is one of :data:`MODES`, else a ConfigError."""
     if mode not in MODES:
         raise ConfigError("mode", mode, f"one of {list(MODES)}")
     return mode
 
 
 class Timer:
+    """Wall time since the timer was made (``elapsed``, seconds)."""
+
     def __init__(self) -> None:
         self.t0 = time.perf_counter()
 
     @property
     def elapsed(self) -> float:
+        """Seconds since the timer was made."""
         return time.perf_counter() - self.t0
-
-
-# ------------------------------------------------------------------------------ configs
-#: the trainer settings per mode (reduced: seconds; full: the settings that train well on the
-#: embedded clips, as in configs/humanoid_5d.yaml): full mode trains to convergence by the
-#: plateau criterion (relative change of the training loss between two 10-epoch windows below
-#: 1e-3, see vaedmp.train.callbacks.PlateauStopping), with max_epochs as the cap that keeps the
-#: report within its time budget on 2 cores; every page says how many runs converged
-TRAINER = {
-    "reduced": {"max_epochs": 2, "anneal_epochs": 1, "check_val_every_n_epoch": 100},
-    "full": {
-        "max_epochs": 300,
-        "lr": 2e-3,
-        "anneal_epochs": 30,
-        "check_val_every_n_epoch": 1000,
-        "plateau_tol": 1e-3,
-        "plateau_patience": 10,
-    },
-}
-#: model sizes per mode for the humanoid (paper: 200 hidden units, h = 10, K = 50, 70 steps)
-HUMANOID_MODEL = {
-    "reduced": {"hidden": 16, "hidden2": 8, "h": 2, "n_basis": 6, "g_hidden": 8},
-    "full": {"hidden": 200, "h": 10, "n_basis": 50},
-}
-HUMANOID_DATA = {
-    "reduced": {"n_steps": 20, "l_sub": 5, "stride": 3, "batch_size": 64},
-    "full": {"n_steps": 70, "l_sub": 10, "stride": 1, "batch_size": 64},
-}
-#: DeepMimic options per mode: reduced mode uses the three movement types in few clips
-HUMANOID_OPTIONS = {
-    "reduced": {"windows": 1, "classes": ["walking", "jogging", "kicking"]},
-    "full": {"windows": 3},
-}
-#: keys an experiment fixes whatever the -c config says (the experiment's design)
-FIXED_KEYS = ("family", "latent_dim", "goal_scaling")
-
-
-def _family_keys(family: str) -> set[str]:
-    from vaedmp.models.factory import config_keys
-
-    return set(config_keys(family))
-
-
-def run_config(
-    name: str,
-    mode: str,
-    *,
-    family: str = "vae_dmp",
-    model: Mapping[str, Any] | None = None,
-    data: Mapping[str, Any] | None = None,
-    trainer: Mapping[str, Any] | None = None,
-    seed: int = 0,
-    base: str | Path | Mapping[str, Any] | None = None,
-    tracking_uri: str | None = None,
-) -> dict[str, Any]:
-    """A run configuration dict for :func:`vaedmp.train.api.train`.
-
-    Layers, later wins: the mode's defaults (:data:`HUMANOID_MODEL`, :data:`HUMANOID_DATA`,
-    :data:`TRAINER`); then ``base`` (a YAML path or a dict: the ``-c`` option), which applies
-    to *every* model the experiment trains (model sizes, data and trainer sections; model keys
-    the family does not take are dropped, e.g. ``h`` for the plain VAE); then the experiment's
-    own design (``model``/``data``/``trainer``: family, latent size, movement types, seed).
-    Tracking is always the experiment's (``experiment-<name>``, no per-run recording).
-    """
-    from vaedmp.train.config import load_config
-
-    check_mode(mode)
-    b: dict[str, Any] = {}
-    if base is not None:
-        b = load_config(base, check_model_keys=False).to_dict()
-    keys = _family_keys(family)
-    m: dict[str, Any] = dict(HUMANOID_MODEL[mode])
-    m.update({k: v for k, v in (b.get("model") or {}).items() if k not in FIXED_KEYS})
-    m.update(model or {})
-    if family in ("vae_dmp", "vae_dmp_single") and "noise_hidden" not in m and "hidden" in m:
-        m["noise_hidden"] = m["hidden"]
-    m = {"family": family, **{k: v for k, v in m.items() if k in keys}}
-    d = dict(HUMANOID_DATA[mode])
-    d.update(b.get("data") or {})
-    d.update(data or {})
-    d["seed"] = int(seed)
-    t = dict(TRAINER[mode])
-    t.update(b.get("trainer") or {})
-    if family == "joint_dmp":  # closed form: Lightning refuses clipping without an optimiser
-        t.update(grad_clip=None, max_epochs=1, anneal_epochs=0)
-    t.update(trainer or {})
-    return {
-        "name": f"experiment-{name}",
-        "seed": int(seed),
-        "model": m,
-        "data": d,
-        "trainer": t,
-        "tracking": {
-            "uri": tracking_uri,
-            "experiment": f"experiment-{name}",
-            "record": False,
-            "log_checkpoint": False,
-        },
-    }
-
-
-def humanoid_data(mode: str, classes: Sequence[str] | None = None, **extra: Any) -> dict:
-    """The data section of a DeepMimic experiment: all frames train (val_fraction 0)."""
-    opts = dict(HUMANOID_OPTIONS[mode])
-    if classes is not None:
-        opts["classes"] = list(classes)
-    return {"source": "deepmimic", "val_fraction": 0.0, "options": opts, **extra}
-
-
-def joint_dmp_for(demos: Any, cfg: Mapping[str, Any], **kwargs: Any):
-    """The joint-space DMP baseline fitted in closed form (eq. 4-5) to ``demos`` (all of them),
-    with the basis size of the run config ``cfg`` (the same K as the latent DMP)."""
-    from vaedmp.models.factory import build_model
-
-    n_basis = int(cfg["model"].get("n_basis", HUMANOID_MODEL["full"]["n_basis"]))
-    dmp = build_model(
-        "joint_dmp", n_dims=demos.n_dims, n_steps=demos.n_steps, n_basis=n_basis, **kwargs
-    )
-    dmp.fit_closed_form(as_tensor(demos.normalised(), dmp))
-    dmp.eval()
-    return dmp
-
-
-@dataclass
-class Trained:
-    """A model ready for evaluation: the model, its (training) demonstrations and the run id."""
-
-    model: Any
-    demos: Any
-    run_id: str
-    config: Any = None
-    convergence: dict[str, Any] = field(default_factory=dict)
-
-
-def train_or_load(
-    config: Mapping[str, Any],
-    role: str,
-    *,
-    runs: Mapping[str, str] | None = None,
-    tracking_uri: str | None = None,
-    out_dir: str | Path = "outputs",
-) -> Trained:
-    """Train the model of ``role`` (MLflow run name and tag ``vaedmp.role``) with
-    :func:`vaedmp.train.api.train`, or load the run that ``runs`` gives for it instead."""
-    from vaedmp.train import api
-
-    run_id = pick_run(runs, role)
-    if run_id:
-        return load_trained(run_id, tracking_uri)
-    res = api.train(
-        dict(config),
-        tracking_uri=tracking_uri,
-        run_name=role,
-        tags={"vaedmp.role": role},
-        progress=False,
-        out_dir=str(out_dir),
-    )
-    res.model.eval()
-    return Trained(res.model, res.demos, res.run_id, res.config, res.convergence)
-
-
-def load_trained(run_id: str, tracking_uri: str | None = None) -> Trained:
-    """A finished run read back from MLflow as a :class:`Trained` (eval mode)."""
-    from vaedmp.train import api
-
-    loaded = api.load_run(run_id, tracking_uri=tracking_uri)
-    loaded.model.eval()
-    return Trained(loaded.model, loaded.demos, loaded.run_id, loaded.config, loaded.convergence)
-
-
-def default_workers() -> int:
-    """Training processes an experiment runs at once: ``VAEDMP_WORKERS`` or min(2, cores).
-
-    Each process trains with one torch thread (the fastest setting for these small models), so
-    on 2 cores two runs side by side take about the time of one.
-    """
-    import os
-
-    env = os.environ.get("VAEDMP_WORKERS")
-    if env:
-        try:
-            n = int(env)
-        except ValueError as exc:
-            raise ConfigError("VAEDMP_WORKERS", env, "a positive integer") from exc
-        if n < 1:
-            raise ConfigError("VAEDMP_WORKERS", env, "a positive integer")
-        return n
-    return max(1, min(2, os.cpu_count() or 1))
-
-
-def _train_job(
-    config: dict[str, Any], role: str, tracking_uri: str, out_dir: str
-) -> tuple[str, dict[str, Any], float]:
-    """One training run in a worker process: (MLflow run id, convergence record, wall s)."""
-    from vaedmp.train import api
-
-    t0 = time.perf_counter()
-    res = api.train(
-        dict(config),
-        tracking_uri=tracking_uri,
-        run_name=role,
-        tags={"vaedmp.role": role},
-        progress=False,
-        out_dir=out_dir,
-    )
-    return res.run_id, res.convergence, time.perf_counter() - t0
-
-
-def _worker_init(parent_pid: int) -> None:
-    """A worker process ends with its parent (Linux: PR_SET_PDEATHSIG), so a killed experiment
-    leaves no training process behind; a parent already gone before this ran ends it too."""
-    import os
-    import signal
-    import sys
-
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1: PDEATHSIG
-        except OSError:
-            pass
-    if os.getppid() != parent_pid:
-        os._exit(1)
-
-
-def _done_line(k: int, n: int, role: str, convergence: dict[str, Any], wall: float) -> str:
-    word = {True: "converged", False: "not converged (epoch cap)", None: "fixed epochs"}
-    state = word[convergence.get("converged")]
-    return f"  run {k}/{n} {role}: {convergence.get('epochs', 0)} epochs, {state} ({wall:.0f} s)"
-
-
-def train_all(
-    jobs: Sequence[tuple[Mapping[str, Any], str]],
-    *,
-    runs: Mapping[str, str] | None = None,
-    tracking_uri: str | None = None,
-    workers: int | None = None,
-    out_dir: str | Path = "outputs",
-) -> dict[str, Trained]:
-    """Train (or load) the run of every ``(config, role)`` job; returns {role: Trained}.
-
-    Roles that ``runs`` names are loaded. The others are trained in ``workers`` processes
-    (:func:`default_workers`), in the order given (put the longest first), each one an
-    ordinary :func:`vaedmp.train.api.train` run, then read back from MLflow. The tracking store
-    and the experiments are created here first, so that the workers never race to create them.
-    """
-    from vaedmp.train import tracking
-
-    roles = [role for _, role in jobs]
-    if len(set(roles)) != len(roles):
-        raise VaedmpError("train_all: every job needs its own role")
-    todo = [(dict(cfg), role) for cfg, role in jobs if not pick_run(runs, role)]
-    n = default_workers() if workers is None else int(workers)
-    out: dict[str, Trained] = {}
-    if n <= 1 or len(todo) <= 1:
-        for cfg, role in jobs:
-            out[role] = train_or_load(
-                cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir
-            )
-        return out
-    uri = tracking.resolve_uri(tracking_uri)
-    cl = tracking.client(uri)
-    for name in {str(cfg["tracking"].get("experiment") or cfg["name"]) for cfg, _ in todo}:
-        tracking.experiment_id(cl, name)
-    import multiprocessing as mp
-    import os
-    import sys
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    ids: dict[str, str] = {}
-    with ProcessPoolExecutor(
-        max_workers=n,
-        mp_context=mp.get_context("spawn"),
-        initializer=_worker_init,
-        initargs=(os.getpid(),),
-    ) as pool:
-        futures = {
-            pool.submit(_train_job, cfg, role, uri, str(out_dir)): role for cfg, role in todo
-        }
-        for k, fut in enumerate(as_completed(futures), start=1):
-            run_id, convergence, wall = fut.result()
-            ids[futures[fut]] = run_id
-            print(_done_line(k, len(todo), futures[fut], convergence, wall), file=sys.stderr)
-    for _, role in jobs:
-        rid = ids.get(role) or pick_run(runs, role)
-        assert rid is not None
-        out[role] = load_trained(rid, uri)
-    return out
-
-
-def humanoid_vae_dmp_2d(
-    name: str,
-    mode: str,
-    *,
-    runs: Mapping[str, str] | None = None,
-    config: Any = None,
-    tracking_uri: str | None = None,
-) -> Trained:
-    """The 2D VAE-DMP on every humanoid movement type (Fig. 5, 8, 9), trained for experiment
-    ``name`` or loaded from the run ``runs`` gives for the role ``vae_dmp_2d``."""
-    cfg = run_config(
-        name,
-        mode,
-        model={"latent_dim": 2},
-        data=humanoid_data(mode),
-        base=config,
-        tracking_uri=tracking_uri,
-    )
-    return train_or_load(cfg, "vae_dmp_2d", runs=runs, tracking_uri=tracking_uri)
-
-
-def pick_run(runs: Mapping[str, str] | None, role: str) -> str | None:
-    """The run id given for ``role`` (or under ``"*"`` for every role)."""
-    if not runs:
-        return None
-    return runs.get(role) or runs.get("*")
-
-
-def as_tensor(values: np.ndarray, model: Any):
-    """A float tensor on the model's dtype (float32 unless the model says otherwise)."""
-    import torch
-
-    for p in list(model.parameters()) + list(model.buffers()):
-        if p.is_floating_point():
-            return torch.as_tensor(np.asarray(values), dtype=p.dtype, device=p.device)
-    return torch.as_tensor(np.asarray(values), dtype=torch.float32)
-
-
-def to_numpy(t) -> np.ndarray:
-    return t.detach().double().cpu().numpy()
 
 
 # ------------------------------------------------------------------------------ tables
 def fmt(v: float, digits: int = 4) -> str:
+    """A number for a table: ``digits`` decimals, scientific when tiny or huge, ``-`` if not finite."""
     if v is None or not np.isfinite(v):
         return "-"
     if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e4):
@@ -449,7 +126,36 @@ def fmt(v: float, digits: int = 4) -> str:
 
 
 def pm(mean: float, sd: float, digits: int = 4) -> str:
+    """``mean ± sd``, each formatted by :func:`fmt`."""
     return f"{fmt(mean, digits)} ± {fmt(sd, digits)}"
+
+
+def mean_sd(values: Sequence[float]) -> tuple[float, float]:
+    """(mean, SD) of values, e.g. over seeds."""
+    a = np.asarray(values, dtype=np.float64)
+    return float(a.mean()), float(a.std())
+
+
+def ms_text(values: Sequence[float], digits: int = 4) -> str:
+    """Mean ± SD over seeds, or the value alone with one seed."""
+    if len(values) < 2:
+        return fmt(float(values[0]), digits) if values else "-"
+    return pm(*mean_sd(values), digits)
+
+
+def clearly_greater(a: Sequence[float], b: Sequence[float], margin: float = 0.05) -> bool:
+    """Whether mean(a) exceeds mean(b) by more than a different seed would undo.
+
+    That is by more than the seeds' spread (SD of a + SD of b) and by more than ``margin`` of
+    |mean(b)|. A side with one seed takes the other side's SD as its own (the same seed-to-seed
+    noise).
+    """
+    (ma, sa), (mb, sb) = mean_sd(a), mean_sd(b)
+    if len(a) < 2:
+        sa = sb
+    if len(b) < 2:
+        sb = sa
+    return ma - mb > max(sa + sb, margin * abs(mb))
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -461,6 +167,7 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str
 
 
 def experiment_dir(out_dir: str | Path, name: str) -> Path:
+    """``<out_dir>/<name>/``, created if needed."""
     path = Path(out_dir) / name
     path.mkdir(parents=True, exist_ok=True)
     return path
@@ -486,7 +193,7 @@ def finish(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> 
 def runs_convergence(runs: Mapping[str, str], tracking_uri: str | None) -> dict[str, dict]:
     """{role: convergence record} of the given runs, read from their MLflow tags and metrics."""
     from vaedmp.train import tracking
-    from vaedmp.train.api import run_convergence
+    from vaedmp.train.runs import run_convergence
 
     if not runs:
         return {}
@@ -502,8 +209,6 @@ def runs_convergence(runs: Mapping[str, str], tracking_uri: str | None) -> dict[
 
 def log_result(result: ExperimentResult, folder: Path, tracking_uri: str | None) -> str | None:
     """One MLflow run in experiment ``experiment-<name>`` with metrics, figures and tables."""
-    import re
-
     from vaedmp.train import tracking
 
     uri = tracking.resolve_uri(tracking_uri)
@@ -534,3 +239,128 @@ def log_result(result: ExperimentResult, folder: Path, tracking_uri: str | None)
     except Exception as exc:  # noqa: BLE001 - a tracking failure must not lose the results
         result.notes.append(f"MLflow logging failed: {exc}")
         return None
+
+
+# ------------------------------------------------------------------------------ the frame of run()
+@dataclass
+class Frame:
+    """The start and the end that every experiment's ``run()`` shares.
+
+    :func:`experiment` makes it before the experiment's body runs: the mode is checked, the
+    folder ``out_dir/<name>/`` exists and the clock runs. The body reads its arguments here and
+    ends with :meth:`finish`.
+
+    Attributes:
+        name: experiment name (``learning``, ``latent``, ...).
+        title: the paper's figure(s) it reproduces.
+        claim: what the paper reports.
+        mode: ``reduced`` or ``full``.
+        folder: ``out_dir/<name>/``, where figures, tables and recordings go.
+        runs: {role: MLflow run id} of models to reuse instead of training them.
+        tracking_uri: the MLflow store (None: the default).
+        config: the ``-c`` run config applied to every trained model (None: the mode's sizes).
+        timer: started with the frame; the result's wall time.
+    """
+
+    name: str
+    title: str
+    claim: str
+    mode: str
+    folder: Path
+    runs: dict[str, str] | None = None
+    tracking_uri: str | None = None
+    config: Any = None
+    timer: Timer = field(default_factory=Timer)
+
+    @property
+    def recording(self) -> Path:
+        """``<folder>/<name>.rrd``: where the experiment writes its Rerun recording."""
+        return recording_path(self.folder, self.name)
+
+    @property
+    def workers(self) -> int | None:
+        """Training processes for :func:`~vaedmp.experiments.training.train_all`.
+
+        Reduced mode trains in this process; full mode takes the default.
+        """
+        return 1 if self.mode == "reduced" else None
+
+    def finish(
+        self,
+        *,
+        measured: str,
+        metrics: dict[str, float],
+        tables: dict[str, str],
+        figures: dict[str, str],
+        runs: dict[str, str],
+        recordings: dict[str, str],
+        notes: list[str],
+    ) -> ExperimentResult:
+        """The experiment's result, written and logged by :func:`finish` (module function).
+
+        Name, title, claim, mode and wall time come from the frame; the arguments are the
+        fields of :class:`ExperimentResult` of the same names.
+        """
+        result = ExperimentResult(
+            name=self.name,
+            title=self.title,
+            tables=tables,
+            figures=figures,
+            metrics=metrics,
+            claim=self.claim,
+            measured=measured,
+            mode=self.mode,
+            runs=runs,
+            recordings=recordings,
+            elapsed_s=self.timer.elapsed,
+            notes=notes,
+        )
+        return finish(result, self.folder, self.tracking_uri)
+
+
+def experiment(
+    name: str, title: str, claim: str
+) -> Callable[[Callable[..., ExperimentResult]], Callable[..., ExperimentResult]]:
+    """Make an experiment's ``run()`` from its body ``body(frame, **options)``.
+
+    The ``run`` made here takes ``mode="reduced"|"full"``, ``runs=None`` ({role: run id} to
+    reuse), ``out_dir="reports"``, ``tracking_uri=None``, ``config=None`` (the ``-c`` run
+    config) and the body's own keyword options; it starts the :class:`Frame` and calls the body,
+    which returns ``frame.finish(...)``.
+
+    Args:
+        name: the experiment's name (its folder and MLflow experiment ``experiment-<name>``).
+        title: the paper's figure(s) it reproduces.
+        claim: what the paper reports.
+
+    Returns:
+        The decorator.
+    """
+
+    def wrap(body: Callable[..., ExperimentResult]) -> Callable[..., ExperimentResult]:
+        @functools.wraps(body)
+        def run(
+            mode: str = "reduced",
+            runs: dict[str, str] | None = None,
+            out_dir: str | Path = "reports",
+            tracking_uri: str | None = None,
+            config: Any = None,
+            **options: Any,
+        ) -> ExperimentResult:
+            check_mode(mode)
+            frame = Frame(
+                name=name,
+                title=title,
+                claim=claim,
+                mode=mode,
+                folder=experiment_dir(out_dir, name),
+                runs=runs,
+                tracking_uri=tracking_uri,
+                config=config,
+            )
+            return body(frame, **options)
+
+        del run.__wrapped__  # the signature is run's, not the body's
+        return run
+
+    return wrap

@@ -18,12 +18,13 @@ joint-space DMP's, no step outside the joint limits.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from vaedmp.experiments import common as C
+from vaedmp.experiments import training as T
 
 NAME = "goal_changing"
 TITLE = "Goal changing on the KUKA KR5 (Fig. 11, 12)"
@@ -82,16 +83,22 @@ def metric_key(goal: str, method: str) -> str:
 
 
 def hold_to(q: np.ndarray, n: int) -> np.ndarray:
-    """(T, D) -> (n, D), n >= T: the trajectory followed by its last frame held (for drawing
-    trajectories of different lengths on one time axis)."""
+    """(T, D) -> (n, D), n >= T: the trajectory followed by its last frame held.
+
+    For drawing trajectories of different lengths on one time axis.
+    """
     return np.concatenate([q, np.repeat(q[-1:], n - q.shape[0], axis=0)], axis=0)
 
 
 def path_metrics(
     q: np.ndarray, p0: np.ndarray, p_goal: np.ndarray, limits: np.ndarray | None
 ) -> dict[str, Any]:
-    """Tool-path numbers of a (T, 6) joint trajectory sent to ``p_goal``: max / mean distance to
-    the segment p0 -> p_goal, final tool error (m), limit violations."""
+    """Tool-path numbers of a (T, 6) joint trajectory sent to ``p_goal``.
+
+    Returns:
+        The tool path ``ee`` (T, 3), the max / mean distance to the segment p0 -> p_goal, the
+        final tool error (m) and the joint-limit violations.
+    """
     from vaedmp import generalize as G
     from vaedmp.data.kuka import kr5_fk
 
@@ -151,32 +158,32 @@ def describe_targets(
     return " ".join(parts), best
 
 
-def run(
-    mode: str = "reduced",
-    runs: dict[str, str] | None = None,
-    out_dir: str | Path = "reports",
-    tracking_uri: str | None = None,
-    config: Any = None,
-) -> C.ExperimentResult:
-    from vaedmp import generalize as G
-    from vaedmp.viz import plots
+@dataclass
+class _Setup:
+    """What every goal of the experiment uses: the run, its data, the joint DMP, the start."""
 
-    C.check_mode(mode)
-    timer = C.Timer()
-    folder = C.experiment_dir(out_dir, NAME)
-    size = SIZES[mode]
+    tr: T.Trained
+    d: Any  # the demonstrations, with the test goals
+    d1: Any  # x^1 alone, the joint-space DMP's data
+    dmp: Any
+    p0: np.ndarray  # (3,) the tool's start
+
+
+def _setup(frame: C.Frame) -> _Setup:
+    """Train (or load) the VAE-DMP on the KR5 lines and fit the joint-space DMP to x^1."""
+    size = SIZES[frame.mode]
     design = {"latent_dim": 2, "goal_scaling": "delta"}
-    own = {} if config is not None else size  # -c replaces the robot's default sizes
-    cfg = C.run_config(
+    own = {} if frame.config is not None else size  # -c replaces the robot's default sizes
+    cfg = T.run_config(
         NAME,
-        mode,
+        frame.mode,
         model={**own.get("model", {}), **design},
         data={"source": "kuka", "val_fraction": 0.0, "options": {}, **own.get("data", {})},
         trainer=own.get("trainer"),
-        base=config,
-        tracking_uri=tracking_uri,
+        base=frame.config,
+        tracking_uri=frame.tracking_uri,
     )
-    tr = C.train_or_load(cfg, "vae_dmp_kuka", runs=runs, tracking_uri=tracking_uri)
+    tr = T.train_or_load(cfg, "vae_dmp_kuka", runs=frame.runs, tracking_uri=frame.tracking_uri)
     d = tr.demos
     if "test_joints" not in d.extras:
         from vaedmp.data.sources import load_demonstrations
@@ -184,153 +191,117 @@ def run(
         full = load_demonstrations("kuka", n_steps=d.n_steps)
         d.extras.update({k: full.extras[k] for k in ("test_joints", "test_ee_path")})
         d.meta.setdefault("test_goals", full.meta["test_goals"])
-    tests = d.meta["test_goals"]
     d1 = d.subset([0])
-    dmp = C.joint_dmp_for(d1, cfg, goal_scaling="delta")
-    p0 = d.extras["ee_path"][0, 0]
-    metrics: dict[str, float] = {}
-    rows = []
-    figures = {}
-    recordings = {}
+    dmp = T.joint_dmp_for(d1, cfg, goal_scaling="delta")
+    return _Setup(tr, d, d1, dmp, d.extras["ee_path"][0, 0])
+
+
+def _method_metrics(key: str, g, q: np.ndarray, pm: dict, kw: dict, settle: bool, s, p_goal):
+    """The metrics of one method's trajectory ``q`` to one goal, under ``key``."""
+    keep = ("max_dev_m", "mean_dev_m", "final_error_m", "limit_violation_steps", "max_excess_rad")
+    out: dict[str, float] = {f"{key}/{f}": pm[f] for f in keep}
+    out[f"{key}/steps"] = q.shape[0]
+    if kw:  # decode(z_goal) to the goal: tool metres (task), normalised radians (else)
+        unit = "m" if kw["goal_mode"] == "task" else "rad"
+        out[f"{key}/goal_residual_{unit}"] = float(g.meta["goal_residual"][0])
+    if settle:  # the first T steps are the unsettled rollout: what settling adds
+        pp = path_metrics(q[: s.d.n_steps], s.p0, p_goal, s.d.joint_limits)
+        for f in ("final_error_m", "max_dev_m", "limit_violation_steps"):
+            out[f"{key}/unsettled_{f}"] = pp[f]
+    return out
+
+
+def _to_goal(s: _Setup, name: str, k: int, metrics: dict, rows: list) -> tuple[dict, dict]:
+    """Every method sent to test goal ``name``: ({label: joints}, {label: tool path})."""
+    from vaedmp import generalize as G
+
+    d = s.d
+    q_goal = d.extras["test_joints"][k, -1]  # (6,) the IK solution at the new goal
+    p_goal = d.extras["test_ee_path"][k][-1]  # (3,) the new Cartesian goal
+    runs_of: list[tuple[str, Any, Any, np.ndarray, dict[str, Any]]] = [
+        (label, s.tr.model, d, p_goal if mode == "task" else q_goal, {"goal_mode": mode})
+        for label, mode, _ in VAE_MODES
+    ]
+    runs_of.append((JOINT, s.dmp, s.d1, q_goal, {}))
+    arms: dict[str, np.ndarray] = {}
+    paths: dict[str, np.ndarray] = {}
+    for label, m, demos, goal, kw in runs_of:
+        settle = any(lab == label and st for lab, _, st in VAE_MODES)
+        g = G.generate_goal(m, demos, goal, G.GoalOptions(settle=settle, **kw), movement=0)
+        q = g.x[0]  # (T', 6), T' > T where the rollout settled past T
+        pm = path_metrics(q, s.p0, p_goal, d.joint_limits)
+        metrics.update(_method_metrics(metric_key(name, label), g, q, pm, kw, settle, s, p_goal))
+        joints_out = [d.joint_names[j] for j, c in enumerate(pm["per_joint"]) if c]
+        rows.append(
+            [
+                name,
+                label,
+                "task (x, y, z)" if kw.get("goal_mode") == "task" else "joints (IK)",
+                f"{q.shape[0]}" + (" (settled)" if settle else ""),
+                C.fmt(pm["max_dev_m"], 3),
+                C.fmt(pm["mean_dev_m"], 3),
+                C.fmt(pm["final_error_m"], 3),
+                pm["limit_violation_steps"],
+                ", ".join(joints_out) or "none",
+            ]
+        )
+        arms[label] = q
+        paths[label] = pm["ee"]
+    return arms, paths
+
+
+def _draw_goal(frame: C.Frame, s: _Setup, name: str, info: dict, arms: dict, paths: dict):
+    """The recording and the two Fig. 12 figures of one goal: (rrd, {caption: file name})."""
+    from vaedmp.viz import plots
+    from vaedmp.viz.experiment_recordings import write_goal_change_recording
+
+    d, k = s.d, info["index"]
+    n_max = max(q.shape[0] for q in arms.values())
+    held = {lab: hold_to(q, n_max) for lab, q in arms.items()}
+    q_opt = d.extras["test_joints"][k]  # (T, 6)
+    rrd = write_goal_change_recording(
+        frame.folder / f"{NAME}_{name}.rrd",
+        methods=held,
+        optimal=hold_to(q_opt, n_max),
+        dt=d.dt,
+        demos=np.stack([hold_to(v, n_max) for v in d.values]),
+        goal=d.extras["test_ee_path"][k][-1],
+        joint_limits=d.joint_limits,
+        joint_names=d.joint_names,
+        metadata={
+            "experiment": NAME,
+            "goal_name": name,
+            "run": s.tr.run_id,
+            "steps": {lab: int(q.shape[0]) for lab, q in arms.items()},
+            "note": "shorter trajectories hold their last configuration",
+        },
+    )
     f = plots.end_effector_paths(
-        folder / "fig11_dataset.png",
+        frame.folder / f"fig12_paths_{name}.png",
         d.extras["ee_path"],
-        {},
-        optimal={f"optimal to {k}": d.extras["test_ee_path"][v["index"]] for k, v in tests.items()},
-        title="KR5 data set: demonstrations p0 → p1..p5, test goals",
+        paths,
+        optimal={"optimal straight line": d.extras["test_ee_path"][k]},
+        title=f"goal changed to {name} = {tuple(info['xy'])}: goal modes side by side",
     )
-    figures["Fig. 11: the robot data set (tool paths) and the test goals' straight lines"] = f.name
-    for name, info in tests.items():
-        k = info["index"]
-        q_goal = d.extras["test_joints"][k, -1]  # (6,) the IK solution at the new goal
-        optimal = d.extras["test_ee_path"][k]  # (T, 3)
-        p_goal = optimal[-1]  # (3,) the new Cartesian goal
-        arms: dict[str, np.ndarray] = {}
-        paths: dict[str, np.ndarray] = {}
-        runs_of: list[tuple[str, Any, Any, np.ndarray, dict[str, Any]]] = [
-            (label, tr.model, d, p_goal if mode == "task" else q_goal, {"goal_mode": mode})
-            for label, mode, _ in VAE_MODES
-        ]
-        runs_of.append((JOINT, dmp, d1, q_goal, {}))
-        for label, m, demos, goal, kw in runs_of:
-            settle = any(lab == label and st for lab, _, st in VAE_MODES)
-            g = G.generate_goal(m, demos, goal, movement=0, settle=settle, **kw)
-            q = g.x[0]  # (T', 6), T' > T where the rollout settled past T
-            pm = path_metrics(q, p0, p_goal, d.joint_limits)
-            key = metric_key(name, label)
-            metrics.update(
-                {
-                    f"{key}/{f}": pm[f]
-                    for f in (
-                        "max_dev_m",
-                        "mean_dev_m",
-                        "final_error_m",
-                        "limit_violation_steps",
-                        "max_excess_rad",
-                    )
-                }
-            )
-            metrics[f"{key}/steps"] = q.shape[0]
-            if kw:  # decode(z_goal) to the goal: tool metres (task), normalised radians (else)
-                unit = "m" if kw["goal_mode"] == "task" else "rad"
-                metrics[f"{key}/goal_residual_{unit}"] = float(g.meta["goal_residual"][0])
-            if settle:  # the first T steps are the unsettled rollout: what settling adds
-                pp = path_metrics(q[: d.n_steps], p0, p_goal, d.joint_limits)
-                for f in ("final_error_m", "max_dev_m", "limit_violation_steps"):
-                    metrics[f"{key}/unsettled_{f}"] = pp[f]
-            joints_out = [d.joint_names[j] for j, c in enumerate(pm["per_joint"]) if c]
-            rows.append(
-                [
-                    name,
-                    label,
-                    "task (x, y, z)" if kw.get("goal_mode") == "task" else "joints (IK)",
-                    f"{q.shape[0]}" + (" (settled)" if settle else ""),
-                    C.fmt(pm["max_dev_m"], 3),
-                    C.fmt(pm["mean_dev_m"], 3),
-                    C.fmt(pm["final_error_m"], 3),
-                    pm["limit_violation_steps"],
-                    ", ".join(joints_out) or "none",
-                ]
-            )
-            arms[label] = q
-            paths[label] = pm["ee"]
-        n_max = max(q.shape[0] for q in arms.values())
-        held = {lab: hold_to(q, n_max) for lab, q in arms.items()}
-        q_opt = d.extras["test_joints"][k]  # (T, 6)
-        from vaedmp.viz.recording import write_goal_change_recording
-
-        rrd = write_goal_change_recording(
-            folder / f"{NAME}_{name}.rrd",
-            methods=held,
-            optimal=hold_to(q_opt, n_max),
-            dt=d.dt,
-            demos=np.stack([hold_to(v, n_max) for v in d.values]),
-            goal=p_goal,
-            joint_limits=d.joint_limits,
-            joint_names=d.joint_names,
-            metadata={
-                "experiment": NAME,
-                "goal_name": name,
-                "run": tr.run_id,
-                "steps": {lab: int(q.shape[0]) for lab, q in arms.items()},
-                "note": "shorter trajectories hold their last configuration",
-            },
-        )
-        recordings[
-            f"KR5 arms to {name}: VAE-DMP encode / invert / task and the joint-space DMP, with "
-            "the optimal straight line"
-        ] = rrd.name
-        f = plots.end_effector_paths(
-            folder / f"fig12_paths_{name}.png",
-            d.extras["ee_path"],
-            paths,
-            optimal={"optimal straight line": optimal},
-            title=f"goal changed to {name} = {tuple(info['xy'])}: goal modes side by side",
-        )
-        figures[f"Fig. 12: tool paths for the new goal {name}, every goal mode"] = f.name
-        times = np.arange(n_max) * d.dt
-        curves = {f"optimal (IK) to {name}": hold_to(q_opt, n_max), **held}
-        f = plots.joint_trajectories(
-            folder / f"fig12_joints_{name}.png",
-            times,
-            curves,
-            d.joint_names,
-            limits=d.joint_limits,
-            title=f"joint trajectories to {name} (red: joint limits; ends held)",
-        )
-        figures[f"Fig. 12: joint trajectories for {name} with the joint limits"] = f.name
-    table = C.markdown_table(
-        [
-            "goal",
-            "method",
-            "goal given as",
-            "steps",
-            "max deviation from the line (m)",
-            "mean deviation (m)",
-            "final position error (m)",
-            "steps outside the joint limits",
-            "joints outside",
-        ],
-        rows,
+    figures = {f"Fig. 12: tool paths for the new goal {name}, every goal mode": f.name}
+    f = plots.joint_trajectories(
+        frame.folder / f"fig12_joints_{name}.png",
+        np.arange(n_max) * d.dt,
+        {f"optimal (IK) to {name}": hold_to(q_opt, n_max), **held},
+        d.joint_names,
+        limits=d.joint_limits,
+        title=f"joint trajectories to {name} (red: joint limits; ends held)",
     )
-    goals = list(tests)
-    p7 = "p7" if "p7" in tests else goals[-1]
-    vae = [label for label, _, _ in VAE_MODES]
-    target_text, best = describe_targets(metrics, goals, vae)
-    kj = metric_key(p7, JOINT)
+    figures[f"Fig. 12: joint trajectories for {name} with the joint limits"] = f.name
+    return rrd, figures
 
-    def unsettled(label: str, g: str) -> str:
-        k = metric_key(g, label)
-        return (
-            f"{C.fmt(metrics[f'{k}/unsettled_final_error_m'], 3)} m over T steps -> "
-            f"{C.fmt(metrics[f'{k}/final_error_m'], 3)} m settled"
-        )
 
-    settled = [label for label, _, st in VAE_MODES if st]
-    kp = metric_key(p7, VAE_MODES[0][0])  # the paper's own goal (encode)
+def _paper_verdict(metrics: Mapping[str, float], p7: str) -> str:
+    """The verdict on the paper's claim for goal ``p7`` (VAE-DMP encode vs the joint DMP)."""
+    kj, kp = metric_key(p7, JOINT), metric_key(p7, VAE_MODES[0][0])  # the paper's goal (encode)
     straighter = metrics[f"{kp}/max_dev_m"] < metrics[f"{kj}/max_dev_m"]
     in_limits = metrics[f"{kp}/limit_violation_steps"] <= metrics[f"{kj}/limit_violation_steps"]
-    paper = (
+    return (
         f"The paper's claim: VAE-DMP (encode, as the paper) strays at most "
         f"{C.fmt(metrics[f'{kp}/max_dev_m'], 3)} m from the straight line to {p7} with "
         f"{int(metrics[f'{kp}/limit_violation_steps'])} limit step(s), the joint-space DMP "
@@ -345,7 +316,24 @@ def run(
         f"{p7} (its joint goal lies outside the demonstrations' fan and encodes next to theirs), "
         "which the goal searches below repair. "
     )
-    measured = paper + (
+
+
+def _measured(metrics: Mapping[str, float], goals: list[str], mode: str) -> str:
+    """The measured paragraph: the paper's claim, the joint DMP, the targets, settling."""
+    p7 = "p7" if "p7" in goals else goals[-1]
+    vae = [label for label, _, _ in VAE_MODES]
+    target_text, best = describe_targets(metrics, goals, vae)
+    kj = metric_key(p7, JOINT)
+
+    def unsettled(label: str, g: str) -> str:
+        k = metric_key(g, label)
+        return (
+            f"{C.fmt(metrics[f'{k}/unsettled_final_error_m'], 3)} m over T steps -> "
+            f"{C.fmt(metrics[f'{k}/final_error_m'], 3)} m settled"
+        )
+
+    settled = [label for label, _, st in VAE_MODES if st]
+    return _paper_verdict(metrics, p7) + (
         f"To {p7} the joint-space DMP deviates at most {C.fmt(metrics[f'{kj}/max_dev_m'], 3)} m "
         f"(mean {C.fmt(metrics[f'{kj}/mean_dev_m'], 3)} m) from the straight line, ends "
         f"{C.fmt(metrics[f'{kj}/final_error_m'], 3)} m from {p7} and has "
@@ -371,18 +359,63 @@ def run(
         + "; ".join(f"{lab} {g} {unsettled(lab, g)}" for lab in settled for g in goals)
         + "."
     )
-    result = C.ExperimentResult(
-        name=NAME,
-        title=TITLE,
-        tables={"New goals p6, p7 (forcing term f^1), every goal mode": table},
+
+
+#: the columns of the table
+HEADERS = (
+    "goal",
+    "method",
+    "goal given as",
+    "steps",
+    "max deviation from the line (m)",
+    "mean deviation (m)",
+    "final position error (m)",
+    "steps outside the joint limits",
+    "joints outside",
+)
+
+
+@C.experiment(NAME, TITLE, CLAIM)
+def run(frame: C.Frame) -> C.ExperimentResult:
+    """Send VAE-DMP (every goal mode) and the joint-space DMP to the test goals p6 and p7."""
+    from vaedmp.viz import plots
+
+    s = _setup(frame)
+    tests = s.d.meta["test_goals"]
+    f = plots.end_effector_paths(
+        frame.folder / "fig11_dataset.png",
+        s.d.extras["ee_path"],
+        {},
+        optimal={
+            f"optimal to {k}": s.d.extras["test_ee_path"][v["index"]] for k, v in tests.items()
+        },
+        title="KR5 data set: demonstrations p0 → p1..p5, test goals",
+    )
+    figures = {
+        "Fig. 11: the robot data set (tool paths) and the test goals' straight lines": f.name
+    }
+    metrics: dict[str, float] = {}
+    rows: list = []
+    recordings = {}
+    for name, info in tests.items():
+        arms, paths = _to_goal(s, name, info["index"], metrics, rows)
+        rrd, figs = _draw_goal(frame, s, name, info, arms, paths)
+        recordings[
+            f"KR5 arms to {name}: VAE-DMP encode / invert / task and the joint-space DMP, with "
+            "the optimal straight line"
+        ] = rrd.name
+        figures.update(figs)
+    return frame.finish(
+        tables={
+            "New goals p6, p7 (forcing term f^1), every goal mode": C.markdown_table(
+                list(HEADERS), rows
+            )
+        },
         figures=figures,
         metrics=metrics,
-        claim=CLAIM,
-        measured=measured,
-        mode=mode,
-        runs={"vae_dmp_kuka": tr.run_id},
+        measured=_measured(metrics, list(tests), frame.mode),
+        runs={"vae_dmp_kuka": s.tr.run_id},
         recordings=recordings,
-        elapsed_s=timer.elapsed,
         notes=[
             "Data: KR5 straight tool lines by seeded IK (vaedmp.data.kuka), 76 steps.",
             "Every method starts from x^1 with its forcing weights (f^1). The joint-space DMP and "
@@ -399,4 +432,3 @@ def run(
             "Deviation: distance of each tool position to the segment p0 -> new goal.",
         ],
     )
-    return C.finish(result, folder, tracking_uri)

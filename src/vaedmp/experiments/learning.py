@@ -7,17 +7,17 @@ autoencoder with one DMP per movement type, family ``ae_dmp``), the ablation ``a
 reconstruction and generation MSE in radians per movement type, several seeds (mean +- SD across
 seeds), with frame-wise PCA at the same d' as the linear reference (the best a static linear
 projection of the frames reconstructs). The runs train in parallel processes
-(:func:`~vaedmp.experiments.common.train_all`).
+(:func:`~vaedmp.experiments.training.train_all`).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from vaedmp.experiments import common as C
+from vaedmp.experiments import training as T
 
 NAME = "learning"
 TITLE = "Learning different movements (Fig. 4)"
@@ -52,12 +52,6 @@ def pca_errors(values_norm: np.ndarray, d: int, scale: np.ndarray) -> np.ndarray
     rec = (x - mu) @ p.T @ p + mu  # (N*T, D)
     err = ((rec - x) * scale) ** 2
     return err.reshape(n, t, dim).mean(axis=(1, 2))
-
-
-def _errors(model, demos) -> dict[str, np.ndarray]:
-    from vaedmp.train.evaluate import errors_per_demo
-
-    return errors_per_demo(model, demos)
 
 
 def claim_check(mean_of, dims) -> str:
@@ -102,85 +96,65 @@ def claim_check(mean_of, dims) -> str:
     return out
 
 
-def one_per_class(labels: list[str]) -> list[int]:
-    """The index of the first demonstration of each movement type, in class order."""
-    first: dict[str, int] = {}
-    for i, c in enumerate(labels):
-        first.setdefault(c, i)
-    return [first[c] for c in sorted(first)]
-
-
-def record(folder: Path, demos, models: dict[str, Any], runs: dict[str, str]) -> Path:
-    """``<folder>/learning.rrd``: each model's generated movements (record_models)."""
-    from vaedmp.viz.recording import record_models
-
-    return record_models(
-        C.recording_path(folder, NAME),
-        demos,
-        models,
-        indices=one_per_class(demos.labels),
-        metadata={"experiment": NAME, "runs": runs},
-    )
-
-
-#: the single-movement-type rows of Fig. 4: (family, label, extra model keys, data overrides)
+#: the single-movement-type rows of Fig. 4: (family, label); AE-DMP [5] trains on whole
+#: movements
 SINGLES = (
-    ("vae_dmp_single", "VAE-DMP single 5D", {}, {}),
-    ("ae_dmp", "AE-DMP [5] single 5D", {}, {"whole": True}),
-    ("ae_dmp_twin", "AE-DMP twin single 5D", {}, {}),
+    ("vae_dmp_single", "VAE-DMP single 5D"),
+    ("ae_dmp", "AE-DMP [5] single 5D"),
+    ("ae_dmp_twin", "AE-DMP twin single 5D"),
 )
 
 
+def _single_job(
+    mode: str, family: str, c: str, seed: int, config: Any, tracking_uri: str | None
+) -> dict[str, Any]:
+    """The run config of a single-movement-type model of ``family`` on movement type ``c``."""
+    data = T.humanoid_data(mode, [c])
+    if family == "ae_dmp":  # ref. [5] trains on whole movements (no l_sub):
+        # one window per demonstration, so small batches give several steps an epoch
+        data["l_sub"] = int(data.get("n_steps") or T.HUMANOID_DATA[mode]["n_steps"])
+        data["stride"], data["batch_size"] = 1, 4
+    m: dict[str, Any] = {"latent_dim": 5}
+    if family == "vae_dmp_single" and mode == "full":
+        m.update(hidden=120, noise_hidden=120)  # the paper's single models
+    return T.run_config(
+        NAME,
+        mode,
+        family=family,
+        model=m,
+        data=data,
+        seed=seed,
+        base=config,
+        tracking_uri=tracking_uri,
+    )
+
+
 def jobs_for(
-    mode: str, data: dict[str, Any], classes: list[str], config: Any, tracking_uri: str | None
+    mode: str, classes: list[str], config: Any, tracking_uri: str | None
 ) -> list[tuple[dict[str, Any], str, str]]:
     """Every training run of the experiment: (run config, role, method label), longest first."""
     size = SIZES[mode]
     jobs = []
     for seed in size["seeds"]:
         for d in size["dims"]:
-            cfg = C.run_config(
-                NAME,
-                mode,
-                model={"latent_dim": d},
-                data=data,
-                seed=seed,
-                base=config,
-                tracking_uri=tracking_uri,
+            cfg = T.humanoid_config(
+                NAME, mode, d, seed=seed, config=config, tracking_uri=tracking_uri
             )
             jobs.append((cfg, f"vae_dmp_{d}d_s{seed}", f"VAE-DMP {d}D"))
-        cfg = C.run_config(
+        cfg = T.humanoid_config(
             NAME,
             mode,
+            5,
             family="ae_dmp_twin",
-            model={"latent_dim": 5},
-            data=data,
             seed=seed,
-            base=config,
+            config=config,
             tracking_uri=tracking_uri,
         )
         jobs.append((cfg, f"ae_dmp_twin_5d_s{seed}", "AE-DMP twin 5D (all in one)"))
     for seed in size["seeds"]:
         for c in classes:
-            for family, label, model, extra in SINGLES:
-                d = dict(data, options=dict(data["options"], classes=[c]))
-                if extra.get("whole"):  # ref. [5] trains on whole movements (no l_sub):
-                    # one window per demonstration, so small batches give several steps an epoch
-                    d["l_sub"] = int(d.get("n_steps") or C.HUMANOID_DATA[mode]["n_steps"])
-                    d["stride"], d["batch_size"] = 1, 4
-                m = {"latent_dim": 5, **model}
-                if family == "vae_dmp_single" and mode == "full":
-                    m.update(hidden=120, noise_hidden=120)  # the paper's single models
-                cfg = C.run_config(
-                    NAME,
-                    mode,
-                    family=family,
-                    model=m,
-                    data=d,
-                    seed=seed,
-                    base=config,
-                    tracking_uri=tracking_uri,
-                )
+            for family, label in SINGLES:
+                cfg = _single_job(mode, family, c, seed, config, tracking_uri)
                 jobs.append((cfg, f"single_{family}_{c}_s{seed}", label))
     return jobs
 
@@ -192,15 +166,14 @@ def all_jobs(
     from vaedmp.data.sources import load_demonstrations
 
     size = SIZES[mode]
-    data = C.humanoid_data(mode, size["classes"])
     if size["classes"] is not None:
         classes = list(size["classes"])
     else:
-        d0 = C.run_config(NAME, mode, data=data, base=config, tracking_uri=tracking_uri)["data"]
+        d0 = T.humanoid_config(NAME, mode, 2, config=config, tracking_uri=tracking_uri)["data"]
         classes = load_demonstrations(
             d0["source"], n_steps=d0.get("n_steps"), **(d0.get("options") or {})
         ).classes
-    return jobs_for(mode, data, list(classes), config, tracking_uri)
+    return jobs_for(mode, list(classes), config, tracking_uri)
 
 
 def job_configs(mode: str) -> dict[str, dict[str, Any]]:
@@ -208,66 +181,25 @@ def job_configs(mode: str) -> dict[str, dict[str, Any]]:
     return {role: cfg for cfg, role, _ in all_jobs(mode)}
 
 
-def run(
-    mode: str = "reduced",
-    runs: dict[str, str] | None = None,
-    out_dir: str | Path = "reports",
-    tracking_uri: str | None = None,
-    config: Any = None,
-) -> C.ExperimentResult:
-    from vaedmp.viz import plots
+#: per method -> movement type -> path (recon, gen) -> over seeds (mean, SD over demonstrations)
+Stats = dict[str, dict[str, dict[str, list[tuple[float, float]]]]]
 
-    C.check_mode(mode)
-    timer = C.Timer()
-    size = SIZES[mode]
-    folder = C.experiment_dir(out_dir, NAME)
-    jobs = all_jobs(mode, config, tracking_uri)
-    trained = C.train_all(
-        [(cfg, role) for cfg, role, _ in jobs],
-        runs=runs,
-        tracking_uri=tracking_uri,
-        workers=1 if mode == "reduced" else None,
-    )
-    # per method -> class -> path -> list over seeds of (mean over demos, sd over demos)
-    stats: dict[str, dict[str, dict[str, list[tuple[float, float]]]]] = {}
-    used = {role: tr.run_id for role, tr in trained.items()}
-    shown: dict[str, Any] = {}  # the models of the first seed, for the recording
 
-    def add(method: str, labels: list[str], errs: dict[str, np.ndarray]) -> None:
-        lab = np.asarray(labels)
-        for c in sorted(set(labels)):
-            for path, e in errs.items():
-                v = e[lab == c]
-                stats.setdefault(method, {}).setdefault(c, {}).setdefault(path, []).append(
-                    (float(v.mean()), float(v.std()))
-                )
+def _add(stats: Stats, method: str, labels: list[str], errs: dict[str, np.ndarray]) -> None:
+    """Add one model's per-demonstration errors to ``stats``, per movement type."""
+    lab = np.asarray(labels)
+    for c in sorted(set(labels)):
+        for path, e in errs.items():
+            v = e[lab == c]
+            stats.setdefault(method, {}).setdefault(c, {}).setdefault(path, []).append(
+                (float(v.mean()), float(v.std()))
+            )
 
-    first = f"_s{size['seeds'][0]}"
-    for _, role, label in jobs:
-        tr = trained[role]
-        add(label, tr.demos.labels, _errors(tr.model, tr.demos))
-        if role.endswith(first) and not role.startswith("single_"):
-            shown[label] = tr.model
-    demos_all = trained[f"vae_dmp_{size['dims'][0]}d{first}"].demos
-    cfg = jobs[0][0]
-    # the joint-space DMP (closed form, deterministic: one fit)
-    dmp = C.joint_dmp_for(demos_all, cfg)
-    add("joint-space DMP", demos_all.labels, _errors(dmp, demos_all))
-    shown["joint-space DMP"] = dmp
-    recordings = {
-        "generated movements of every model (first seed) against the demonstrations, one "
-        "demonstration per movement type": record(folder, demos_all, shown, used).name
-    }
-    # PCA references
-    pca = {d: pca_errors(demos_all.normalised(), d, demos_all.scale) for d in size["dims"]}
-    lab = np.asarray(demos_all.labels)
-    classes = demos_all.classes
 
-    methods = list(stats)
-    metrics: dict[str, float] = {}
-    rows = []
-    agg = {}
-    for m in methods:
+def _aggregate(stats: Stats, classes: list[str]) -> tuple[dict, dict[str, float]]:
+    """{(method, class, path): (mean over seeds, SD over seeds, mean SD over demos)}, metrics."""
+    agg, metrics = {}, {}
+    for m in stats:
         for c in classes:
             for path in ("recon", "gen"):
                 vals = stats[m].get(c, {}).get(path, [])
@@ -276,12 +208,18 @@ def run(
                 means = np.array([v[0] for v in vals])
                 within = np.array([v[1] for v in vals])
                 agg[(m, c, path)] = (means.mean(), means.std(), within.mean())
-                key = f"{m.replace(' ', '_')}/{path}_mse/{c}"
-                metrics[key] = float(means.mean())
+                metrics[f"{m.replace(' ', '_')}/{path}_mse/{c}"] = float(means.mean())
+    return agg, metrics
+
+
+def _per_type_table(
+    agg: dict, methods: list[str], classes: list[str], pca: dict, lab: np.ndarray, metrics: dict
+) -> str:
+    """The table per movement type (adds the PCA references to ``metrics``)."""
+    rows = []
     for c in classes:
         for m in methods:
-            r = agg.get((m, c, "recon"))
-            g = agg.get((m, c, "gen"))
+            r, g = agg.get((m, c, "recon")), agg.get((m, c, "gen"))
             if r is None:
                 continue
             rows.append(
@@ -294,17 +232,11 @@ def run(
                     "-" if g is None else C.fmt(g[2]),
                 ]
             )
-        for d in size["dims"]:
-            v = pca[d][lab == c]
+        for d, e in pca.items():
+            v = e[lab == c]
             rows.append(
-                [
-                    c,
-                    f"PCA {d}D (linear reference)",
-                    C.fmt(float(v.mean())),
-                    C.fmt(float(v.std())),
-                    "-",
-                    "-",
-                ]
+                [c, f"PCA {d}D (linear reference)", C.fmt(float(v.mean())), C.fmt(float(v.std()))]
+                + ["-", "-"]
             )
             metrics[f"PCA_{d}D/recon_mse/{c}"] = float(v.mean())
     headers = [
@@ -315,34 +247,42 @@ def run(
         "gen MSE (rad²), mean ± SD over seeds",
         "SD over demos",
     ]
-    table = C.markdown_table(headers, rows)
-    # overall means (averaged over movement types)
-    summary_rows = []
+    return C.markdown_table(headers, rows)
+
+
+def _summary_table(
+    agg: dict, methods: list[str], classes: list[str], pca: dict, metrics: dict
+) -> str:
+    """The means over movement types (adds them to ``metrics``)."""
+    rows = []
     for m in methods:
         r = [agg[(m, c, "recon")][0] for c in classes if (m, c, "recon") in agg]
         g = [agg[(m, c, "gen")][0] for c in classes if (m, c, "gen") in agg]
         metrics[f"{m.replace(' ', '_')}/recon_mse"] = float(np.mean(r))
         metrics[f"{m.replace(' ', '_')}/gen_mse"] = float(np.mean(g))
-        summary_rows.append([m, C.fmt(float(np.mean(r))), C.fmt(float(np.mean(g)))])
-    for d in size["dims"]:
-        metrics[f"PCA_{d}D/recon_mse"] = float(pca[d].mean())
-        summary_rows.append([f"PCA {d}D", C.fmt(float(pca[d].mean())), "-"])
-    summary = C.markdown_table(["method", "recon MSE (rad²)", "gen MSE (rad²)"], summary_rows)
+        rows.append([m, C.fmt(float(np.mean(r))), C.fmt(float(np.mean(g)))])
+    for d, e in pca.items():
+        metrics[f"PCA_{d}D/recon_mse"] = float(e.mean())
+        rows.append([f"PCA {d}D", C.fmt(float(e.mean())), "-"])
+    return C.markdown_table(["method", "recon MSE (rad²)", "gen MSE (rad²)"], rows)
+
+
+def _figures(
+    folder, agg: dict, methods: list[str], classes: list[str], pca: dict, lab: np.ndarray
+) -> dict[str, str]:
+    """Fig. 4, reconstruction and generation: {caption: file name}."""
+    from vaedmp.viz import plots
 
     figures = {}
+    nan = (np.nan,) * 3
     for path, word in (("recon", "reconstruction"), ("gen", "generation")):
-        mean = np.array(
-            [[agg.get((m, c, path), (np.nan,) * 3)[0] for c in classes] for m in methods]
-        )
-        sd = np.array([[agg.get((m, c, path), (np.nan,) * 3)[2] for c in classes] for m in methods])
-        ref = (
-            {
-                f"PCA {d}D": np.array([pca[d][lab == c].mean() for c in classes])
-                for d in size["dims"]
+        mean = np.array([[agg.get((m, c, path), nan)[0] for c in classes] for m in methods])
+        sd = np.array([[agg.get((m, c, path), nan)[2] for c in classes] for m in methods])
+        ref = None
+        if path == "recon":
+            ref = {
+                f"PCA {d}D": np.array([e[lab == c].mean() for c in classes]) for d, e in pca.items()
             }
-            if path == "recon"
-            else None
-        )
         f = plots.error_bars(
             folder / f"fig4_{path}.png",
             classes,
@@ -353,32 +293,86 @@ def run(
             title=f"{word} MSE per movement (error bars: SD over demonstrations)",
         )
         figures[f"Fig. 4 ({word}): MSE ± SD per movement and method, radians²"] = f.name
+    return figures
+
+
+def _measured(metrics: dict[str, float], methods: list[str], size: dict, demos) -> str:
+    """The measured paragraph: the lowest error, every VAE-DMP row and the claims' verdicts."""
 
     def mean_of(m: str) -> float:
         return metrics[m.replace(" ", "_") + "/recon_mse"]
 
     best = min(methods, key=mean_of)
     vae = [m for m in methods if m.startswith("VAE-DMP") and "single" not in m]
-    measured = (
+    return (
         f"Lowest mean reconstruction MSE: {best} ({C.fmt(mean_of(best))} rad²). "
         + "; ".join(f"{m}: {C.fmt(mean_of(m))}" for m in vae)
         + f"; AE-DMP [5] single 5D: {C.fmt(mean_of('AE-DMP [5] single 5D'))}; "
         f"joint-space DMP: {C.fmt(mean_of('joint-space DMP'))} rad². "
-        f"{len(size['seeds'])} seed(s), {demos_all.n_demos} demonstrations of "
-        f"{len(classes)} movement types. " + claim_check(mean_of, size["dims"])
+        f"{len(size['seeds'])} seed(s), {demos.n_demos} demonstrations of "
+        f"{len(demos.classes)} movement types. " + claim_check(mean_of, size["dims"])
     )
-    result = C.ExperimentResult(
-        name=NAME,
-        title=TITLE,
+
+
+def _evaluate(frame: C.Frame, size: dict) -> tuple[Stats, dict[str, Any], dict[str, str], Any]:
+    """Train (or load) every run and take its errors: (stats, shown models, runs, demos)."""
+    from vaedmp.train.evaluate import errors_per_demo
+
+    jobs = all_jobs(frame.mode, frame.config, frame.tracking_uri)
+    trained = T.train_all(
+        [(cfg, role) for cfg, role, _ in jobs],
+        runs=frame.runs,
+        tracking_uri=frame.tracking_uri,
+        workers=frame.workers,
+    )
+    stats: Stats = {}
+    shown: dict[str, Any] = {}  # the models of the first seed, for the recording
+    first = f"_s{size['seeds'][0]}"
+    for _, role, label in jobs:
+        tr = trained[role]
+        _add(stats, label, tr.demos.labels, errors_per_demo(tr.model, tr.demos))
+        if role.endswith(first) and not role.startswith("single_"):
+            shown[label] = tr.model
+    demos = trained[f"vae_dmp_{size['dims'][0]}d{first}"].demos
+    # the joint-space DMP (closed form, deterministic: one fit)
+    dmp = T.joint_dmp_for(demos, jobs[0][0])
+    _add(stats, "joint-space DMP", demos.labels, errors_per_demo(dmp, demos))
+    shown["joint-space DMP"] = dmp
+    return stats, shown, {role: tr.run_id for role, tr in trained.items()}, demos
+
+
+@C.experiment(NAME, TITLE, CLAIM)
+def run(frame: C.Frame) -> C.ExperimentResult:
+    """Every model of Fig. 4 trained (or loaded) and evaluated per movement type and seed."""
+    from vaedmp.data.demos import one_per_class
+    from vaedmp.viz.compare import record_models
+
+    size = SIZES[frame.mode]
+    stats, shown, used, demos = _evaluate(frame, size)
+    rrd = record_models(
+        frame.recording,
+        demos,
+        shown,
+        indices=one_per_class(demos.labels),
+        metadata={"experiment": NAME, "runs": used},
+    )
+    pca = {d: pca_errors(demos.normalised(), d, demos.scale) for d in size["dims"]}
+    lab = np.asarray(demos.labels)
+    classes = demos.classes
+    methods = list(stats)
+    agg, metrics = _aggregate(stats, classes)
+    table = _per_type_table(agg, methods, classes, pca, lab, metrics)
+    summary = _summary_table(agg, methods, classes, pca, metrics)
+    return frame.finish(
         tables={"Mean over movement types": summary, "Per movement type": table},
-        figures=figures,
+        figures=_figures(frame.folder, agg, methods, classes, pca, lab),
         metrics=metrics,
-        claim=CLAIM,
-        measured=measured,
-        mode=mode,
+        measured=_measured(metrics, methods, size, demos),
         runs=used,
-        recordings=recordings,
-        elapsed_s=timer.elapsed,
+        recordings={
+            "generated movements of every model (first seed) against the demonstrations, one "
+            "demonstration per movement type": rrd.name
+        },
         notes=[
             "Data: DeepMimic humanoid clips (pybullet_data), not the paper's CMU subjects; "
             "classes " + ", ".join(classes) + ".",
@@ -391,4 +385,3 @@ def run(
             "The joint-space DMP is fitted in closed form (ridge, eq. 4-5), one fit.",
         ],
     )
-    return C.finish(result, folder, tracking_uri)

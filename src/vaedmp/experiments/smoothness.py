@@ -9,12 +9,10 @@ beside it.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any
-
-import numpy as np
-
+from vaedmp.data.demos import one_per_class
 from vaedmp.experiments import common as C
+from vaedmp.experiments import training as T
+from vaedmp.experiments.measures import decoder_jacobian_norms, encoded, latent_grid
 
 NAME = "smoothness"
 TITLE = "Smoothness of the latent space (Fig. 8)"
@@ -26,71 +24,48 @@ ROLES = ("vae_dmp_2d",)
 SIZES = {"reduced": {"grid": 24}, "full": {"grid": 120}}
 
 
-def decoder_jacobian_norms(model, grid: np.ndarray, scale: np.ndarray) -> dict[str, np.ndarray]:
-    """Norms of dx/dz at latent points, batched.
-
-    Args:
-        model: a MovementModel with ``decode`` (..., Z) -> (..., D).
-        grid: (P, Z) latent points.
-        scale: (D,) the data's normalisation scale (dx in original units = scale * dx_norm).
-
-    Returns:
-        {"frobenius": (P,), "spectral": (P,)} in original units per latent unit.
-    """
-    import torch
-    from torch.func import jacrev, vmap
-
-    z = C.as_tensor(grid, model)  # (P, Z)
-    s = C.as_tensor(scale, model)  # (D,)
-
-    def dec(zi):  # (Z,) -> (D,)
-        return model.decode(zi[None])[0] * s
-
-    with torch.no_grad():
-        jac = torch.cat([vmap(jacrev(dec))(chunk) for chunk in z.split(4096)])  # (P, D, Z)
-    fro = torch.linalg.matrix_norm(jac, ord="fro")
-    spec = torch.linalg.matrix_norm(jac, ord=2)
-    return {"frobenius": C.to_numpy(fro), "spectral": C.to_numpy(spec)}
+def _table(metrics: dict[str, float]) -> str:
+    """The min / max / mean of the norms on the grid and on the demonstrations."""
+    rows = [
+        [
+            "Frobenius ‖dx/dz‖_F (grid)",
+            C.fmt(metrics["frobenius/min"], 3),
+            C.fmt(metrics["frobenius/max"], 3),
+            C.fmt(metrics["frobenius/mean"], 3),
+        ],
+        [
+            "spectral ‖dx/dz‖_2 (grid)",
+            C.fmt(metrics["spectral/min"], 3),
+            C.fmt(metrics["spectral/max"], 3),
+            "-",
+        ],
+        [
+            "Frobenius on the demonstrations",
+            C.fmt(metrics["on_demos/frobenius_min"], 3),
+            C.fmt(metrics["on_demos/frobenius_max"], 3),
+            "-",
+        ],
+    ]
+    return C.markdown_table(["norm (rad per latent unit)", "min", "max", "mean"], rows)
 
 
-def latent_grid(z: np.ndarray, n: int, margin: float = 0.15) -> tuple[np.ndarray, tuple]:
-    """An n x n grid over the bounding box of latent points z (..., 2), widened by ``margin``.
-
-    Returns (n*n, 2) points (row-major over z2, then z1) and the extent (z1_min, z1_max, z2_min,
-    z2_max)."""
-    flat = z.reshape(-1, 2)
-    lo, hi = flat.min(0), flat.max(0)
-    pad = margin * (hi - lo)
-    lo, hi = lo - pad, hi + pad
-    g1, g2 = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
-    zz1, zz2 = np.meshgrid(g1, g2)  # (n, n) rows along z2
-    return np.stack([zz1.ravel(), zz2.ravel()], -1), (lo[0], hi[0], lo[1], hi[1])
-
-
-def run(
-    mode: str = "reduced",
-    runs: dict[str, str] | None = None,
-    out_dir: str | Path = "reports",
-    tracking_uri: str | None = None,
-    config: Any = None,
-) -> C.ExperimentResult:
-    from vaedmp.experiments.latent import encoded
+@C.experiment(NAME, TITLE, CLAIM)
+def run(frame: C.Frame) -> C.ExperimentResult:
+    """||dx/dz|| of the 2D VAE-DMP's decoder on the grid and on the demonstrations (Fig. 8)."""
+    from vaedmp.errors import VaedmpError
     from vaedmp.viz import plots
+    from vaedmp.viz.compare import record_models
 
-    C.check_mode(mode)
-    timer = C.Timer()
-    size = SIZES[mode]
-    folder = C.experiment_dir(out_dir, NAME)
-    tr = C.humanoid_vae_dmp_2d(NAME, mode, runs=runs, config=config, tracking_uri=tracking_uri)
+    tr = T.humanoid_vae_dmp_2d(
+        NAME, frame.mode, runs=frame.runs, config=frame.config, tracking_uri=frame.tracking_uri
+    )
     if tr.model.latent_dim != 2:
-        from vaedmp.errors import VaedmpError
-
         raise VaedmpError(
             f"the smoothness map needs a 2D latent space; run {tr.run_id} has "
             f"latent_dim = {tr.model.latent_dim}"
         )
     z = encoded(tr.model, tr.demos)  # (N, T, 2)
-    n = size["grid"]
+    n = SIZES[frame.mode]["grid"]
     pts, extent = latent_grid(z, n)
     t0 = C.Timer()
     norms = decoder_jacobian_norms(tr.model, pts, tr.demos.scale)
@@ -112,7 +87,7 @@ def run(
         "jacobian_s": jac_s,
     }
     f = plots.heat_map(
-        folder / "fig8_smoothness.png",
+        frame.folder / "fig8_smoothness.png",
         extent,
         fro,
         z_demos=z,
@@ -120,11 +95,8 @@ def run(
         cbar_label="‖dx/dz‖_F (rad per latent unit)",
         title=f"‖dx/dz‖ on a {n}×{n} grid, 2D VAE-DMP",
     )
-    from vaedmp.experiments.learning import one_per_class
-    from vaedmp.viz.recording import record_models
-
     rrd = record_models(
-        C.recording_path(folder, NAME),
+        frame.recording,
         tr.demos,
         {"VAE-DMP 2D": tr.model},
         indices=one_per_class(tr.demos.labels),
@@ -135,27 +107,6 @@ def run(
             "frobenius_max": metrics["frobenius/max"],
         },
     )
-    rows = [
-        [
-            "Frobenius ‖dx/dz‖_F (grid)",
-            C.fmt(metrics["frobenius/min"], 3),
-            C.fmt(metrics["frobenius/max"], 3),
-            C.fmt(metrics["frobenius/mean"], 3),
-        ],
-        [
-            "spectral ‖dx/dz‖_2 (grid)",
-            C.fmt(metrics["spectral/min"], 3),
-            C.fmt(metrics["spectral/max"], 3),
-            "-",
-        ],
-        [
-            "Frobenius on the demonstrations",
-            C.fmt(metrics["on_demos/frobenius_min"], 3),
-            C.fmt(metrics["on_demos/frobenius_max"], 3),
-            "-",
-        ],
-    ]
-    table = C.markdown_table(["norm (rad per latent unit)", "min", "max", "mean"], rows)
     measured = (
         f"‖dx/dz‖_F over the {n}×{n} grid ranges from {C.fmt(metrics['frobenius/min'], 3)} to "
         f"{C.fmt(metrics['frobenius/max'], 3)} (max/min = "
@@ -164,22 +115,16 @@ def run(
         "several seeds, with the ratio on the demonstrations and within ‖z‖ ≤ 1, is on the "
         "ablations page."
     )
-    result = C.ExperimentResult(
-        name=NAME,
-        title=TITLE,
-        tables={"dx/dz over the latent grid": table},
+    return frame.finish(
+        tables={"dx/dz over the latent grid": _table(metrics)},
         figures={"Fig. 8: ‖dx/dz‖ over the 2D latent space, demonstrations on top": f.name},
         metrics=metrics,
-        claim=CLAIM,
         measured=measured,
-        mode=mode,
         runs={"vae_dmp_2d": tr.run_id},
         recordings={"the 2D VAE-DMP's latent trajectories and movements": rrd.name},
-        elapsed_s=timer.elapsed,
         notes=[
             "The grid covers the encoded demonstrations' bounding box widened by 15% per side.",
             "Absolute values depend on the data's units and latent scale; compare the range "
             "(max/min) with the paper's.",
         ],
     )
-    return C.finish(result, folder, tracking_uri)

@@ -8,12 +8,13 @@ after the switch; "goal only" switching (goals blended, weights kept) is the pap
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from vaedmp.data.demos import most_moving_joints
 from vaedmp.experiments import common as C
+from vaedmp.experiments import training as T
 
 NAME = "switching"
 TITLE = "Movement switching (Fig. 10)"
@@ -34,44 +35,14 @@ def window_for(n_steps: int) -> tuple[int, int]:
 
 
 def _hip_joint(names: list[str], values: np.ndarray) -> int:
-    cands = [i for i, n in enumerate(names) if "left_hip" in n or "lhip" in n.lower()]
-    if not cands:
-        cands = list(range(len(names)))
-    return max(cands, key=lambda i: float(values[..., i].std()))
+    """The left hip, the most moving of the joints so named (else the most moving joint)."""
+    cands = {i for i, n in enumerate(names) if "left_hip" in n or "lhip" in n.lower()}
+    order = most_moving_joints(values, len(names))
+    return next((i for i in order if i in cands), order[0])
 
 
-def run(
-    mode: str = "reduced",
-    runs: dict[str, str] | None = None,
-    out_dir: str | Path = "reports",
-    tracking_uri: str | None = None,
-    config: Any = None,
-    movement_a: str = "walking",
-    movement_b: str = "jogging",
-) -> C.ExperimentResult:
-    from vaedmp import generalize as G
-    from vaedmp.viz import plots
-
-    C.check_mode(mode)
-    timer = C.Timer()
-    folder = C.experiment_dir(out_dir, NAME)
-    cfg = C.run_config(
-        NAME,
-        mode,
-        model={"latent_dim": 5},
-        data=C.humanoid_data(mode, [movement_a, movement_b]),
-        base=config,
-        tracking_uri=tracking_uri,
-    )
-    tr = C.train_or_load(cfg, "vae_dmp_5d", runs=runs, tracking_uri=tracking_uri)
-    d = tr.demos
-    start, end = window_for(d.n_steps)
-    ka, kb = G.movement_index(d, movement_a), G.movement_index(d, movement_b)
-    dmp = C.joint_dmp_for(d, cfg)
-    out: dict[str, Any] = {}
-    for method, model in (("VAE-DMP", tr.model), ("joint-space DMP", dmp)):
-        for sm in ("blend", "goal_only"):
-            out[(method, sm)] = G.generate_switch(model, d, ka, kb, start, end, mode=sm)
+def _compare(out: dict, d, ka: int, kb: int, start: int, end: int) -> tuple[dict, list]:
+    """Metrics and table rows of every switched trajectory against the two demonstrations."""
     tail = slice(end, None)
     demo_step = float(np.abs(np.diff(d.values, axis=1)).max())
     metrics: dict[str, float] = {"start": start, "end": end, "demo_max_step": demo_step}
@@ -92,15 +63,108 @@ def run(
             }
         )
         rows.append(
-            [
-                method,
-                sm.replace("_", " "),
-                C.fmt(before),
-                C.fmt(mse_b),
-                C.fmt(mse_a),
-                C.fmt(step, 3),
-            ]
+            [method, sm.replace("_", " "), C.fmt(before), C.fmt(mse_b), C.fmt(mse_a)]
+            + [C.fmt(step, 3)]
         )
+    return metrics, rows
+
+
+def _figures(folder, d, out: dict, z_demo: np.ndarray, idx: tuple[int, int], names, window):
+    """Fig. 10 for VAE-DMP (latent space) and for the joint-space DMP (phase plane)."""
+    from vaedmp.viz import plots
+
+    (ka, kb), (a, b), (start, end) = idx, names, window
+    vz, vg = out[("VAE-DMP", "blend")], out[("VAE-DMP", "goal_only")]
+    jz, jg = out[("joint-space DMP", "blend")], out[("joint-space DMP", "goal_only")]
+    # the two latent dims of largest variance; the left hip
+    dims = np.argsort(-np.concatenate([z_demo.reshape(-1, z_demo.shape[-1]), vz.z[0]]).var(0))[:2]
+    j = _hip_joint(d.joint_names, d.values)
+    demo = {f"{a} (demo)": d.values[ka], f"{b} (demo)": d.values[kb]}
+    latent = {
+        f"{a} (demo, encoded)": z_demo[0][:, dims],
+        f"{b} (demo, encoded)": z_demo[1][:, dims],
+        "switched (weights + goals)": vz.z[0][:, dims],
+        "goal only": vg.z[0][:, dims],
+    }
+    joint = {k: v[:, j] for k, v in demo.items()}
+    joint.update({"VAE-DMP switched": vz.x[0][:, j], "VAE-DMP goal only": vg.x[0][:, j]})
+    f1 = plots.switching(
+        folder / "fig10_switching_vaedmp.png",
+        d.times,
+        start,
+        end,
+        latent,
+        joint,
+        joint_name=d.joint_names[j],
+        title=f"VAE-DMP: {a} → {b}, steps {start}-{end}",
+    )
+    # no latent space: the left panel is the phase plane of the two most varying joints
+    j2 = next(i for i in most_moving_joints(d.values, d.n_dims) if i != j)
+    dmp = {"joint DMP switched": jz.x[0], "joint DMP goal only": jg.x[0]}
+    f2 = plots.switching(
+        folder / "fig10_switching_joint_dmp.png",
+        d.times,
+        start,
+        end,
+        {k: v[:, [j, j2]] for k, v in {**demo, **dmp}.items()},
+        {k: v[:, j] for k, v in {**demo, **dmp}.items()},
+        joint_name=d.joint_names[j],
+        title=f"joint-space DMP: {a} → {b}, steps {start}-{end}",
+        plane=(
+            f"{d.joint_names[j]} (rad)",
+            f"{d.joint_names[j2]} (rad)",
+            "joint space: two joints",
+        ),
+    )
+    return f1, f2, j
+
+
+def _measured(metrics: dict[str, float], b: str, end: int, n_steps: int) -> str:
+    v_b = metrics["VAE-DMP/blend/mse_to_target_after"]
+    v_g = metrics["VAE-DMP/goal_only/mse_to_target_after"]
+    return (
+        f"After the switch (steps {end}-{n_steps - 1}) the VAE-DMP trajectory is "
+        f"{C.fmt(v_b)} rad² from the {b} demonstration with weights + goals and "
+        f"{C.fmt(v_g)} rad² with the goal only "
+        + (
+            "(goal only follows the target less well, as the paper says: **reproduced**); "
+            if v_g > v_b
+            else "(goal only is not worse here: **not reproduced**); "
+        )
+        + f"joint-space DMP: {C.fmt(metrics['joint-space_DMP/blend/mse_to_target_after'])} / "
+        f"{C.fmt(metrics['joint-space_DMP/goal_only/mse_to_target_after'])} rad². Largest step "
+        f"of the switched VAE-DMP trajectory {C.fmt(metrics['VAE-DMP/blend/max_step'], 3)} rad vs "
+        f"{C.fmt(metrics['demo_max_step'], 3)} rad in the demonstrations."
+    )
+
+
+@C.experiment(NAME, TITLE, CLAIM)
+def run(
+    frame: C.Frame, movement_a: str = "walking", movement_b: str = "jogging"
+) -> C.ExperimentResult:
+    """Switch ``movement_a`` to ``movement_b`` with VAE-DMP and the joint-space DMP (Fig. 10)."""
+    from vaedmp import generalize as G
+    from vaedmp.models.base import predict
+    from vaedmp.viz.experiment_recordings import write_switching_recording
+
+    cfg = T.run_config(
+        NAME,
+        frame.mode,
+        model={"latent_dim": 5},
+        data=T.humanoid_data(frame.mode, [movement_a, movement_b]),
+        base=frame.config,
+        tracking_uri=frame.tracking_uri,
+    )
+    tr = T.train_or_load(cfg, "vae_dmp_5d", runs=frame.runs, tracking_uri=frame.tracking_uri)
+    d = tr.demos
+    start, end = window_for(d.n_steps)
+    ka, kb = G.movement_index(d, movement_a), G.movement_index(d, movement_b)
+    dmp = T.joint_dmp_for(d, cfg)
+    out: dict[str, Any] = {}
+    for method, model in (("VAE-DMP", tr.model), ("joint-space DMP", dmp)):
+        for sm in ("blend", "goal_only"):
+            out[(method, sm)] = G.generate_switch(model, d, ka, kb, start, end, mode=sm)
+    metrics, rows = _compare(out, d, ka, kb, start, end)
     table = C.markdown_table(
         [
             "method",
@@ -112,70 +176,13 @@ def run(
         ],
         rows,
     )
-    # figure: the two latent dims of largest variance; the left hip
+    z_demo = predict(tr.model, d.subset([ka, kb])).z_demo  # (2, T, Z)
+    names, window = (movement_a, movement_b), (start, end)
+    f1, f2, j = _figures(frame.folder, d, out, z_demo, (ka, kb), names, window)
     vz = out[("VAE-DMP", "blend")]
-    import torch
-
-    with torch.no_grad():
-        z_demo = C.to_numpy(tr.model.encode(C.as_tensor(d.normalised()[[ka, kb]], tr.model)))
-    dims = np.argsort(-np.concatenate([z_demo.reshape(-1, z_demo.shape[-1]), vz.z[0]]).var(0))[:2]
-    j = _hip_joint(d.joint_names, d.values)
-    latent = {
-        f"{movement_a} (demo, encoded)": z_demo[0][:, dims],
-        f"{movement_b} (demo, encoded)": z_demo[1][:, dims],
-        "switched (weights + goals)": vz.z[0][:, dims],
-        "goal only": out[("VAE-DMP", "goal_only")].z[0][:, dims],
-    }
-    joint = {
-        f"{movement_a} (demo)": d.values[ka, :, j],
-        f"{movement_b} (demo)": d.values[kb, :, j],
-        "VAE-DMP switched": vz.x[0][:, j],
-        "VAE-DMP goal only": out[("VAE-DMP", "goal_only")].x[0][:, j],
-    }
-    f1 = plots.switching(
-        folder / "fig10_switching_vaedmp.png",
-        d.times,
-        start,
-        end,
-        latent,
-        joint,
-        joint_name=d.joint_names[j],
-        title=f"VAE-DMP: {movement_a} → {movement_b}, steps {start}-{end}",
-    )
-    jd = {
-        f"{movement_a} (demo)": d.values[ka, :, j],
-        f"{movement_b} (demo)": d.values[kb, :, j],
-        "joint DMP switched": out[("joint-space DMP", "blend")].x[0][:, j],
-        "joint DMP goal only": out[("joint-space DMP", "goal_only")].x[0][:, j],
-    }
-    # no latent space: the left panel is the phase plane of the two most varying joints
-    j2 = max((i for i in range(d.n_dims) if i != j), key=lambda i: float(d.values[..., i].std()))
-    jl = {
-        f"{movement_a} (demo)": d.values[ka][:, [j, j2]],
-        f"{movement_b} (demo)": d.values[kb][:, [j, j2]],
-        "joint DMP switched": out[("joint-space DMP", "blend")].x[0][:, [j, j2]],
-        "joint DMP goal only": out[("joint-space DMP", "goal_only")].x[0][:, [j, j2]],
-    }
-    f2 = plots.switching(
-        folder / "fig10_switching_joint_dmp.png",
-        d.times,
-        start,
-        end,
-        jl,
-        jd,
-        joint_name=d.joint_names[j],
-        title=f"joint-space DMP: {movement_a} → {movement_b}, steps {start}-{end}",
-        plane=(
-            f"{d.joint_names[j]} (rad)",
-            f"{d.joint_names[j2]} (rad)",
-            "joint space: two joints",
-        ),
-    )
-    from vaedmp.viz.recording import write_switching_recording
-
     eta_b = np.concatenate([[0.0], G.eta_ramp(d.n_steps, start, end).double().numpy()])  # (T,)
     rrd = write_switching_recording(
-        C.recording_path(folder, NAME),
+        frame.recording,
         x_switch=vz.x[0],
         z_switch=vz.z[0],
         x_refs={movement_a: d.values[ka], movement_b: d.values[kb]},
@@ -188,43 +195,21 @@ def run(
         switch_window=(start, end),
         metadata={"experiment": NAME, "run": tr.run_id, "mode": "blend (weights + goals)"},
     )
-    v_b = metrics["VAE-DMP/blend/mse_to_target_after"]
-    v_g = metrics["VAE-DMP/goal_only/mse_to_target_after"]
-    measured = (
-        f"After the switch (steps {end}-{d.n_steps - 1}) the VAE-DMP trajectory is "
-        f"{C.fmt(v_b)} rad² from the {movement_b} demonstration with weights + goals and "
-        f"{C.fmt(v_g)} rad² with the goal only "
-        + (
-            "(goal only follows the target less well, as the paper says: **reproduced**); "
-            if v_g > v_b
-            else "(goal only is not worse here: **not reproduced**); "
-        )
-        + f"joint-space DMP: {C.fmt(metrics['joint-space_DMP/blend/mse_to_target_after'])} / "
-        f"{C.fmt(metrics['joint-space_DMP/goal_only/mse_to_target_after'])} rad². Largest step "
-        f"of the switched VAE-DMP trajectory {C.fmt(metrics['VAE-DMP/blend/max_step'], 3)} rad vs "
-        f"{C.fmt(demo_step, 3)} rad in the demonstrations."
-    )
-    result = C.ExperimentResult(
-        name=NAME,
-        title=TITLE,
+    return frame.finish(
         tables={"Switching walking → jogging": table},
         figures={
             "Fig. 10a/b: VAE-DMP switching in latent space and in the left hip": f1.name,
             "Switching with the joint-space DMP (left hip)": f2.name,
         },
         metrics=metrics,
-        claim=CLAIM,
-        measured=measured,
-        mode=mode,
+        measured=_measured(metrics, movement_b, end, d.n_steps),
         runs={"vae_dmp_5d": tr.run_id},
         recordings={
             f"VAE-DMP switching {movement_a} → {movement_b} (weights + goals), with the "
             "two demonstrations and eta": rrd.name
         },
-        elapsed_s=timer.elapsed,
         notes=[
             f"Window scaled from the paper's 20-38 of 70 steps to {start}-{end} of {d.n_steps}.",
             "Start state from the walking demonstration; eta ramps linearly.",
         ],
     )
-    return C.finish(result, folder, tracking_uri)

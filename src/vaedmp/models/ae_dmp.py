@@ -1,5 +1,6 @@
-"""AE-DMP (the paper's ref. [5]; Chen, Bayer, Urban, van der Smagt, Humanoids 2015): a DMP
-embedded in the feature layer of a deep denoising autoencoder -- the "AE-DMP single" of Fig. 4.
+"""AE-DMP, the paper's ref. [5]: a DMP in the feature layer of a deep denoising autoencoder.
+
+Chen, Bayer, Urban, van der Smagt, Humanoids 2015 -- the "AE-DMP single" of Fig. 4.
 
 What [5] fixes, as the VAE-DMP paper reports it: a deep *denoising* autoencoder finds a feature
 (latent) space; the DMP lives in the feature layer and the whole is trained as one network, by
@@ -39,34 +40,24 @@ import torch
 from torch import Tensor, nn
 
 from vaedmp.data.batch import Batch
+from vaedmp.dmp.checks import check_int, check_positive
 from vaedmp.errors import ConfigError, DataError
 from vaedmp.models.base import Rollout
-from vaedmp.models.components import (
-    MLP,
-    LatentDMPModel,
-    LatentDMPSettings,
-    check_int,
-    check_last_dim,
-    check_latent_dmp_fields,
-    check_positive,
-    check_stable,
-)
+from vaedmp.models.components import MLP, LatentDMPModel, distinct_demos
+from vaedmp.models.settings import LatentDMPSettings
 
 
 @dataclass
-class AEDMPConfig:
+class AEDMPConfig(LatentDMPSettings):
     """AE-DMP [5] hyper-parameters (no MLP_w, so no ``h``; no velocity network).
 
+    The fields of :class:`~vaedmp.models.settings.LatentDMPSettings` (``latent_dim`` is the
+    width of the feature layer that holds the DMP, 5 in Fig. 4; ``hidden`` the units of the
+    encoder's first hidden layer, the decoder's last; ``w_scale`` scales the parameter ``w``),
+    and:
+
     Attributes:
-        n_dims: D, the joints of the data (data-linked).
-        n_steps: T, the demonstration length (data-linked); dt = 1 / (n_steps - 1).
-        latent_dim: Z, the width of the feature layer that holds the DMP (5 in Fig. 4).
-        hidden: units of the first hidden layer of the encoder (the last of the decoder).
         hidden2: units of the second hidden layer of the encoder (the first of the decoder).
-        n_basis, alpha, beta, tau, basis, width, goal_scaling, eta: the latent DMP, as in
-            :class:`~vaedmp.models.components.LatentDMPSettings`.
-        w_scale: the DMP's forcing weights are ``w_scale`` times the parameter ``w``; None gives
-            alpha beta, so that ``w`` is in units of feature-layer position and O(1).
         corruption: std of the additive Gaussian corruption of the encoder input in training
             (normalised data units); 0 turns it off.
         mask_fraction: share of input values set to 0 (the joint mean) in training (masking
@@ -80,20 +71,7 @@ class AEDMPConfig:
     init_velocity: ClassVar[str] = "two_states"
     init_frames: ClassVar[int] = 2
 
-    n_dims: int
-    n_steps: int
-    latent_dim: int = 5
-    hidden: int = 200
     hidden2: int = 100
-    n_basis: int = 50
-    alpha: float = 25.0
-    beta: float | None = None
-    tau: float = 1.0
-    basis: str = "time"
-    width: float = 1.0
-    goal_scaling: str = "none"
-    eta: float = 1e-3
-    w_scale: float | None = None
     corruption: float = 0.1
     mask_fraction: float = 0.0
     sparsity: float = 0.0
@@ -101,7 +79,7 @@ class AEDMPConfig:
     dmp_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        check_latent_dmp_fields(self)
+        super().__post_init__()
         check_int("hidden2", self.hidden2, 1)
         check_positive("corruption", self.corruption, allow_zero=True)
         check_positive("mask_fraction", self.mask_fraction, allow_zero=True)
@@ -110,11 +88,6 @@ class AEDMPConfig:
         check_positive("sparsity", self.sparsity, allow_zero=True)
         check_positive("frame_weight", self.frame_weight, allow_zero=True)
         check_positive("dmp_weight", self.dmp_weight, allow_zero=True)
-        check_stable(self)
-
-    # the latent DMP is configured exactly as in the other latent-DMP families
-    dmp_config = LatentDMPSettings.dmp_config
-    dt = LatentDMPSettings.dt
 
 
 class AEDMP(LatentDMPModel):
@@ -160,23 +133,11 @@ class AEDMP(LatentDMPModel):
         c = config
         self.encoder = MLP(c.n_dims, [c.hidden, c.hidden2], c.latent_dim)
         self.decoder = MLP(c.latent_dim, [c.hidden2, c.hidden], c.n_dims)
-        self.dmp = c.dmp_config()
-        self.dt = c.dt
-        self.w_scale = self.dmp.alpha * self.dmp.beta_ if c.w_scale is None else float(c.w_scale)
+        self.w_scale = self._build_dynamics(c)
         self.w = nn.Parameter(torch.zeros(c.n_basis, c.latent_dim))  # (K, Z), one movement
         self.velocity_encoder = None  # LatentDMPModel._velocity: the two-state estimate
 
-    # -- autoencoder ------------------------------------------------------------------------
-    def encode(self, x: Tensor) -> Tensor:
-        """(..., D) -> (..., Z), deterministic (the corruption is applied in :meth:`loss` only)."""
-        check_last_dim(x, self.config.n_dims, "D joints")
-        return self.encoder(x)
-
-    def decode(self, z: Tensor) -> Tensor:
-        """(..., Z) -> (..., D)."""
-        check_last_dim(z, self.config.latent_dim, "Z latent dims")
-        return self.decoder(z)
-
+    # -- autoencoder (encode is deterministic: the corruption is applied in loss only) ---------
     def corrupt(self, x: Tensor) -> Tensor:
         """The denoising corruption of an encoder input (training mode only; else x itself)."""
         c = self.config
@@ -194,16 +155,6 @@ class AEDMP(LatentDMPModel):
         self._check_demos(demos)
         return (self.w_scale * self.w).expand(demos.shape[0], -1, -1)
 
-    @staticmethod
-    def distinct_demos(batch: Batch) -> Tensor:
-        """(U, T, D) the distinct demonstrations of a batch (by ``demo_index``)."""
-        unique, inverse = torch.unique(batch.demo_index, return_inverse=True)
-        if unique.numel() == batch.demo_index.numel():
-            return batch.demo
-        first = torch.zeros(unique.numel(), dtype=torch.long, device=inverse.device)
-        first.scatter_(0, inverse, torch.arange(inverse.numel(), device=inverse.device))
-        return batch.demo[first]
-
     # -- training ----------------------------------------------------------------------------
     def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
         """Denoising frame path + whole-movement DMP path + feature-layer L1; ``c`` is ignored.
@@ -218,7 +169,7 @@ class AEDMP(LatentDMPModel):
         self._check_subsequence(x)
         z = self.encode(self.corrupt(x))  # (B, L, Z)
         x_frame = self.decode(z)  # (B, L, D)
-        demos = self.distinct_demos(batch)  # (U, T, D)
+        demos, _ = distinct_demos(batch)  # (U, T, D)
         if demos.shape[1] != cfg.n_steps:
             raise DataError(
                 f"AE-DMP rolls out whole demonstrations of n_steps = {cfg.n_steps} steps, "
@@ -241,12 +192,17 @@ class AEDMP(LatentDMPModel):
         return loss, terms
 
     def generate(self, demos: Tensor) -> Rollout:
-        """(N, T, D) -> Rollout: the zero-noise closed-form rollout from the encoded start
-        encode(x_1), the two-state initial velocity and the goal encode(x_T) of each
-        demonstration, with the model's one set of forcing weights ``w_scale * w``."""
+        """(N, T, D) -> Rollout: the zero-noise closed-form rollout of each demonstration.
+
+        It starts at encode(x_1) with the two-state initial velocity and runs to the goal
+        encode(x_T), with the model's one set of forcing weights ``w_scale * w``.
+        """
         return super().generate(demos)
 
     def reconstruct(self, demos: Tensor) -> Tensor:
-        """(N, T, D) -> (N, T, D): without a noise path the training path over whole
-        demonstrations is the closed-form DMP rollout, i.e. ``generate(demos).x``."""
+        """(N, T, D) -> (N, T, D): ``generate(demos).x``.
+
+        Without a noise path the training path over whole demonstrations is the closed-form
+        DMP rollout.
+        """
         return self.generate(demos).x

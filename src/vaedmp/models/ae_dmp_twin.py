@@ -23,23 +23,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor
 
 from vaedmp.data.batch import Batch
 from vaedmp.dmp import core
-from vaedmp.models.components import (
-    MLP,
-    LatentDMPModel,
-    LatentDMPSettings,
-    check_last_dim,
-    check_positive,
-)
+from vaedmp.dmp.checks import check_positive
+from vaedmp.models.components import MLP, LatentDMPModel
+from vaedmp.models.settings import MLPwSettings
 
 
 @dataclass
-class AEDMPTwinConfig(LatentDMPSettings):
-    """AE-DMP twin hyper-parameters (the latent-DMP fields of :class:`LatentDMPSettings`) and:
+class AEDMPTwinConfig(MLPwSettings):
+    """AE-DMP twin hyper-parameters: the latent DMP and MLP_w of ``MLPwSettings``, and the weights.
 
     Attributes:
         frame_weight: weight of the frame path (encode, decode every frame).
@@ -65,17 +60,7 @@ class AEDMPTwin(LatentDMPModel):
         self.config = config
         self.encoder = MLP(config.n_dims, [config.hidden], config.latent_dim)
         self.decoder = MLP(config.latent_dim, [config.hidden], config.n_dims)
-        self._build_dynamics(config)
-
-    def encode(self, x: Tensor) -> Tensor:
-        """(..., D) -> (..., Z)."""
-        check_last_dim(x, self.config.n_dims, "D joints")
-        return self.encoder(x)
-
-    def decode(self, z: Tensor) -> Tensor:
-        """(..., Z) -> (..., D)."""
-        check_last_dim(z, self.config.latent_dim, "Z latent dims")
-        return self.decoder(z)
+        self._build_mlp_w(config)
 
     def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
         """Frame path + DMP path squared errors; ``c`` is ignored (no noise term to anneal).
@@ -88,11 +73,7 @@ class AEDMPTwin(LatentDMPModel):
         self._check_subsequence(x)
         z = self.encode(x)  # (B, L, Z)
         x_frame = self.decode(z)  # (B, L, D)
-        ends = self.encode(torch.stack([batch.x_start, batch.x_goal], dim=1))  # (B, 2, Z)
-        z_start, z_goal = ends[:, 0], ends[:, 1]  # (B, Z) each
-        w = self.batch_weights(batch)  # (B, K, Z)
-        phi = self.basis_at(batch.t[:, :-1])  # (B, L-1, K)
-        f = core.forcing(phi, w) * core.goal_scale(self.dmp, z_goal, z_start)[:, None]
+        z_goal, f = self.batch_forcing(batch)  # (B, Z), (B, L-1, Z)
         z_dmp, _ = core.rollout(self.dmp, self.dt, z[:, 0], self._velocity(x, z), z_goal, f)
         x_dmp = self.decode(z_dmp)  # (B, L, D)
         se_frame = ((x_frame - x) ** 2).sum(-1).mean()
@@ -107,6 +88,9 @@ class AEDMPTwin(LatentDMPModel):
         return loss, terms
 
     def reconstruct(self, demos: Tensor) -> Tensor:
-        """(N, T, D) -> (N, T, D): the training path over whole demonstrations, which without noise
-        is the closed-form latent DMP rollout, i.e. ``generate(demos).x``."""
+        """(N, T, D) -> (N, T, D): ``generate(demos).x``.
+
+        Without noise the training path over whole demonstrations is the closed-form latent DMP
+        rollout.
+        """
         return self.generate(demos).x

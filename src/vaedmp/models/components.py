@@ -1,4 +1,4 @@
-"""Building blocks shared by the neural model families (VAE-DMP, AE-DMP, plain VAE).
+"""The building blocks shared by the neural model families (VAE-DMP, AE-DMP, plain VAE).
 
 * :class:`MLP` -- the ReLU trunk (``d -> hidden -> ... -> out``, identity output; sec. III-A).
 * :class:`GaussianEncoder` -- q_phi(z | x) = N(mu, diag(sigma^2)) with sigma^2 = (W h(x) + b)^2 (eq. 12).
@@ -8,9 +8,9 @@
 * :class:`NoiseNet` -- p_gamma(eps_{t+1} | x_{t+1}, z_t) = N(mu_noise, Sigma_noise) (eq. 13).
 * :class:`MLPw` -- w(x_{1:n}) = g2(g1(x_1), ..., g1(x_n)) (eq. 22).
 * :class:`VelocityEncoder` -- the initial velocity predicted from x_{1:m} (sec. II-C4).
-* :class:`LatentDMPSettings` -- the config fields every latent-DMP family shares, validated.
-* :class:`LatentDMPModel` -- the part of a :class:`MovementModel` that both latent-DMP families
-  share: the latent DMP (``dmp.core``), MLP_w, the initial state and the zero-noise rollouts.
+* :class:`LatentDMPModel` -- the part of a :class:`~vaedmp.models.base.DynamicsModel` that the
+  latent-DMP families share: the latent DMP (``dmp.core``), MLP_w, the initial state and the
+  zero-noise rollouts. Their config fields are in :mod:`vaedmp.models.settings`.
 
 Shapes: B batch, L subsequence steps, T demonstration steps, D joints, Z latent, K basis, h the
 width of g1.
@@ -19,85 +19,40 @@ width of g1.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor, nn
 
 from vaedmp.data.batch import Batch
 from vaedmp.dmp import core
-from vaedmp.errors import ConfigError, DataError
-from vaedmp.models.base import MovementModel, Rollout
+from vaedmp.errors import DataError
+from vaedmp.models.base import DynamicsModel, Rollout
+from vaedmp.models.settings import LatentDMPSettings, MLPwSettings
 
 LOG_2PI = math.log(2.0 * math.pi)
 
 
-# ---------------------------------------------------------------------------- validation helpers
-def check_int(key: str, value: object, minimum: int = 1) -> None:
-    """Raise ConfigError unless ``value`` is an int >= minimum (bools are not ints here)."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigError(key, value, f"an integer >= {minimum}")
-
-
-def check_positive(key: str, value: object, *, allow_zero: bool = False) -> None:
-    """Raise ConfigError unless ``value`` is a finite number > 0 (>= 0 with allow_zero)."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = value >= 0 if allow_zero else value > 0
-    if not ok:
-        raise ConfigError(
-            key, value, "a non-negative number" if allow_zero else "a positive number"
-        )
-
-
-def check_choice(key: str, value: object, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ConfigError(key, value, "one of " + ", ".join(repr(c) for c in choices))
-
-
-def check_bool(key: str, value: object) -> None:
-    if not isinstance(value, bool):
-        raise ConfigError(key, value, "true or false")
-
-
-def check_latent_dmp_fields(c: object) -> None:
-    """The checks every latent-DMP config shares: sizes (n_dims, n_steps, latent_dim, hidden,
-    n_basis) and the DMP fields (alpha, beta, tau, basis, width, goal_scaling, eta, w_scale)."""
-    check_int("n_dims", c.n_dims, 1)
-    check_int("n_steps", c.n_steps, 3)
-    check_int("latent_dim", c.latent_dim, 1)
-    check_int("hidden", c.hidden, 1)
-    check_int("n_basis", c.n_basis, 1)
-    check_positive("alpha", c.alpha)
-    if c.beta is not None:
-        check_positive("beta", c.beta)
-    check_positive("tau", c.tau)
-    check_choice("basis", c.basis, ("time", "phase"))
-    check_positive("width", c.width)
-    check_choice("goal_scaling", c.goal_scaling, ("none", "delta", "normalised"))
-    check_positive("eta", c.eta)
-    if c.w_scale is not None:
-        check_positive("w_scale", c.w_scale)
-
-
-def check_stable(c: object) -> None:
-    """ConfigError on n_steps unless the explicit step of eq. (8) is stable at the config's
-    alpha, tau and dt = 1 / (n_steps - 1) (spectral radius below 1)."""
-    radius = core.spectral_radius(c.dmp_config(), c.dt)
-    if not radius < 1.0:
-        raise ConfigError(
-            "n_steps",
-            c.n_steps,
-            f"enough steps for a stable latent DMP at alpha = {c.alpha}, tau = {c.tau} "
-            f"(dt = 1/(n_steps - 1) gives spectral radius {radius:.3g} >= 1; use more steps "
-            "or a smaller alpha)",
-        )
-
-
+# ---------------------------------------------------------------------------- shape checks
 def check_last_dim(x: Tensor, n: int, what: str) -> None:
     """Raise DataError unless x is (..., n): ``what`` names the dimension (e.g. "D joints")."""
     if x.dim() < 1 or x.shape[-1] != n:
         raise DataError(f"expected a tensor (..., {n}) of {what}, got shape {tuple(x.shape)}")
+
+
+def distinct_demos(batch: Batch) -> tuple[Tensor, Tensor | None]:
+    """The distinct demonstrations (U, T, D) of a batch, by ``demo_index``, and where each row is.
+
+    Returns:
+        demos: (U, T, D), in the order of the sorted ``demo_index`` values.
+        inverse: (B,) the row of each subsequence's demonstration in ``demos``; None where every
+            subsequence has a demonstration of its own (``demos`` is then ``batch.demo``).
+    """
+    unique, inverse = torch.unique(batch.demo_index, return_inverse=True)
+    if unique.numel() == batch.demo_index.numel():
+        return batch.demo, None
+    first = torch.zeros(unique.numel(), dtype=torch.long, device=inverse.device)
+    first.scatter_(0, inverse, torch.arange(inverse.numel(), device=inverse.device))
+    return batch.demo[first], inverse
 
 
 # ---------------------------------------------------------------------------- Gaussian helpers
@@ -132,6 +87,7 @@ class MLP(nn.Module):
 
     @property
     def last(self) -> nn.Linear:
+        """The output layer."""
         return self.net[-1]  # type: ignore[return-value]
 
     def forward(self, x: Tensor) -> Tensor:
@@ -200,7 +156,7 @@ class GaussianDecoder(nn.Module):
         return self.mean(z)
 
     def loglik(self, x: Tensor, mean: Tensor) -> Tensor:
-        """log p_theta(x | z) summed over D, from the decoded mean: (..., D), (..., D) -> (...)."""
+        """The log-likelihood log p_theta(x | z) summed over D: (..., D), (..., D) mean -> (...)."""
         return gaussian_loglik(x, mean, self.log_sigma).sum(-1)
 
 
@@ -228,7 +184,7 @@ class MLPw(nn.Module):
 
     g1 = Linear(D, h) with a softmax per frame, applied to every frame; g2 = Linear(n h, K Z) with
     the identity activation, no hidden layers (sec. III-A, Fig. 3). The output is multiplied by
-    ``w_scale`` (see :class:`LatentDMPSettings`).
+    ``w_scale`` (see :class:`~vaedmp.models.settings.LatentDMPSettings`).
     """
 
     def __init__(
@@ -266,99 +222,32 @@ class VelocityEncoder(nn.Module):
         self.mlp = MLP(m * n_dims, [hidden], n_latent)
 
     def forward(self, x: Tensor) -> Tensor:
+        """(B, L >= m, D) -> (B, Z) initial velocity from the first m frames."""
         return self.mlp(x[:, : self.m].flatten(1)) / self.dt  # (B, Z)
 
 
-# ---------------------------------------------------------------------------- shared config
-@dataclass
-class LatentDMPSettings:
-    """Config fields shared by the latent-DMP families with MLP_w (VAE-DMP, the AE-DMP twin).
-
-    Attributes:
-        n_dims: D, the joints of the data (data-linked).
-        n_steps: T, the demonstration length MLP_w reads (data-linked); the latent DMP's step is
-            dt = 1 / (n_steps - 1), a normalised duration of 1.
-        latent_dim: d' = Z.
-        hidden: units of the encoder's and decoder's hidden layer (d -> hidden -> d' -> hidden -> d).
-        h: output width of g1 in MLP_w (10 for the humanoid, 5 for the robot; eq. 22).
-        n_basis: K basis functions (50 in the paper).
-        alpha: DMP damping constant relative to dt = 1 / (n_steps - 1). 25 is the usual choice of
-            Ijspeert et al. (2013); with beta = alpha / 4 the latent system settles in about a
-            third of the normalised duration, so the forcing term, not the attractor, shapes the
-            movement, and alpha dt = 25 / 69 keeps the explicit step of eq. (8) stable at T = 70.
-        beta: stiffness; None is critical damping beta = alpha / 4 (sec. III-A).
-        tau: time constant of training and generation (1 reproduces the demonstration's duration).
-        basis: ``"time"`` (eq. 3) or ``"phase"`` (see :class:`vaedmp.dmp.core.DMPConfig`).
-        width: basis width as a multiple of the spacing of the centres.
-        goal_scaling: ``"none"``, ``"delta"`` (f (g - z0)) or ``"normalised"`` (sec. II-G).
-        eta: the small constant of the ``"normalised"`` goal scaling.
-        init_velocity: ``"two_states"`` -- (z_2 - z_1) / dt from the first two encoded states, or
-            ``"encoder"`` -- a network on x_{1:m} (sec. II-C4).
-        init_frames: m for ``init_velocity="encoder"`` (2 <= m <= the subsequence length).
-        w_scale: the forcing weights are ``w_scale`` times MLP_w's output; None gives alpha beta,
-            so that MLP_w's output is in units of latent position (f = alpha beta Phi w' shifts
-            the attractor by Phi w'), which keeps the networks' outputs O(1) while the forcing term
-            needs accelerations of order alpha beta.
-    """
-
-    n_dims: int
-    n_steps: int
-    latent_dim: int = 5
-    hidden: int = 200
-    h: int = 10
-    n_basis: int = 50
-    alpha: float = 25.0
-    beta: float | None = None
-    tau: float = 1.0
-    basis: str = "time"
-    width: float = 1.0
-    goal_scaling: str = "none"
-    eta: float = 1e-3
-    init_velocity: str = "two_states"
-    init_frames: int = 2
-    w_scale: float | None = None
-
-    def __post_init__(self) -> None:
-        check_latent_dmp_fields(self)
-        check_int("h", self.h, 1)
-        check_choice("init_velocity", self.init_velocity, ("two_states", "encoder"))
-        check_int("init_frames", self.init_frames, 2)
-        if self.init_frames > self.n_steps:
-            raise ConfigError("init_frames", self.init_frames, f"at most n_steps = {self.n_steps}")
-        check_stable(self)
-
-    def dmp_config(self) -> core.DMPConfig:
-        return core.DMPConfig(
-            alpha=float(self.alpha),
-            beta=None if self.beta is None else float(self.beta),
-            tau=float(self.tau),
-            n_basis=self.n_basis,
-            basis=self.basis,  # type: ignore[arg-type]
-            width=float(self.width),
-            goal_scaling=self.goal_scaling,  # type: ignore[arg-type]
-            eta=float(self.eta),
-        )
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / (self.n_steps - 1)
-
-
 # ---------------------------------------------------------------------------- shared model part
-class LatentDMPModel(MovementModel):
+class LatentDMPModel(DynamicsModel):
     """What VAE-DMP and AE-DMP share: the latent DMP, MLP_w, initial state and rollouts.
 
-    Subclasses build ``self.mlp_w`` (via :meth:`_build_dynamics`) and implement
-    :meth:`encode` (means after g) and :meth:`decode`. AE-DMP [5] has no MLP_w: it builds
-    ``dmp``, ``dt`` and ``velocity_encoder`` itself and overrides :meth:`forcing_weights`.
+    Subclasses build ``self.encoder`` and ``self.decoder`` and the dynamics: MLP_w and the
+    velocity network via :meth:`_build_mlp_w` (VAE-DMP, the twin), or, for AE-DMP [5] without
+    MLP_w, ``dmp`` and ``dt`` via :meth:`_build_dynamics`, ``velocity_encoder = None`` and an own
+    :meth:`forcing_weights`. :meth:`encode` is ``encoder(x)`` unless overridden (VAE-DMP: the
+    means after g).
     """
 
     config: LatentDMPSettings
 
-    def _build_dynamics(self, config: LatentDMPSettings) -> None:
+    def _build_dynamics(self, config: LatentDMPSettings) -> float:
+        """Set ``dmp`` and ``dt``; return the forcing weights' scale (``w_scale``, default alpha beta)."""
         self.dmp = config.dmp_config()
         self.dt = config.dt
-        w_scale = self.dmp.alpha * self.dmp.beta_ if config.w_scale is None else config.w_scale
+        return self.dmp.alpha * self.dmp.beta_ if config.w_scale is None else float(config.w_scale)
+
+    def _build_mlp_w(self, config: MLPwSettings) -> None:
+        """Build the dynamics with MLP_w (eq. 22) and, where configured, the velocity network."""
+        w_scale = self._build_dynamics(config)
         self.mlp_w = MLPw(
             config.n_dims, config.n_steps, config.h, config.n_basis, config.latent_dim, w_scale
         )
@@ -372,7 +261,18 @@ class LatentDMPModel(MovementModel):
 
     @property
     def latent_dim(self) -> int:
+        """Z, the config's ``latent_dim``."""
         return self.config.latent_dim
+
+    def encode(self, x: Tensor) -> Tensor:
+        """(..., D) -> (..., Z), the deterministic encoder."""
+        check_last_dim(x, self.config.n_dims, "D joints")
+        return self.encoder(x)
+
+    def decode(self, z: Tensor) -> Tensor:
+        """(..., Z) -> (..., D) decoded means."""
+        check_last_dim(z, self.config.latent_dim, "Z latent dims")
+        return self.decoder(z)
 
     # -- pieces -----------------------------------------------------------------------------
     def _check_demos(self, demos: Tensor) -> None:
@@ -408,14 +308,14 @@ class LatentDMPModel(MovementModel):
         return self.mlp_w(demos)
 
     def batch_weights(self, batch: Batch) -> Tensor:
-        """(B, K, Z) forcing weights of a batch's demonstrations, MLP_w run once per distinct
-        demonstration (``demo_index``): the B subsequences share a few demonstrations."""
-        unique, inverse = torch.unique(batch.demo_index, return_inverse=True)
-        if unique.numel() == batch.demo_index.numel():
-            return self.forcing_weights(batch.demo)
-        first = torch.zeros(unique.numel(), dtype=torch.long, device=inverse.device)
-        first.scatter_(0, inverse, torch.arange(inverse.numel(), device=inverse.device))
-        return self.forcing_weights(batch.demo[first])[inverse]  # (B, K, Z)
+        """(B, K, Z) forcing weights of a batch's demonstrations.
+
+        MLP_w runs once per distinct demonstration (``demo_index``): the B subsequences share a
+        few demonstrations.
+        """
+        demos, inverse = distinct_demos(batch)  # (U, T, D), (B,)
+        w = self.forcing_weights(demos)  # (U, K, Z)
+        return w if inverse is None else w[inverse]  # (B, K, Z)
 
     def _velocity(self, x: Tensor, z_mean: Tensor) -> Tensor:
         """Initial velocity (B, Z) of a (sub)sequence x (B, L, D) with encoded means (B, L, Z)."""
@@ -429,65 +329,31 @@ class LatentDMPModel(MovementModel):
         z = self.encode(demos[:, :2])  # (N, 2, Z)
         return z[:, 0], self._velocity(demos, z)
 
-    def rollout_latent(
-        self,
-        z0: Tensor,
-        z_dot0: Tensor,
-        z_goal: Tensor,
-        w: Tensor,
-        n_steps: int,
-        *,
-        tau: float | None = None,
-        z_goal_fit: Tensor | None = None,
-        z0_fit: Tensor | None = None,
-    ) -> Tensor:
-        """Zero-noise latent DMP rollout in closed form (eq. 9-11 via ``core.rollout``).
+    def demo_dynamics(self, demos: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(N, T, D) -> z0, z_dot0, z_goal (N, Z) each and w (N, K, Z) of each demonstration.
 
-        Args:
-            z0, z_dot0: (N, Z) initial state.
-            z_goal: (N, Z) goal, or (N, n_steps - 1, Z) one per transition (switching, eq. 23).
-            w: (N, K, Z) forcing weights, or (N, n_steps - 1, K, Z) one set per transition.
-            n_steps: number of steps of the result (use ``core.n_steps_for_tau`` for tau != 1).
-            tau: time constant (None: the config's); the basis is read at s_t = t / ((T - 1) tau).
-            z_goal_fit, z0_fit: (N, Z) goal and start the weights were fitted to (goal scaling
-                ``"normalised"``; default: z_goal and z0).
-
-        Returns:
-            z: (N, n_steps, Z), z[:, 0] = z0.
+        The encoded start (means) and initial velocity, the encoded final frame as the goal and
+        the forcing weights: what a rollout of the whole demonstration starts from.
         """
-        if n_steps < 2:
-            raise ConfigError("n_steps", n_steps, "at least 2 steps for a rollout")
-        cfg = self.dmp if tau is None else replace(self.dmp, tau=float(tau))
-        n = n_steps - 1
-        s = core.canonical_time(n, self.config.n_steps, cfg.tau, device=z0.device, dtype=z0.dtype)
-        phi = core.basis_matrix(s, cfg)  # (T-1, K)
-        if w.dim() == 3:
-            f = core.forcing(phi, w)  # (N, T-1, Z)
-        elif w.dim() == 4 and w.shape[1] == n:
-            f = torch.einsum("tk,ntkz->ntz", phi, w)  # (N, T-1, Z)
-        else:
-            raise DataError(f"w must be (N, K, Z) or (N, {n}, K, Z), got {tuple(w.shape)}")
-        if z_goal.dim() == 2:
-            scale = core.goal_scale(cfg, z_goal, z0, z_goal_fit, z0_fit)[:, None]  # (N, 1, Z)
-        elif z_goal.dim() == 3 and z_goal.shape[1] == n:
-            fit_g = (
-                z_goal_fit[:, None]
-                if z_goal_fit is not None and z_goal_fit.dim() == 2
-                else z_goal_fit
-            )
-            fit_0 = None if z0_fit is None else z0_fit[:, None]
-            scale = core.goal_scale(cfg, z_goal, z0[:, None], fit_g, fit_0)  # (N, T-1, Z)
-        else:
-            raise DataError(f"z_goal must be (N, Z) or (N, {n}, Z), got {tuple(z_goal.shape)}")
-        z, _ = core.rollout(cfg, self.dt, z0, z_dot0, z_goal, f * scale)  # (N, T, Z)
-        return z
-
-    def generate(self, demos: Tensor) -> Rollout:
-        """(N, T, D) -> Rollout: eps = 0, closed form from the encoded start (means), the goal
-        (the encoded final frame) and MLP_w's weights of each demonstration."""
         self._check_demos(demos)
         z0, z_dot0 = self.initial_state(demos)  # (N, Z) each
         z_goal = self.encode(demos[:, -1])  # (N, Z)
-        w = self.forcing_weights(demos)  # (N, K, Z)
+        return z0, z_dot0, z_goal, self.forcing_weights(demos)
+
+    def batch_forcing(self, batch: Batch) -> tuple[Tensor, Tensor]:
+        """The latent goal (B, Z) and goal-scaled forcing term (B, L-1, Z) of a batch.
+
+        The goal and the start of the goal scaling are the encoded ``x_goal`` and ``x_start``
+        of each subsequence's demonstration; the basis is read at the absolute steps ``t``.
+        """
+        ends = self.encode(torch.stack([batch.x_start, batch.x_goal], dim=1))  # (B, 2, Z)
+        z_start, z_goal = ends[:, 0], ends[:, 1]  # (B, Z) each
+        phi = self.basis_at(batch.t[:, :-1])  # (B, L-1, K)
+        w = self.batch_weights(batch)  # (B, K, Z)
+        return z_goal, core.scaled_forcing(self.dmp, phi, w, z_goal, z_start)
+
+    def generate(self, demos: Tensor) -> Rollout:
+        """(N, T, D) -> Rollout: eps = 0, the closed form from :meth:`demo_dynamics`."""
+        z0, z_dot0, z_goal, w = self.demo_dynamics(demos)
         z = self.rollout_latent(z0, z_dot0, z_goal, w, demos.shape[1])  # (N, T, Z)
         return Rollout(x=self.decode(z), z=z)

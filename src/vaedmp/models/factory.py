@@ -17,6 +17,7 @@ from typing import Any
 
 from vaedmp.errors import ConfigError
 from vaedmp.models.base import MovementModel
+from vaedmp.models.settings import config_keys_of
 
 FAMILIES: tuple[str, ...] = (
     "vae_dmp",
@@ -58,13 +59,16 @@ def _config_class(family: str) -> type:
 
 
 def config_keys(family: str) -> list[str]:
-    """The config keys ``build_model(family, ...)`` accepts, in declaration order."""
-    return [f.name for f in fields(_config_class(family))]
+    """The config keys ``build_model(family, ...)`` accepts, positional fields first."""
+    return config_keys_of(_config_class(family))
 
 
-def _config(family: str, kwargs: dict[str, Any]) -> Any:
+def build_config(family: str, **kwargs: Any) -> Any:
+    """The validated config dataclass of ``family`` from its keys (see :func:`build_model`)."""
     cls = _config_class(family)
-    valid = [f.name for f in fields(cls)]
+    if family == "vae_dmp_single":
+        kwargs = {"hidden": SINGLE_HIDDEN, "noise_hidden": SINGLE_HIDDEN, **kwargs}
+    valid = config_keys(family)
     for key, value in kwargs.items():
         if key not in valid:
             raise ConfigError(key, value, f"a key of the {family!r} model: " + ", ".join(valid))
@@ -82,30 +86,25 @@ def build_model(family: str, **kwargs: Any) -> MovementModel:
             lists the family's keys), or a bad value (names the key).
     """
     match family:
-        case "vae_dmp":
+        case "vae_dmp" | "vae_dmp_single":
             from vaedmp.models.vae_dmp import VAEDMP
 
-            return VAEDMP(_config(family, kwargs))
-        case "vae_dmp_single":
-            from vaedmp.models.vae_dmp import VAEDMP
-
-            kwargs = {"hidden": SINGLE_HIDDEN, "noise_hidden": SINGLE_HIDDEN, **kwargs}
-            return VAEDMP(_config(family, kwargs))
+            return VAEDMP(build_config(family, **kwargs))
         case "ae_dmp":
             from vaedmp.models.ae_dmp import AEDMP
 
-            return AEDMP(_config(family, kwargs))
+            return AEDMP(build_config(family, **kwargs))
         case "ae_dmp_twin":
             from vaedmp.models.ae_dmp_twin import AEDMPTwin
 
-            return AEDMPTwin(_config(family, kwargs))
+            return AEDMPTwin(build_config(family, **kwargs))
         case "vae":
             from vaedmp.models.vae import VAE
 
-            return VAE(_config(family, kwargs))
+            return VAE(build_config(family, **kwargs))
         case "joint_dmp":
             from vaedmp.models.joint_dmp import JointDMP
 
-            return JointDMP(_config(family, kwargs))
+            return JointDMP(build_config(family, **kwargs))
         case _:
             raise ConfigError("family", family, "one of " + ", ".join(repr(f) for f in FAMILIES))

@@ -17,59 +17,46 @@ import torch
 from torch import Tensor
 
 from vaedmp.data.batch import Batch
-from vaedmp.models.base import MovementModel, Rollout
+from vaedmp.dmp.checks import check_int
+from vaedmp.models.base import MovementModel
 from vaedmp.models.components import (
     GaussianDecoder,
     GaussianEncoder,
-    check_bool,
-    check_int,
     check_last_dim,
-    check_positive,
     expected_log_q,
     expected_log_std_normal,
 )
+from vaedmp.models.settings import GaussianSettings
 
 
 @dataclass
-class VAEConfig:
-    """Plain VAE hyper-parameters.
+class VAEConfig(GaussianSettings):
+    """Plain VAE hyper-parameters: the sizes and :class:`~vaedmp.models.settings.GaussianSettings`.
 
     Attributes:
         n_dims: D (data-linked).
         n_steps: T (data-linked; kept for a uniform interface, the VAE does not use time).
         latent_dim: Z.
         hidden: hidden units of the encoder and decoder (d -> hidden -> d' -> hidden -> d).
-        encoder_kl: weight of KL(q(z | x) || N(0, I)).
-        learn_dec_sigma, dec_sigma_init, enc_sigma_init, sigma_floor: as in VAEDMPConfig.
     """
 
     n_dims: int
     n_steps: int
     latent_dim: int = 5
     hidden: int = 200
-    encoder_kl: float = 1.0
-    learn_dec_sigma: bool = True
-    dec_sigma_init: float = 0.1
-    enc_sigma_init: float = 0.1
-    sigma_floor: float = 1e-4
 
     def __post_init__(self) -> None:
         check_int("n_dims", self.n_dims, 1)
         check_int("n_steps", self.n_steps, 1)
         check_int("latent_dim", self.latent_dim, 1)
         check_int("hidden", self.hidden, 1)
-        check_positive("encoder_kl", self.encoder_kl, allow_zero=True)
-        check_bool("learn_dec_sigma", self.learn_dec_sigma)
-        check_positive("dec_sigma_init", self.dec_sigma_init)
-        check_positive("enc_sigma_init", self.enc_sigma_init)
-        check_positive("sigma_floor", self.sigma_floor)
+        super().__post_init__()
 
 
 class VAE(MovementModel):
-    """Frame-wise VAE; ``generate`` and the DMP methods raise (``has_dynamics = False``)."""
+    """Frame-wise VAE: no dynamics (it is no :class:`~vaedmp.models.base.DynamicsModel`)."""
 
     family = "vae"
-    has_dynamics = False
 
     def __init__(self, config: VAEConfig):
         super().__init__()
@@ -88,6 +75,7 @@ class VAE(MovementModel):
 
     @property
     def latent_dim(self) -> int:
+        """Z, the config's ``latent_dim``."""
         return self.config.latent_dim
 
     def _check_frames(self, x: Tensor) -> None:
@@ -130,26 +118,3 @@ class VAE(MovementModel):
     def reconstruct(self, demos: Tensor) -> Tensor:
         """(N, T, D) -> (N, T, D) = decode(encode(x)), frame by frame."""
         return self.decode(self.encode(demos))
-
-    def generate(self, demos: Tensor) -> Rollout:
-        raise self._no_dynamics()
-
-    def forcing_weights(self, demos: Tensor) -> Tensor:
-        raise self._no_dynamics()
-
-    def initial_state(self, demos: Tensor) -> tuple[Tensor, Tensor]:
-        raise self._no_dynamics()
-
-    def rollout_latent(
-        self,
-        z0: Tensor,
-        z_dot0: Tensor,
-        z_goal: Tensor,
-        w: Tensor,
-        n_steps: int,
-        *,
-        tau: float | None = None,
-        z_goal_fit: Tensor | None = None,
-        z0_fit: Tensor | None = None,
-    ) -> Tensor:
-        raise self._no_dynamics()

@@ -24,34 +24,37 @@ Shapes: B batch, L subsequence steps, T demonstration steps, D joints, Z latent,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import torch
 from torch import Tensor, nn
 
 from vaedmp.data.batch import Batch
 from vaedmp.dmp import core
+from vaedmp.dmp.checks import check_choice, check_int, check_optional_positive, check_positive
 from vaedmp.models.components import (
     GaussianDecoder,
     GaussianEncoder,
     LatentDMPModel,
-    LatentDMPSettings,
     NoiseNet,
     TransitionNet,
-    check_bool,
-    check_choice,
-    check_int,
     check_last_dim,
-    check_positive,
     expected_log_q,
     expected_log_std_normal,
 )
+from vaedmp.models.settings import GaussianSettings, MLPwSettings
+
+TransitionKind = Literal["mlp", "identity"]
 
 
 @dataclass
-class VAEDMPConfig(LatentDMPSettings):
+class VAEDMPConfig(MLPwSettings, GaussianSettings):
     """VAE-DMP hyper-parameters; the defaults are the paper's humanoid set-up (sec. III-A).
 
-    Attributes (besides :class:`LatentDMPSettings`):
+    The fields of :class:`~vaedmp.models.settings.MLPwSettings` (the latent DMP and MLP_w) and
+    :class:`~vaedmp.models.settings.GaussianSettings` (encoder and decoder), and:
+
+    Attributes:
         transition: ``"mlp"`` -- z* = z + MLP(z) (sec. II-C2) -- or ``"identity"``.
         g_hidden: hidden units of the transition network g.
         noise_hidden: hidden units of the noise network p_gamma (eq. 13).
@@ -61,37 +64,22 @@ class VAEDMPConfig(LatentDMPSettings):
             eps_hat ~ N(0, I) with w_eps ~ 0.1 I moves the attractor by ~0.1 latent units, as f
             does. With eps_scale = 1 the noise moves z by ~dt^2 per step and the noise path is
             inert (reconstruction = generation).
-        encoder_kl: weight of the encoder's KL to N(0, I) (0 turns it off).
-        learn_dec_sigma: learn the decoder's constant sigma (eq. 17) or keep ``dec_sigma_init``.
-        dec_sigma_init: the decoder's initial (or fixed) sigma, in normalised data units.
-        enc_sigma_init: the encoder's and noise network's initial sigma.
-        sigma_floor: the tiny floor added to the squared sigma outputs (eq. 12-13).
     """
 
-    transition: str = "mlp"
+    transition: TransitionKind = "mlp"
     g_hidden: int = 32
     noise_hidden: int = 200
     w_eps_init: float = 0.1
     eps_scale: float | None = None
-    encoder_kl: float = 1.0
-    learn_dec_sigma: bool = True
-    dec_sigma_init: float = 0.1
-    enc_sigma_init: float = 0.1
-    sigma_floor: float = 1e-4
 
     def __post_init__(self) -> None:
-        super().__post_init__()
-        check_choice("transition", self.transition, ("mlp", "identity"))
+        MLPwSettings.__post_init__(self)
+        GaussianSettings.__post_init__(self)
+        check_choice("transition", self.transition, get_args(TransitionKind))
         check_int("g_hidden", self.g_hidden, 1)
         check_int("noise_hidden", self.noise_hidden, 1)
         check_positive("w_eps_init", self.w_eps_init)
-        if self.eps_scale is not None:
-            check_positive("eps_scale", self.eps_scale)
-        check_positive("encoder_kl", self.encoder_kl, allow_zero=True)
-        check_bool("learn_dec_sigma", self.learn_dec_sigma)
-        check_positive("dec_sigma_init", self.dec_sigma_init)
-        check_positive("enc_sigma_init", self.enc_sigma_init)
-        check_positive("sigma_floor", self.sigma_floor)
+        check_optional_positive("eps_scale", self.eps_scale)
 
 
 class VAEDMP(LatentDMPModel):
@@ -115,7 +103,7 @@ class VAEDMP(LatentDMPModel):
             d + z, c.noise_hidden, z, sigma_init=1.0, sigma_floor=c.sigma_floor
         )
         self.w_eps = nn.Parameter(c.w_eps_init * torch.eye(z))  # (Z, Z)
-        self._build_dynamics(c)
+        self._build_mlp_w(c)
         self.eps_scale = self.mlp_w.w_scale if c.eps_scale is None else float(c.eps_scale)
 
     def noise(self, eps_hat: Tensor) -> Tensor:
@@ -128,17 +116,13 @@ class VAEDMP(LatentDMPModel):
         check_last_dim(x, self.config.n_dims, "D joints")
         return self.g(self.encoder(x)[0])
 
-    def decode(self, z: Tensor) -> Tensor:
-        """(..., Z) -> (..., D) decoded means (eq. 17)."""
-        check_last_dim(z, self.config.latent_dim, "Z latent dims")
-        return self.decoder(z)
-
     # -- training ------------------------------------------------------------------------------
     def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
         """Negative annealed lower bound of eq. (21) on a batch of subsequences.
 
         Args:
-            batch: B subsequences (x: (B, L, D), t: (B, L), x_start/x_goal: (B, D), demo: (B, T, D)).
+            batch: B subsequences (x: (B, L, D), t: (B, L), x_start and x_goal: (B, D), demo:
+                (B, T, D)).
             c: the annealing weight c_{t_a} in [0.01, 1].
 
         Returns:
@@ -160,12 +144,7 @@ class VAEDMP(LatentDMPModel):
         log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
 
         # l > 1: the latent DMP from the encoded first state (eq. 8, 13, 15)
-        ends = self.encode(torch.stack([batch.x_start, batch.x_goal], dim=1))  # (B, 2, Z)
-        z_start, z_goal = ends[:, 0], ends[:, 1]  # (B, Z) each
-        w = self.batch_weights(batch)  # (B, K, Z)
-        phi = self.basis_at(batch.t[:, :-1])  # (B, L-1, K)
-        scale = core.goal_scale(cfg, z_goal, z_start)  # (B, Z)
-        f = core.forcing(phi, w) * scale[:, None]  # (B, L-1, Z)
+        z_goal, f = self.batch_forcing(batch)  # (B, Z), (B, L-1, Z)
         z_t = z[:, 0]  # (B, Z)
         z_dot = self._velocity(x, self.g(mu[:, :2]))  # (B, Z), from the means
         states, eps_means, eps_log_sigmas = [], [], []
@@ -211,9 +190,11 @@ class VAEDMP(LatentDMPModel):
         return loss, terms
 
     def _frame_loss(self, x: Tensor, c: float) -> tuple[Tensor, dict[str, Tensor]]:
-        """The loss of subsequences of one frame (l_sub = 1): only the l = 1 path of eq. (14, 16)
-        and the encoder term; the latent DMP, MLP_w and the noise network get no gradient (the
-        l_sub ablation shows what that costs generation)."""
+        """The loss of subsequences of one frame (l_sub = 1): the l = 1 path of eq. (14, 16) alone.
+
+        Only that path and the encoder term count; the latent DMP, MLP_w and the noise network
+        get no gradient (the l_sub ablation shows what that costs generation).
+        """
         check_last_dim(x, self.config.n_dims, "D joints")
         mu, log_sigma = self.encoder(x)  # (B, 1, Z)
         z = self.g(mu + torch.exp(log_sigma) * torch.randn_like(mu))
@@ -233,17 +214,15 @@ class VAEDMP(LatentDMPModel):
 
     # -- evaluation ----------------------------------------------------------------------------
     def reconstruct(self, demos: Tensor) -> Tensor:
-        """(N, T, D) -> (N, T, D): the transition path over the whole demonstration from the
-        encoded start, with the noise network's means (no sampling) as eps."""
-        self._check_demos(demos)
+        """(N, T, D) -> (N, T, D): the transition path over the whole demonstration.
+
+        It starts at the encoded start, with the noise network's means (no sampling) as eps.
+        """
         cfg, dt = self.dmp, self.dt
-        n, t_len, _ = demos.shape
-        z_t, z_dot = self.initial_state(demos)  # (N, Z) each
-        z_goal = self.encode(demos[:, -1])  # (N, Z)
-        w = self.forcing_weights(demos)  # (N, K, Z)
-        steps = torch.arange(t_len - 1, device=demos.device)
-        phi = self.basis_at(steps)  # (T-1, K)
-        f = core.forcing(phi, w) * core.goal_scale(cfg, z_goal, z_t)[:, None]  # (N, T-1, Z)
+        z_t, z_dot, z_goal, w = self.demo_dynamics(demos)  # (N, Z) x 3, (N, K, Z)
+        t_len = demos.shape[1]
+        phi = self.basis_at(torch.arange(t_len - 1, device=demos.device))  # (T-1, K)
+        f = core.scaled_forcing(cfg, phi, w, z_goal, z_t)  # (N, T-1, Z)
         states = [z_t]
         for j in range(t_len - 1):
             m, _ = self.noise_net(torch.cat([demos[:, j + 1], z_t], dim=-1))

@@ -1,1 +1,1 @@
-"""vaedmp.sweep"""
+"""Hyper-parameter sweeps: Optuna studies whose trials are ``train()`` runs in MLflow."""

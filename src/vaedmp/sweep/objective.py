@@ -61,6 +61,7 @@ class TrialObjective:
         self.out_dir = out_dir
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
+        """Train the trial's configuration; returns the objective (and the training seconds)."""
         import optuna
 
         params = {p.name: p.suggest(trial) for p in self.spec.space}

@@ -13,6 +13,7 @@ command again continues the same study up to its budget.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import time
@@ -32,11 +33,13 @@ from vaedmp.sweep.storage import (
     retried_number,
     worker_id,
 )
+from vaedmp.train import tracking as run_tracking
 
 if TYPE_CHECKING:  # pragma: no cover
     import optuna
 
 ObjectiveFn = Callable[["optuna.Trial"], Any]
+log = logging.getLogger("vaedmp.sweep")
 
 
 @dataclass
@@ -78,6 +81,7 @@ class StopAtBudget:
         self.n_trials = n_trials
 
     def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        """Stop the study once the budget is used up (called after each trial)."""
         if finished_count(study.get_trials(deepcopy=False)) >= self.n_trials:
             study.stop()
 
@@ -95,7 +99,7 @@ def remaining_trials(study: optuna.Study, n_trials: int) -> int:
 def resolve_tracking_uri(spec: SweepSpec, tracking_uri: str | None = None) -> str:
     """``--tracking-uri``, the sweep file's, the base config's ``tracking.uri`` or the default."""
     base_uri = (spec.base.get("tracking") or {}).get("uri")
-    return tracking_uri or spec.tracking_uri or base_uri or tracking.default_tracking_uri()
+    return tracking_uri or spec.tracking_uri or base_uri or run_tracking.resolve_uri()
 
 
 def _storage_for(spec: SweepSpec, storage: str | None) -> StorageURL:
@@ -166,8 +170,11 @@ def prepare_study(
 
 # ---------------------------------------------------------------------------------- worker
 class _Recovering:
-    """Wraps an objective: stamps ``host:pid`` on the trial and, for storages without a
-    heartbeat, fails (and retries) trials whose local worker died before each new trial."""
+    """An objective wrapper that stamps ``host:pid`` on each trial.
+
+    For storages without a heartbeat it also fails (and retries) the trials whose local worker
+    died, before each new trial.
+    """
 
     def __init__(self, func: ObjectiveFn, heartbeat: bool, max_retry: int) -> None:
         self.func = func
@@ -193,8 +200,9 @@ def run_worker(
     objective: ObjectiveFn | None = None,
     out_dir: str = "outputs",
 ) -> int:
-    """Run trials of an existing study until its budget (or ``n_trials`` of this worker, or
-    ``timeout`` seconds) is used up.
+    """Run trials of an existing study until its budget is used up.
+
+    The worker also stops after ``n_trials`` trials of its own or ``timeout`` seconds.
 
     Args:
         spec: the sweep (a dict from ``SweepSpec.to_dict`` in a spawned process).
@@ -211,8 +219,6 @@ def run_worker(
     Returns:
         the number of trials this worker ran.
     """
-    import optuna
-
     if isinstance(spec, dict):
         spec = from_dict(spec, source=spec.get("source"))
     if threads is not None and objective is None:
@@ -220,40 +226,14 @@ def run_worker(
 
         torch.set_num_threads(threads)
     parsed = _storage_for(spec, storage)
-    st = _make_storage(spec, parsed)
-    sampler_spec = dict(spec.sampler)
-    if sampler_spec.get("seed") is not None:
-        sampler_spec["seed"] = int(sampler_spec["seed"]) + worker_index
-    sampler = SweepSpec.make_sampler(_with_sampler(spec, sampler_spec))
-    study = optuna.load_study(
-        study_name=spec.study, storage=st, sampler=sampler, pruner=spec.make_pruner()
-    )
     heartbeat = parsed.kind != "journal"
-    if heartbeat:
-        optuna.storages.fail_stale_trials(study)
-    else:
-        fail_dead_local_trials(study, max_retry=spec.heartbeat["max_retry"])
+    study = _load_worker_study(spec, parsed, worker_index)
     budget = remaining_trials(study, spec.n_trials)
     quota = budget if n_trials is None else min(n_trials, budget)
     if quota <= 0:
         return 0
     if objective is None:
-        from vaedmp.sweep.objective import TrialObjective
-
-        parent = study.user_attrs.get(tracking.PARENT_ATTR)
-        exp_id = study.user_attrs.get(tracking.EXPERIMENT_ATTR)
-        if parent is None or exp_id is None:
-            raise ConfigError(
-                "study", spec.study, "a study created by run_sweep (no MLflow parent)"
-            )
-        objective = TrialObjective(
-            spec,
-            tracking_uri=resolve_tracking_uri(spec, tracking_uri),
-            experiment_id=exp_id,
-            parent_run_id=parent,
-            threads=threads,
-            out_dir=out_dir,
-        )
+        objective = _train_objective(spec, study, tracking_uri, threads, out_dir)
     before = len(study.get_trials(deepcopy=False))
     study.optimize(
         _Recovering(objective, heartbeat, spec.heartbeat["max_retry"]),
@@ -265,6 +245,55 @@ def run_worker(
         show_progress_bar=False,
     )
     return max(0, len(study.get_trials(deepcopy=False)) - before)
+
+
+def _load_worker_study(spec: SweepSpec, parsed: StorageURL, worker_index: int) -> optuna.Study:
+    """Load the study with this worker's sampler seed; fail the trials of dead workers first.
+
+    RDB storages fail the trials whose heartbeat went stale; the journal storage, which has no
+    heartbeat, fails those whose worker process on this host is gone.
+    """
+    import optuna
+
+    sampler_spec = dict(spec.sampler)
+    if sampler_spec.get("seed") is not None:
+        sampler_spec["seed"] = int(sampler_spec["seed"]) + worker_index
+    sampler = SweepSpec.make_sampler(_with_sampler(spec, sampler_spec))
+    study = optuna.load_study(
+        study_name=spec.study,
+        storage=_make_storage(spec, parsed),
+        sampler=sampler,
+        pruner=spec.make_pruner(),
+    )
+    if parsed.kind != "journal":
+        optuna.storages.fail_stale_trials(study)
+    else:
+        fail_dead_local_trials(study, max_retry=spec.heartbeat["max_retry"])
+    return study
+
+
+def _train_objective(
+    spec: SweepSpec,
+    study: optuna.Study,
+    tracking_uri: str | None,
+    threads: int | None,
+    out_dir: str,
+) -> ObjectiveFn:
+    """The default objective: one ``train`` run per trial under the study's MLflow parent."""
+    from vaedmp.sweep.objective import TrialObjective
+
+    parent = study.user_attrs.get(tracking.PARENT_ATTR)
+    exp_id = study.user_attrs.get(tracking.EXPERIMENT_ATTR)
+    if parent is None or exp_id is None:
+        raise ConfigError("study", spec.study, "a study created by run_sweep (no MLflow parent)")
+    return TrialObjective(
+        spec,
+        tracking_uri=resolve_tracking_uri(spec, tracking_uri),
+        experiment_id=exp_id,
+        parent_run_id=parent,
+        threads=threads,
+        out_dir=out_dir,
+    )
 
 
 def _with_sampler(spec: SweepSpec, sampler: dict[str, Any]) -> SweepSpec:
@@ -304,7 +333,9 @@ def run_sweep(
     Args:
         spec: the sweep (``load_spec("sweeps/humanoid.yaml")``).
         storage: ``--storage`` URL (default: the file's ``storage``, else ``sqlite:///optuna.db``).
-        n_trials, workers, timeout: override the file's trial budget, worker count and timeout.
+        n_trials: overrides the file's trial budget.
+        workers: overrides the file's worker count.
+        timeout: overrides the file's timeout (seconds per worker).
         tracking_uri: MLflow URI (default: file, base config, ``MLFLOW_TRACKING_URI``, ./mlflow.db).
         threads: torch threads per worker.
         objective: a stand-in objective (picklable when ``workers > 1``); default: ``train``.
@@ -312,7 +343,8 @@ def run_sweep(
         seed_offset: added to the sampler seed of every worker (local worker i gets
             ``seed + seed_offset + i``), so that workers joining from other machines or
             containers do not draw the same parameters; see :func:`auto_seed_offset`.
-        verbose: print one line at the start and a summary at the end.
+        verbose: log one line at the start and a summary at the end (logger
+            ``vaedmp.sweep``, INFO).
     """
     start = time.perf_counter()
     spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout)
@@ -322,11 +354,17 @@ def run_sweep(
     remaining = remaining_trials(study, spec.n_trials)
     k = max(1, min(spec.workers, remaining)) if remaining else 0
     if verbose:
-        print(
-            f"vaedmp sweep: study {spec.study!r} on {parsed.redacted()}: "
-            f"{spec.n_trials - remaining}/{spec.n_trials} trials done or running, "
-            f"{remaining} to run with {k} worker(s); MLflow {uri} parent run {parent}",
-            flush=True,
+        log.info(
+            "vaedmp sweep: study %r on %s: %d/%d trials done or running, %d to run with "
+            "%d worker(s); MLflow %s parent run %s",
+            spec.study,
+            parsed.redacted(),
+            spec.n_trials - remaining,
+            spec.n_trials,
+            remaining,
+            k,
+            uri,
+            parent,
         )
     common = {
         "storage": storage or spec.storage,
@@ -340,47 +378,57 @@ def run_sweep(
     if k == 1:
         run_worker(spec, n_trials=remaining, worker_index=seed_offset, **common)
     elif k > 1:
-        ctx = mp.get_context("spawn")
-        procs = []
-        for i in range(k):
-            quota = remaining // k + (1 if i < remaining % k else 0)
-            kwargs = {
-                "spec": spec.to_dict(),
-                "n_trials": quota,
-                "worker_index": seed_offset + i,
-                **common,
-            }
-            p = ctx.Process(target=_worker_main, args=(kwargs,), name=f"vaedmp-sweep-worker-{i}")
-            p.start()
-            procs.append(p)
-        restore = _sigterm_as_interrupt()
-        try:
-            for p in procs:
-                p.join()
-        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop every worker, none is orphaned
-            for p in procs:
-                p.terminate()
-            for p in procs:
-                p.join(10)
-                if p.is_alive():
-                    p.kill()
-                    p.join()
-            raise
-        finally:
-            restore()
-        exitcodes = [int(p.exitcode or 0) for p in procs]
+        exitcodes = _spawn_workers(spec, k, remaining, seed_offset, common)
     summary = tracking.finalize_parent_run(study, uri)
     result = summarize(study, exp_id, parent, uri, parsed, time.perf_counter() - start)
     result.best_run_ids = summary["best_run_ids"]
     result.worker_exitcodes = exitcodes
     if verbose:
-        print(format_result(result), flush=True)
+        log.info("%s", format_result(result))
     return result
 
 
+def _spawn_workers(
+    spec: SweepSpec, k: int, remaining: int, seed_offset: int, common: dict[str, Any]
+) -> list[int]:
+    """Run ``k`` spawned worker processes sharing ``remaining`` trials; their exit codes.
+
+    Ctrl-C or SIGTERM while waiting stops every worker (none is orphaned) and re-raises.
+    """
+    ctx = mp.get_context("spawn")
+    procs = []
+    for i in range(k):
+        quota = remaining // k + (1 if i < remaining % k else 0)
+        kwargs = {"spec": spec.to_dict(), "n_trials": quota, "worker_index": seed_offset + i}
+        p = ctx.Process(
+            target=_worker_main, args=({**kwargs, **common},), name=f"vaedmp-sweep-worker-{i}"
+        )
+        p.start()
+        procs.append(p)
+    restore = _sigterm_as_interrupt()
+    try:
+        for p in procs:
+            p.join()
+    except KeyboardInterrupt:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.join(10)
+            if p.is_alive():
+                p.kill()
+                p.join()
+        raise
+    finally:
+        restore()
+    return [int(p.exitcode or 0) for p in procs]
+
+
 def _sigterm_as_interrupt():
-    """Turn SIGTERM into KeyboardInterrupt while the parent waits on its workers (main thread
-    only); returns the function that puts the previous handler back."""
+    """Turn SIGTERM into KeyboardInterrupt while the parent waits on its workers.
+
+    Only in the main thread (elsewhere nothing changes). Returns the function that puts the
+    previous handler back.
+    """
     import signal
     import threading
 
@@ -404,10 +452,7 @@ def auto_seed_offset() -> int:
 def summarize(
     study: optuna.Study, exp_id: str, parent: str, uri: str, parsed: StorageURL, wall_s: float
 ) -> SweepResult:
-    trials = study.get_trials(deepcopy=False)
-    states: dict[str, int] = {}
-    for t in trials:
-        states[t.state.name] = states.get(t.state.name, 0) + 1
+    """The :class:`SweepResult` of a study: trial states and the best trial (no run ids yet)."""
     best = tracking.best_trials(study)
     return SweepResult(
         study=study.study_name,
@@ -415,7 +460,7 @@ def summarize(
         tracking_uri=uri,
         experiment_id=exp_id,
         parent_run_id=parent,
-        states=states,
+        states=tracking.trial_states(study),
         best_numbers=[t.number for t in best],
         best_values=list(best[0].values) if best else None,
         best_params=dict(best[0].params) if best else {},
@@ -425,6 +470,7 @@ def summarize(
 
 
 def format_result(r: SweepResult) -> str:
+    """The sweep's summary lines: trial states, the best trial, its MLflow run."""
     states = ", ".join(f"{v} {k.lower()}" for k, v in sorted(r.states.items()))
     lines = [f"study {r.study!r}: {states} in {r.wall_s:.0f} s"]
     if r.best_numbers:

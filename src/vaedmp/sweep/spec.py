@@ -1,9 +1,9 @@
 """A sweep file (``sweeps/*.yaml``): base config, search space, objective, sampler, pruner, budget.
 
-Example (``sweeps/humanoid.yaml``)::
+Example (``sweeps/humanoid.yaml`` is a complete one, with its base config inline)::
 
     study: humanoid-vaedmp           # Optuna study name = MLflow parent run name
-    base: ../configs/humanoid.yaml   # training config, relative to this file (or an inline mapping)
+    base: ../configs/humanoid_5d.yaml  # training config, relative to this file (or a mapping)
     overrides: [trainer.max_epochs=40]
     experiment: sweep-humanoid       # MLflow experiment of the parent and child runs
     space:                           # dotted config key -> distribution
@@ -23,27 +23,35 @@ Example (``sweeps/humanoid.yaml``)::
     storage: sqlite:///optuna.db
     heartbeat: {interval: 10, grace: 30, max_retry: 1}
 
-No code names in YAML: samplers and pruners are picked by a visible ``match`` here.
+No code names in YAML: samplers and pruners are picked by a visible ``match`` here. The file is
+read by :mod:`vaedmp.train.yaml_io` (unquoted ``1e-3`` is a float, quoted ``"1e3"`` a string) and
+validated like the run config: every field against its declared type
+(:func:`vaedmp.train.config.check_fields`), then the rules between fields.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
-import yaml
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from vaedmp.errors import ConfigError, DataError
+from vaedmp.train import yaml_io
+from vaedmp.train.config import check_fields, require, require_at_least
 
 if TYPE_CHECKING:  # pragma: no cover
     import optuna
 
-SAMPLERS = ("tpe", "cmaes", "gp", "grid", "random")
-PRUNERS = ("median", "successive_halving", "none")
-PARAM_TYPES = ("int", "float", "categorical")
+SamplerName = Literal["tpe", "cmaes", "gp", "grid", "random"]
+PrunerName = Literal["median", "successive_halving", "none"]
+ParamType = Literal["int", "float", "categorical"]
+Direction = Literal["minimize", "maximize"]
+SAMPLERS: tuple[str, ...] = get_args(SamplerName)
+PRUNERS: tuple[str, ...] = get_args(PrunerName)
+PARAM_TYPES: tuple[str, ...] = get_args(ParamType)
 TOP_KEYS = (
     "study",
     "base",
@@ -67,7 +75,7 @@ class Param:
     """One dimension of the search space: a dotted config key and its distribution."""
 
     name: str  # "data.l_sub"
-    type: str  # int | float | categorical
+    type: ParamType
     low: float | None = None
     high: float | None = None
     step: float | None = None
@@ -76,29 +84,22 @@ class Param:
 
     def __post_init__(self) -> None:
         key = f"space.{self.name}"
-        if "." not in self.name:
-            raise ConfigError(key, self.name, "a dotted config key such as data.l_sub")
-        if self.type not in PARAM_TYPES:
-            raise ConfigError(f"{key}.type", self.type, " | ".join(PARAM_TYPES))
+        check_fields(self, f"{key}.")
+        require("." in self.name, key, self.name, "a dotted config key such as data.l_sub")
         if self.type == "categorical":
-            if not isinstance(self.choices, list) or not self.choices:
-                raise ConfigError(f"{key}.choices", self.choices, "a non-empty list")
+            require(bool(self.choices), f"{key}.choices", self.choices, "a non-empty list")
             return
         for bound in ("low", "high"):
             v = getattr(self, bound)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"{key}.{bound}", v, "a number")
-            if self.type == "int" and not float(v).is_integer():
-                raise ConfigError(f"{key}.{bound}", v, "an integer")
-        if self.low > self.high:  # type: ignore[operator]
-            raise ConfigError(f"{key}.high", self.high, f"a number >= low ({self.low})")
-        if self.log and self.low <= 0:  # type: ignore[operator]
-            raise ConfigError(f"{key}.low", self.low, "a positive number (log scale)")
+            require(v is not None, f"{key}.{bound}", v, "a number")
+            if self.type == "int":
+                require(float(v).is_integer(), f"{key}.{bound}", v, "an integer")
+        require(self.low <= self.high, f"{key}.high", self.high, f"a number >= low ({self.low})")
+        if self.log:
+            require(self.low > 0, f"{key}.low", self.low, "a positive number (log scale)")
         if self.step is not None:
-            if isinstance(self.step, bool) or not isinstance(self.step, (int, float)):
-                raise ConfigError(f"{key}.step", self.step, "a positive number")
-            if self.step <= 0 or self.log:
-                raise ConfigError(f"{key}.step", self.step, "a positive number, not with log")
+            ok = self.step > 0 and not self.log
+            require(ok, f"{key}.step", self.step, "a positive number, not with log")
 
     def suggest(self, trial: optuna.Trial) -> Any:
         """Ask ``trial`` for a value of this parameter."""
@@ -129,16 +130,13 @@ class Objective:
     """What a trial returns: a validation metric, optionally with the training time."""
 
     metric: str = "val/gen_rmse"
-    direction: str = "minimize"
+    direction: Direction = "minimize"
     train_time: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.metric, str) or not self.metric.startswith(("val/", "train/")):
-            raise ConfigError("objective.metric", self.metric, "a metric name like val/gen_rmse")
-        if self.direction not in ("minimize", "maximize"):
-            raise ConfigError("objective.direction", self.direction, "minimize or maximize")
-        if not isinstance(self.train_time, bool):
-            raise ConfigError("objective.train_time", self.train_time, "true or false")
+        check_fields(self, "objective.")
+        ok = self.metric.startswith(("val/", "train/"))
+        require(ok, "objective.metric", self.metric, "a metric name like val/gen_rmse")
 
     @property
     def monitor(self) -> str:
@@ -149,10 +147,12 @@ class Objective:
 
     @property
     def directions(self) -> list[str]:
+        """The study's directions: the metric's, then ``minimize`` for the training time."""
         return [self.direction, "minimize"] if self.train_time else [self.direction]
 
     @property
     def names(self) -> list[str]:
+        """The objective names, in the order of :attr:`directions`."""
         return [self.metric, "train_time_s"] if self.train_time else [self.metric]
 
     def value(self, metrics: dict[str, float]) -> float:
@@ -191,62 +191,41 @@ class SweepSpec:
     source: str | None = None  # the file it came from
 
     def __post_init__(self) -> None:
-        if not isinstance(self.study, str) or not self.study.strip():
-            raise ConfigError("study", self.study, "a study name")
-        if not self.space:
-            raise ConfigError("space", self.space, "at least one parameter")
+        check_fields(self)
+        require(bool(self.study.strip()), "study", self.study, "a study name")
+        require(bool(self.space), "space", self.space, "at least one parameter")
         names = [p.name for p in self.space]
-        if len(set(names)) != len(names):
-            raise ConfigError("space", names, "distinct parameter names")
-        if self.sampler.get("name") not in SAMPLERS:
-            raise ConfigError("sampler.name", self.sampler.get("name"), " | ".join(SAMPLERS))
-        if self.pruner.get("name") not in PRUNERS:
-            raise ConfigError("pruner.name", self.pruner.get("name"), " | ".join(PRUNERS))
-        if self.objective.train_time and self.pruner["name"] != "none":
-            raise ConfigError(
+        require(len(set(names)) == len(names), "space", names, "distinct parameter names")
+        sampler, pruner = self.sampler.get("name"), self.pruner.get("name")
+        require(sampler in SAMPLERS, "sampler.name", sampler, " | ".join(SAMPLERS))
+        require(pruner in PRUNERS, "pruner.name", pruner, " | ".join(PRUNERS))
+        if self.objective.train_time:
+            require(
+                pruner == "none",
                 "pruner.name",
-                self.pruner["name"],
+                pruner,
                 "none with objective.train_time (Optuna cannot prune multi-objective studies)",
             )
-        if self.sampler["name"] in ("cmaes", "gp") and self.objective.train_time:
-            raise ConfigError(
+            require(
+                sampler not in ("cmaes", "gp"),
                 "sampler.name",
-                self.sampler["name"],
+                sampler,
                 "tpe, grid or random for a multi-objective study",
             )
-        if self.sampler["name"] == "grid":
+        if sampler == "grid":
             for p in self.space:
                 p.grid()
-        for key, low in (("n_trials", 1), ("workers", 1)):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ConfigError(key, v, f"an integer >= {low}")
-        if self.timeout is not None and (
-            isinstance(self.timeout, bool)
-            or not isinstance(self.timeout, (int, float))
-            or self.timeout <= 0
-        ):
-            raise ConfigError("timeout", self.timeout, "null or seconds > 0")
-        hb = {"interval": 10, "grace": 30, "max_retry": 1}
-        unknown = set(self.heartbeat) - set(hb)
-        if unknown:
-            raise ConfigError(f"heartbeat.{sorted(unknown)[0]}", None, "interval, grace, max_retry")
-        hb.update(self.heartbeat)
-        for k, v in hb.items():
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if k == "max_retry" else 1):
-                raise ConfigError(f"heartbeat.{k}", v, "a positive integer")
-        if hb["grace"] <= hb["interval"]:
-            raise ConfigError(
-                "heartbeat.grace", hb["grace"], f"> heartbeat.interval ({hb['interval']})"
-            )
-        self.heartbeat = hb
-        if not isinstance(self.overrides, list) or not all(
-            isinstance(o, str) for o in self.overrides
-        ):
-            raise ConfigError("overrides", self.overrides, "a list of section.key=value strings")
+        require_at_least(self, n_trials=1, workers=1)
+        require(
+            self.timeout is None or self.timeout > 0, "timeout", self.timeout, "null or seconds > 0"
+        )
+        self.heartbeat = _heartbeat(self.heartbeat)
+        ok = all(isinstance(o, str) for o in self.overrides)
+        require(ok, "overrides", self.overrides, "a list of section.key=value strings")
 
     @property
     def experiment_name(self) -> str:
+        """The MLflow experiment: ``experiment``, else ``sweep-<study>``."""
         return self.experiment or f"sweep-{self.study}"
 
     # -- Optuna objects ------------------------------------------------------------------
@@ -254,9 +233,8 @@ class SweepSpec:
         """The sampler named in the file, its other keys passed as keyword arguments."""
         import optuna
 
-        kwargs = {k: v for k, v in self.sampler.items() if k != "name"}
-        try:
-            match self.sampler["name"]:
+        def build(name: str, kwargs: dict[str, Any]) -> optuna.samplers.BaseSampler:
+            match name:
                 case "tpe":
                     return optuna.samplers.TPESampler(**kwargs)
                 case "cmaes":
@@ -268,28 +246,28 @@ class SweepSpec:
                 case "grid":
                     space = {p.name: p.grid() for p in self.space}
                     return optuna.samplers.GridSampler(space, **kwargs)
-        except TypeError as exc:
-            raise ConfigError("sampler", self.sampler, f"valid sampler arguments ({exc})") from exc
-        raise AssertionError(self.sampler["name"])  # validated in __post_init__
+            raise AssertionError(name)  # validated in __post_init__
+
+        return _build("sampler", self.sampler, build)
 
     def make_pruner(self) -> optuna.pruners.BasePruner:
         """The pruner named in the file (``none``: never prune)."""
         import optuna
 
-        kwargs = {k: v for k, v in self.pruner.items() if k != "name"}
-        try:
-            match self.pruner["name"]:
+        def build(name: str, kwargs: dict[str, Any]) -> optuna.pruners.BasePruner:
+            match name:
                 case "median":
                     return optuna.pruners.MedianPruner(**kwargs)
                 case "successive_halving":
                     return optuna.pruners.SuccessiveHalvingPruner(**kwargs)
                 case "none":
                     return optuna.pruners.NopPruner()
-        except TypeError as exc:
-            raise ConfigError("pruner", self.pruner, f"valid pruner arguments ({exc})") from exc
-        raise AssertionError(self.pruner["name"])
+            raise AssertionError(name)  # validated in __post_init__
+
+        return _build("pruner", self.pruner, build)
 
     def grid_size(self) -> int | None:
+        """The number of grid points (None unless the sampler is ``grid``)."""
         if self.sampler["name"] != "grid":
             return None
         return math.prod(len(p.grid()) for p in self.space)
@@ -312,51 +290,52 @@ class SweepSpec:
         return from_dict(d, source=self.source)
 
 
+def _build(key: str, settings: dict[str, Any], build: Callable[[str, dict[str, Any]], Any]) -> Any:
+    """``build(name, other keys)``; a TypeError (a bad keyword) names the ``key`` section."""
+    kwargs = {k: v for k, v in settings.items() if k != "name"}
+    try:
+        return build(settings["name"], kwargs)
+    except TypeError as exc:
+        raise ConfigError(key, settings, f"valid {key} arguments ({exc})") from exc
+
+
+def _heartbeat(given: dict[str, Any]) -> dict[str, int]:
+    """The heartbeat settings: the defaults updated with ``given``, validated."""
+    hb = {"interval": 10, "grace": 30, "max_retry": 1}
+    unknown = sorted(set(given) - set(hb))
+    if unknown:
+        raise ConfigError(f"heartbeat.{unknown[0]}", None, "interval, grace, max_retry")
+    hb.update(given)
+    for k, v in hb.items():
+        ok = not isinstance(v, bool) and isinstance(v, int) and v >= (0 if k == "max_retry" else 1)
+        require(ok, f"heartbeat.{k}", v, "a positive integer")
+    require(
+        hb["grace"] > hb["interval"],
+        "heartbeat.grace",
+        hb["grace"],
+        f"> heartbeat.interval ({hb['interval']})",
+    )
+    return hb
+
+
 def from_dict(
     raw: dict[str, Any], *, source: str | None = None, root: Path | None = None
 ) -> SweepSpec:
     """A SweepSpec from a nested dict. ``base`` may be a path (relative to ``root``) or a dict."""
-    if not isinstance(raw, dict):
-        raise ConfigError("sweep", raw, "a mapping")
+    require(isinstance(raw, dict), "sweep", raw, "a mapping")
     raw = copy.deepcopy(raw)
     unknown = sorted(set(raw) - set(TOP_KEYS) - {"source"})
     if unknown:
         raise ConfigError(unknown[0], raw[unknown[0]], f"one of {', '.join(TOP_KEYS)}")
     raw.pop("source", None)
     for key in ("study", "base", "space"):
-        if key not in raw:
-            raise ConfigError(key, None, "a value (required key of a sweep file)")
-    base = raw.pop("base")
-    if isinstance(base, (str, Path)):
-        from vaedmp.train.config import _read_yaml
-
-        path = Path(base)
-        if not path.is_absolute() and root is not None:
-            path = root / path
-        base = _read_yaml(path)
-        base.setdefault("name", path.stem)
-    if not isinstance(base, dict):
-        raise ConfigError("base", base, "a config file path or a mapping")
-    space_raw = raw.pop("space")
-    if not isinstance(space_raw, dict):
-        raise ConfigError("space", space_raw, "a mapping of dotted config keys to distributions")
-    space = []
-    for name, dist in space_raw.items():
-        if not isinstance(dist, dict):
-            raise ConfigError(f"space.{name}", dist, "a mapping with type, low/high or choices")
-        bad = sorted(set(dist) - {"type", "low", "high", "step", "log", "choices"})
-        if bad:
-            raise ConfigError(
-                f"space.{name}.{bad[0]}", dist[bad[0]], "type, low, high, step, log, choices"
-            )
-        dist = {k: _number(v) for k, v in dist.items()}
-        dist.setdefault("type", "categorical" if "choices" in dist else "float")
-        space.append(Param(name=str(name), **dist))
+        require(key in raw, key, None, "a value (required key of a sweep file)")
+    base = _base_config(raw.pop("base"), root)
+    space = _space(raw.pop("space"))
     objective = raw.pop("objective", None) or {}
     if isinstance(objective, str):
         objective = {"metric": objective}
-    if not isinstance(objective, dict):
-        raise ConfigError("objective", objective, "a metric name or a mapping")
+    require(isinstance(objective, dict), "objective", objective, "a metric name or a mapping")
     bad = sorted(set(objective) - {"metric", "direction", "train_time"})
     if bad:
         raise ConfigError(f"objective.{bad[0]}", objective[bad[0]], "metric, direction, train_time")
@@ -366,82 +345,59 @@ def from_dict(
             raw[key] = {"name": v}
         elif v is None and key in raw:
             raw[key] = {"name": "none"} if key == "pruner" else {"name": "tpe"}
-        elif v is not None and not isinstance(v, dict):
-            raise ConfigError(key, v, "a name or a mapping with a name")
-        if isinstance(raw.get(key), dict):
-            raw[key] = {k: _number(x) for k, x in raw[key].items()}
-    if "timeout" in raw:
-        raw["timeout"] = _number(raw["timeout"])
+        else:
+            require(v is None or isinstance(v, dict), key, v, "a name or a mapping with a name")
     return SweepSpec(base=base, space=space, objective=Objective(**objective), source=source, **raw)
+
+
+def _base_config(base: Any, root: Path | None) -> dict[str, Any]:
+    """The base training config: a mapping, or read from a path relative to ``root``."""
+    if isinstance(base, (str, Path)):
+        path = Path(base)
+        if not path.is_absolute() and root is not None:
+            path = root / path
+        base, _ = yaml_io.read_yaml(path, "config file")
+        base.setdefault("name", path.stem)
+    require(isinstance(base, dict), "base", base, "a config file path or a mapping")
+    return base
+
+
+def _space(space_raw: Any) -> list[Param]:
+    """The search space: one :class:`Param` per dotted config key."""
+    require(
+        isinstance(space_raw, dict),
+        "space",
+        space_raw,
+        "a mapping of dotted config keys to distributions",
+    )
+    space = []
+    for name, dist in space_raw.items():
+        require(
+            isinstance(dist, dict),
+            f"space.{name}",
+            dist,
+            "a mapping with type, low/high or choices",
+        )
+        bad = sorted(set(dist) - {"type", "low", "high", "step", "log", "choices"})
+        if bad:
+            raise ConfigError(
+                f"space.{name}.{bad[0]}", dist[bad[0]], "type, low, high, step, log, choices"
+            )
+        dist = {"type": "categorical" if "choices" in dist else "float", **dist}
+        space.append(Param(name=str(name), **dist))
+    return space
 
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file.
 
     Raises:
-        DataError: an unreadable file or invalid YAML (with the line).
-        ConfigError: a bad key or value (the dotted key and what was expected).
+        DataError: an unreadable file or invalid YAML (with the line), or a bad key or value
+            (the dotted key, what was expected and the key's line).
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise DataError(f"cannot read the sweep file ({exc.strerror})", path) from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        raise DataError(
-            f"invalid YAML: {getattr(exc, 'problem', None) or exc}",
-            path,
-            None if mark is None else mark.line + 1,
-        ) from exc
-    if not isinstance(raw, dict):
-        raise DataError("a sweep file must be a YAML mapping", path, 1)
+    raw, text = yaml_io.read_yaml(path, "sweep file")
     try:
         return from_dict(raw, source=str(path), root=path.parent)
     except ConfigError as exc:
-        raise DataError(str(exc), path, _line_of(text, exc.key)) from exc
-
-
-def _line_of(text: str, dotted: str) -> int | None:
-    """The 1-based line of a dotted key (``sampler.name``, ``space.data.l_sub.high``) in a YAML
-    file, following the indentation of block mappings; flow mappings give their line."""
-    parts = str(dotted).split(".")
-    lines = text.splitlines()
-    start, indent, found, k = 0, -1, None, 0
-    while k < len(parts):
-        hit = None
-        for i in range(start, len(lines)):
-            line = lines[i]
-            stripped = line.lstrip()
-            if not stripped or stripped.startswith("#"):
-                continue
-            ind = len(line) - len(stripped)
-            if ind <= indent:
-                break  # left the block of the previous key
-            for j in range(len(parts), k, -1):  # longest dotted name first: "data.l_sub:"
-                if stripped.startswith(".".join(parts[k:j]) + ":"):
-                    hit = (i, ind, j)
-                    break
-            if hit:
-                break
-        if hit is None:
-            if found is not None and f"{parts[k]}:" in lines[found - 1]:
-                return found  # inside a flow mapping on that line
-            return found
-        i, indent, k = hit
-        start, found = i + 1, i + 1
-    return found
-
-
-def _number(v: Any) -> Any:
-    """YAML 1.1 reads ``1e-3`` as a string: make it a float."""
-    if isinstance(v, str):
-        try:
-            return float(v)
-        except ValueError:
-            return v
-    if isinstance(v, list):
-        return [_number(x) for x in v]
-    return v
+        raise DataError(str(exc), path, yaml_io.line_of(text, exc.key)) from exc

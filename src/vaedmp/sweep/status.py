@@ -53,9 +53,7 @@ def study_status(storage: str | None, study: str) -> dict[str, Any]:
     """
     s = load_study(storage, study)
     rows = []
-    states: dict[str, int] = {}
     for t in s.get_trials(deepcopy=False):
-        states[t.state.name] = states.get(t.state.name, 0) + 1
         duration = None
         if t.datetime_start is not None and t.datetime_complete is not None:
             duration = (t.datetime_complete - t.datetime_start).total_seconds()
@@ -83,8 +81,8 @@ def study_status(storage: str | None, study: str) -> dict[str, Any]:
     return {
         "study": s.study_name,
         "directions": [d.name.lower() for d in s.directions],
-        "objective_names": tracking._objective_names(s),
-        "states": states,
+        "objective_names": tracking.objective_names(s),
+        "states": tracking.trial_states(s),
         "n_trials": s.user_attrs.get("n_trials"),
         "trials": rows,
         "best": best,
@@ -206,7 +204,8 @@ def start_dashboard(
 
     parsed = parse_storage(storage)
     _check_exists(parsed)
-    log = tempfile.TemporaryFile()  # its access log; a pipe nobody reads would fill up
+    # its access log, open as long as the process; a pipe nobody reads would fill up
+    log = tempfile.TemporaryFile()  # noqa: SIM115
     proc = subprocess.Popen(
         dashboard_command(storage, port, host),
         stdout=log,

@@ -14,6 +14,8 @@ import json
 import math
 from typing import TYPE_CHECKING, Any
 
+from vaedmp.train import tracking as run_tracking
+
 if TYPE_CHECKING:  # pragma: no cover
     import optuna
 
@@ -21,22 +23,7 @@ PARENT_ATTR = "mlflow_parent_run_id"
 EXPERIMENT_ATTR = "mlflow_experiment_id"
 RUN_ATTR = "mlflow_run_id"
 CONFIG_ATTR = "config"
-REASON_TAG = "vaedmp.failure"  # the tag train() writes on a failed run
 BEST_TAG = "optuna.best_trial"
-
-
-def default_tracking_uri() -> str:
-    """``MLFLOW_TRACKING_URI`` or ``sqlite:///<cwd>/mlflow.db`` (MLflow 3 refuses ``file:``)."""
-    import os
-    from pathlib import Path
-
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlflow.db'}"
-
-
-def _client(tracking_uri: str):
-    from mlflow.tracking import MlflowClient
-
-    return MlflowClient(tracking_uri=tracking_uri)
 
 
 def ensure_parent_run(
@@ -47,10 +34,8 @@ def ensure_parent_run(
     Returns:
         (experiment_id, parent_run_id).
     """
-    from vaedmp.train.tracking import experiment_id
-
-    client = _client(tracking_uri)
-    exp_id = experiment_id(client, experiment)
+    client = run_tracking.client(tracking_uri)
+    exp_id = run_tracking.experiment_id(client, experiment)
     run_id = study.user_attrs.get(PARENT_ATTR)
     if run_id is not None:
         try:
@@ -73,11 +58,11 @@ def ensure_parent_run(
 
 def child_runs(tracking_uri: str, experiment_id: str, parent_run_id: str) -> list[Any]:
     """The trial runs under a parent (MLflow ``Run`` objects)."""
-    client = _client(tracking_uri)
+    client = run_tracking.client(tracking_uri)
     return list(
         client.search_runs(
             [experiment_id],
-            filter_string=f"tags.mlflow.parentRunId = '{parent_run_id}'",
+            filter_string=f"tags.{run_tracking.PARENT_TAG} = '{parent_run_id}'",
             max_results=10000,
         )
     )
@@ -91,16 +76,17 @@ def record_failed_trial(
     reason: str,
     status: str = "FAILED",
 ) -> str:
-    """Make sure trial ``trial`` has a child run in state ``status`` with ``fail_reason``.
+    """Make sure trial ``trial`` has a child run in state ``status`` with the failure reason.
 
     ``train`` closes its own run when it fails inside fit; a trial that fails before ``train``
-    opens a run (an impossible config such as ``l_sub > n_steps``) gets one here. The reason goes in the ``vaedmp.failure`` tag.
+    opens a run (an impossible config such as ``l_sub > n_steps``) gets one here. The reason
+    goes in the ``vaedmp.failure`` tag.
     """
-    client = _client(tracking_uri)
+    client = run_tracking.client(tracking_uri)
     runs = client.search_runs(
         [experiment_id],
         filter_string=(
-            f"tags.mlflow.parentRunId = '{parent_run_id}' and "
+            f"tags.{run_tracking.PARENT_TAG} = '{parent_run_id}' and "
             f"tags.`optuna.trial_number` = '{trial.number}'"
         ),
     )
@@ -112,26 +98,36 @@ def record_failed_trial(
         run = client.create_run(
             experiment_id,
             run_name=trial_run_name(trial.number),
-            tags={**trial_tags(trial), "mlflow.parentRunId": parent_run_id},
+            tags={**trial_tags(trial), run_tracking.PARENT_TAG: parent_run_id},
         )
         run_id = run.info.run_id
         for k, v in trial.params.items():
             client.log_param(run_id, k, v)
         client.set_terminated(run_id, status)
-    client.set_tag(run_id, REASON_TAG, reason[:5000])
+    client.set_tag(run_id, run_tracking.TAG_FAILURE, reason[:5000])
     return run_id
 
 
 def trial_run_name(number: int) -> str:
+    """The MLflow run name of trial ``number`` (``trial-0007``)."""
     return f"trial-{number:04d}"
 
 
 def trial_tags(trial: optuna.Trial) -> dict[str, str]:
+    """The MLflow tags of a trial's child run: study, trial number, parameters as JSON."""
     return {
         "optuna.study": trial.study.study_name,
         "optuna.trial_number": str(trial.number),
         "optuna.params": json.dumps(trial.params, default=str),
     }
+
+
+def trial_states(study: optuna.Study) -> dict[str, int]:
+    """How many trials are in each state, by state name (``{"COMPLETE": 3, "FAIL": 1}``)."""
+    states: dict[str, int] = {}
+    for t in study.get_trials(deepcopy=False):
+        states[t.state.name] = states.get(t.state.name, 0) + 1
+    return states
 
 
 def best_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
@@ -165,7 +161,7 @@ def finalize_parent_run(
     exp_id = study.user_attrs.get(EXPERIMENT_ATTR)
     if parent is None or exp_id is None:
         return {"best_run_ids": [], "best_value": None, "figures": []}
-    client = _client(tracking_uri)
+    client = run_tracking.client(tracking_uri)
     best = best_trials(study)
     best_numbers = {t.number for t in best}
     best_run_ids = []
@@ -177,9 +173,7 @@ def finalize_parent_run(
         if is_best or run.data.tags.get(BEST_TAG) == "true":
             client.set_tag(run.info.run_id, BEST_TAG, "true" if is_best else "false")
     summary: dict[str, Any] = {"best_run_ids": best_run_ids, "best_value": None, "figures": []}
-    states: dict[str, int] = {}
-    for t in study.get_trials(deepcopy=False):
-        states[t.state.name] = states.get(t.state.name, 0) + 1
+    states = trial_states(study)
     for state, count in states.items():
         client.set_tag(parent, f"optuna.n_{state.lower()}", str(count))
     if best:
@@ -190,7 +184,7 @@ def finalize_parent_run(
             client.set_tag(parent, "optuna.best_run_id", ",".join(best_run_ids))
         client.set_tag(parent, "optuna.best_params", json.dumps(top.params, default=str))
         n_done = sum(states.get(s, 0) for s in ("COMPLETE", "PRUNED", "FAIL"))
-        for name, value in zip(_objective_names(study), top.values):
+        for name, value in zip(objective_names(study), top.values):
             if math.isfinite(value):
                 client.log_metric(parent, f"best/{name}", value, step=n_done)
         config = top.user_attrs.get(CONFIG_ATTR)
@@ -202,7 +196,8 @@ def finalize_parent_run(
     return summary
 
 
-def _objective_names(study: optuna.Study) -> list[str]:
+def objective_names(study: optuna.Study) -> list[str]:
+    """The study's objective names (``objective_0``, ... where the study has none stored)."""
     names = study.user_attrs.get("objective_names")
     if isinstance(names, list) and len(names) == len(study.directions):
         return [str(n) for n in names]
@@ -210,15 +205,18 @@ def _objective_names(study: optuna.Study) -> list[str]:
 
 
 def _log_figures(client, run_id: str, study: optuna.Study, plt) -> list[str]:
-    """Optuna's matplotlib figures as PNG artifacts under ``plots/``; skip those that cannot be
-    drawn yet (importances need two finished trials with varying parameters)."""
+    """Log Optuna's matplotlib figures as PNG artifacts under ``plots/``.
+
+    Figures that cannot be drawn yet are skipped (importances need two finished trials with
+    varying parameters). Returns the artifact paths logged.
+    """
     import warnings
 
     import optuna
     from optuna.trial import TrialState
     from optuna.visualization import matplotlib as ovm
 
-    names = _objective_names(study)
+    names = objective_names(study)
     multi = len(study.directions) > 1
     target = (lambda t: t.values[0]) if multi else None
     target_name = names[0]

@@ -1,1 +1,1 @@
-"""vaedmp.train"""
+"""Training, evaluation, MLflow tracking and run artifacts (``vaedmp.train``)."""

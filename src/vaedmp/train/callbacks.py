@@ -1,18 +1,65 @@
-"""Lightning callbacks: the annealing of eq. (21), a NaN/inf guard, the plateau criterion of
-training to convergence, an epoch line, and the MLflow logger that leaves the run's status to
-:func:`vaedmp.train.api.train`."""
+"""Lightning callbacks of a training run, and Lightning's output scoped to a call.
+
+The annealing of eq. (21), a NaN/inf guard, the plateau criterion of training to convergence, an
+epoch line, the MLflow logger that leaves the run's status to :func:`vaedmp.train.api.train`,
+and :func:`lightning_output` (warning filters and logger levels for the duration of a fit).
+"""
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
-from typing import Any
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any
 
 import lightning.pytorch as pl
 from lightning.pytorch.loggers import MLFlowLogger
 
-from vaedmp.errors import VaedmpError
+from vaedmp.errors import ConfigError, VaedmpError
+
+if TYPE_CHECKING:
+    from vaedmp.data.datamodule import MotionDataModule
+    from vaedmp.models.base import MovementModel
+    from vaedmp.train.config import RunConfig
+
+
+#: Lightning's logger of start-up notices (GPU available, ...), quiet when progress is off
+_RANK_ZERO_LOGGER = "lightning.pytorch.utilities.rank_zero"
+#: Lightning warnings that say nothing about these models
+_HARMLESS_WARNINGS = (".*LeafSpec.*", ".*does not have many workers.*")
+
+
+@contextmanager
+def logger_level(name: str, level: int | None) -> Iterator[None]:
+    """The ``logging`` logger ``name`` at ``level`` for the duration (None: unchanged)."""
+    log = logging.getLogger(name)
+    before = log.level
+    if level is not None:
+        log.setLevel(level)
+    try:
+        yield
+    finally:
+        log.setLevel(before)
+
+
+@contextmanager
+def lightning_output(progress: bool = True) -> Iterator[None]:
+    """Lightning's harmless warnings filtered (and its info notices off without ``progress``).
+
+    Wrap ``trainer.fit`` / ``validate`` / ``test`` in it: the warning filters and the logger
+    level are restored on exit, so nothing changes for the rest of the process.
+    """
+    with (
+        warnings.catch_warnings(),
+        logger_level(_RANK_ZERO_LOGGER, None if progress else logging.WARNING),
+    ):
+        for message in _HARMLESS_WARNINGS:
+            warnings.filterwarnings("ignore", message=message)
+        yield
 
 
 def anneal_c(t_a: int, anneal_epochs: int) -> float:
@@ -27,8 +74,11 @@ def anneal_c(t_a: int, anneal_epochs: int) -> float:
 
 
 class AnnealingCallback(pl.Callback):
-    """Sets ``pl_module.c`` at the start of every training epoch from t_a, the number of epochs
-    already trained; logs ``train/anneal_c``; saves t_a in checkpoints."""
+    """The annealing of eq. (21): ``pl_module.c`` set at the start of every training epoch.
+
+    c comes from t_a, the number of epochs already trained; it is logged as ``train/anneal_c``
+    and t_a is saved in checkpoints.
+    """
 
     def __init__(self, anneal_epochs: int):
         self.anneal_epochs = int(anneal_epochs)
@@ -36,19 +86,24 @@ class AnnealingCallback(pl.Callback):
 
     @property
     def c(self) -> float:
+        """The annealing weight of the current epoch."""
         return anneal_c(self.t_a, self.anneal_epochs)
 
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Set the module's annealing weight for this epoch."""
         pl_module.c = self.c
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Log this epoch's weight and count the epoch."""
         pl_module.log("train/anneal_c", self.c, on_step=False, on_epoch=True)
         self.t_a += 1
 
     def state_dict(self) -> dict[str, Any]:
+        """The epochs trained so far (and the schedule length), for checkpoints."""
         return {"t_a": self.t_a, "anneal_epochs": self.anneal_epochs}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Continue the schedule of a checkpoint."""
         self.t_a = int(state_dict["t_a"])
 
 
@@ -57,13 +112,16 @@ class NonFiniteLossError(VaedmpError):
 
 
 class NonFiniteGuard(pl.Callback):
-    """Stops the run when the training loss is NaN/inf, *before* backward and the optimiser
-    step, so the weights and every checkpoint written so far stay good."""
+    """Stops the run when the training loss is NaN/inf, *before* backward and the optimiser step.
+
+    The weights and every checkpoint written so far stay good.
+    """
 
     def __init__(self, checkpoint_dir: str | None = None):
         self.checkpoint_dir = checkpoint_dir
 
     def on_before_backward(self, trainer: pl.Trainer, pl_module: pl.LightningModule, loss) -> None:
+        """Raise :class:`NonFiniteLossError` (naming the bad loss terms) on a NaN/inf loss."""
         value = float(loss.detach())
         if math.isfinite(value):
             return
@@ -128,6 +186,7 @@ class PlateauStopping(pl.Callback):
 
     @property
     def criterion(self) -> str:
+        """The criterion in words (the ``vaedmp.convergence`` tag)."""
         return (
             f"relative change of {self.monitor} between two {self.patience}-epoch windows "
             f"< {self.tol:g}, checked from epoch {self.start}"
@@ -138,6 +197,7 @@ class PlateauStopping(pl.Callback):
             self.history = [(e, v) for e, v in self.history if e != epoch] + [(epoch, value)]
 
     def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Record a validation monitor's value for this epoch."""
         if self.monitor.startswith("train/") or trainer.sanity_checking:
             return
         value = trainer.callback_metrics.get(self.monitor)
@@ -145,6 +205,7 @@ class PlateauStopping(pl.Callback):
             self._record(trainer.current_epoch + 1, float(value))
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Record a training monitor's epoch mean, then decide (and stop) once past ``start``."""
         epoch = trainer.current_epoch + 1
         if self.monitor.startswith("train/"):
             means = pl_module.epoch_means("train") if hasattr(pl_module, "epoch_means") else {}
@@ -161,6 +222,7 @@ class PlateauStopping(pl.Callback):
             trainer.should_stop = True
 
     def state_dict(self) -> dict[str, Any]:
+        """The history and the decision, for checkpoints."""
         return {
             "history": [list(p) for p in self.history],
             "converged": self.converged,
@@ -168,9 +230,54 @@ class PlateauStopping(pl.Callback):
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Continue from a checkpoint's history and decision."""
         self.history = [(int(e), float(v)) for e, v in state_dict.get("history", [])]
         self.converged = bool(state_dict.get("converged", False))
         self.converged_epoch = state_dict.get("converged_epoch")
+
+
+def plateau_callback(
+    cfg: RunConfig, dm: MotionDataModule, model: MovementModel
+) -> PlateauStopping | None:
+    """The plateau criterion of ``trainer.plateau_tol``, or None.
+
+    Returns:
+        A :class:`~vaedmp.train.callbacks.PlateauStopping`; None when the config asks for a
+        fixed number of epochs or the model is fitted in closed form.
+
+    Raises:
+        ConfigError: ``trainer.plateau_monitor`` is ``val/loss`` but the data has no validation
+            split.
+    """
+    t = cfg.trainer
+    if t.plateau_tol is None or not model.trainable:
+        return None
+    has_val = dm.demos_val is not None and dm.val_dataloader() is not None
+    monitor = t.plateau_monitor
+    if monitor == "auto":
+        monitor = "val/loss" if has_val else "train/loss"
+    if monitor == "val/loss" and not has_val:
+        raise ConfigError(
+            "trainer.plateau_monitor",
+            monitor,
+            "train/loss or auto (the data has no validation split)",
+        )
+    start = max(t.min_epochs, t.anneal_epochs + 2 * t.plateau_patience)
+    return PlateauStopping(monitor, t.plateau_tol, t.plateau_patience, start)
+
+
+def convergence_record(
+    plateau: PlateauStopping | None, epochs: int, trainable: bool = True
+) -> dict[str, Any]:
+    """What a run says about its convergence (see :attr:`vaedmp.train.api.TrainResult.convergence`)."""
+    if plateau is None:
+        return {"converged": None, "epochs": int(epochs), "criterion": None, "change": None}
+    return {
+        "converged": bool(plateau.converged),
+        "epochs": int(epochs),
+        "criterion": plateau.criterion,
+        "change": plateau.last_change,
+    }
 
 
 class EpochLine(pl.Callback):
@@ -190,9 +297,11 @@ class EpochLine(pl.Callback):
         self._t0 = time.perf_counter()
 
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Start the epoch's clock."""
         self._t0 = time.perf_counter()
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Write the line of every ``every``-th epoch and of the last one."""
         epoch = trainer.current_epoch + 1
         if epoch % self.every and epoch != trainer.max_epochs:
             return
@@ -211,8 +320,11 @@ class EpochLine(pl.Callback):
 
 
 class RunOwnedMLFlowLogger(MLFlowLogger):
-    """Lightning's MLFlowLogger for a run that :func:`train` created and will terminate itself
-    (with FINISHED, FAILED or KILLED) after the artifacts are logged."""
+    """Lightning's MLFlowLogger for a run that :func:`train` created and terminates itself.
 
-    def finalize(self, status: str = "success") -> None:  # noqa: D401 - Lightning hook
+    :func:`train` ends the run (FINISHED, FAILED or KILLED) after the artifacts are logged.
+    """
+
+    def finalize(self, status: str = "success") -> None:
+        """Leave the run open: :func:`train` sets its status."""
         return

@@ -11,7 +11,10 @@ Sections::
 
 ``n_dims`` and ``n_steps`` of the model are linked from the data, never written in ``model``.
 Overrides are ``"section.key=value"`` strings whose value is parsed as a YAML scalar (or flow
-list/dict): ``trainer.max_epochs=5``, ``data.options.classes=[walk, run]``.
+list/dict): ``trainer.max_epochs=5``, ``data.options.classes=[walk, run]``. Files and overrides
+are read by :mod:`vaedmp.train.yaml_io` (unquoted ``1e-3`` is a float, quoted ``"1e3"`` a
+string); every field is then checked against its declared type (:func:`check_fields`), which
+converts only a string given for a number field.
 
 This module imports no torch: the CLI's ``--print_config`` path stays light (only the model-key
 check imports the model factory).
@@ -20,17 +23,26 @@ check imports the model factory).
 from __future__ import annotations
 
 import copy
+import functools
 import json
+import re
+import types
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from vaedmp.errors import ConfigError, DataError
+from vaedmp.errors import ConfigError
+from vaedmp.train import yaml_io
 
 SECTIONS = ("name", "seed", "model", "data", "trainer", "tracking")
 LINKED_MODEL_KEYS = ("n_dims", "n_steps")
+
+#: the values of :data:`vaedmp.data.datamodule.Split` (that module imports torch)
+Split = Literal["demo", "time", "leave_one_out"]
+Accelerator = Literal["auto", "cpu", "gpu", "cuda", "mps"]
+PlateauMonitor = Literal["auto", "train/loss", "val/loss"]
 
 
 @dataclass
@@ -42,26 +54,18 @@ class DataConfig:
     l_sub: int = 10
     stride: int = 1
     batch_size: int = 64
-    split: str = "demo"
+    split: Split = "demo"
     val_fraction: float = 0.2
     seed: int = 0
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        _check_int("data.l_sub", self.l_sub, 1)
-        _check_int("data.stride", self.stride, 1)
-        _check_int("data.batch_size", self.batch_size, 1)
-        _check_int("data.seed", self.seed, None)
-        if self.n_steps is not None:
-            _check_int("data.n_steps", self.n_steps, 2)
-        if not isinstance(self.source, str) or not self.source:
-            raise ConfigError("data.source", self.source, "'deepmimic', 'kuka' or a file path")
-        if self.split not in ("demo", "time", "leave_one_out"):
-            raise ConfigError("data.split", self.split, "'demo', 'time' or 'leave_one_out'")
-        if not _is_number(self.val_fraction) or not 0 <= self.val_fraction < 1:
-            raise ConfigError("data.val_fraction", self.val_fraction, "a number in [0, 1)")
-        if not isinstance(self.options, dict):
-            raise ConfigError("data.options", self.options, "a mapping of loader options")
+        check_fields(self, "data.")
+        require_at_least(self, "data.", l_sub=1, stride=1, batch_size=1, n_steps=2)
+        require(bool(self.source), "data.source", self.source, "'deepmimic', 'kuka' or a file path")
+        require(
+            0 <= self.val_fraction < 1, "data.val_fraction", self.val_fraction, "a number in [0, 1)"
+        )
 
 
 @dataclass
@@ -71,12 +75,18 @@ class TrainerConfig:
     Attributes:
         max_epochs: training epochs.
         max_steps: optimiser steps limit (-1: none).
-        lr, weight_decay: Adam's learning rate and (decoupled, AdamW) weight decay.
+        lr: Adam's learning rate.
+        weight_decay: Adam's (decoupled, AdamW) weight decay.
         grad_clip: gradient norm clip (None or 0: off).
         anneal_epochs: T_a of eq. (21): c = min(1, 0.01 + t_a / T_a); 0 turns annealing off.
         check_val_every_n_epoch: validation (and the whole-demonstration metrics) frequency.
-        accelerator, devices, precision, deterministic: passed to the Lightning Trainer.
-        limit_train_batches, limit_val_batches: Lightning's limits (None: all).
+        accelerator: passed to the Lightning Trainer, as are ``devices``, ``precision`` and
+            ``deterministic``.
+        devices: Lightning's devices.
+        precision: Lightning's precision (``"32-true"``, ``"bf16-mixed"``, 16, ...).
+        deterministic: Lightning's deterministic flag.
+        limit_train_batches: Lightning's limit, a batch count or a fraction (None: all).
+        limit_val_batches: the same for validation.
         plateau_tol: training to convergence: stop once the relative change of the monitored
             loss between two adjacent ``plateau_patience``-epoch windows is below this (e.g.
             1e-3); ``max_epochs`` is the cap. None: train ``max_epochs`` (no convergence check;
@@ -100,51 +110,39 @@ class TrainerConfig:
     grad_clip: float | None = 10.0
     anneal_epochs: int = 20
     check_val_every_n_epoch: int = 1
-    accelerator: str = "auto"
+    accelerator: Accelerator = "auto"
     devices: Any = 1
-    precision: str = "32-true"
+    precision: str | int = "32-true"
     deterministic: bool = True
-    limit_train_batches: Any = None
-    limit_val_batches: Any = None
+    limit_train_batches: int | float | None = None
+    limit_val_batches: int | float | None = None
     plateau_tol: float | None = None
     plateau_patience: int = 10
-    plateau_monitor: str = "auto"
+    plateau_monitor: PlateauMonitor = "auto"
     min_epochs: int = 0
     num_threads: int | None = 1
 
     def __post_init__(self) -> None:
-        _check_int("trainer.max_epochs", self.max_epochs, 1)
-        _check_int("trainer.max_steps", self.max_steps, -1)
-        _check_int("trainer.anneal_epochs", self.anneal_epochs, 0)
-        _check_int("trainer.check_val_every_n_epoch", self.check_val_every_n_epoch, 1)
-        if not _is_number(self.lr) or not self.lr > 0:
-            raise ConfigError("trainer.lr", self.lr, "a positive number")
-        if not _is_number(self.weight_decay) or self.weight_decay < 0:
-            raise ConfigError("trainer.weight_decay", self.weight_decay, "a number >= 0")
-        if self.grad_clip is not None and (not _is_number(self.grad_clip) or self.grad_clip < 0):
-            raise ConfigError("trainer.grad_clip", self.grad_clip, "null or a number >= 0")
-        if self.accelerator not in ("auto", "cpu", "gpu", "cuda", "mps"):
-            raise ConfigError(
-                "trainer.accelerator", self.accelerator, "auto, cpu, gpu, cuda or mps"
-            )
-        if not isinstance(self.deterministic, bool):
-            raise ConfigError("trainer.deterministic", self.deterministic, "true or false")
-        if self.num_threads is not None:
-            _check_int("trainer.num_threads", self.num_threads, 1)
-        if self.plateau_tol is not None and (
-            not _is_number(self.plateau_tol) or not self.plateau_tol > 0
-        ):
-            raise ConfigError("trainer.plateau_tol", self.plateau_tol, "null or a number > 0")
-        _check_int("trainer.plateau_patience", self.plateau_patience, 1)
-        _check_int("trainer.min_epochs", self.min_epochs, 0)
-        if self.plateau_monitor not in ("auto", "train/loss", "val/loss"):
-            raise ConfigError(
-                "trainer.plateau_monitor", self.plateau_monitor, "auto, train/loss or val/loss"
-            )
+        check_fields(self, "trainer.")
+        require_at_least(
+            self,
+            "trainer.",
+            max_epochs=1,
+            max_steps=-1,
+            anneal_epochs=0,
+            check_val_every_n_epoch=1,
+            num_threads=1,
+            plateau_patience=1,
+            min_epochs=0,
+        )
+        require(self.lr > 0, "trainer.lr", self.lr, "a positive number")
+        require(self.weight_decay >= 0, "trainer.weight_decay", self.weight_decay, "a number >= 0")
+        grad_clip, tol = self.grad_clip, self.plateau_tol
+        require(grad_clip is None or grad_clip >= 0, "trainer.grad_clip", grad_clip, "null or >= 0")
+        require(tol is None or tol > 0, "trainer.plateau_tol", tol, "null or a number > 0")
         for key in ("limit_train_batches", "limit_val_batches"):
             v = getattr(self, key)
-            if v is not None and (not _is_number(v) or v < 0):
-                raise ConfigError(f"trainer.{key}", v, "null, a batch count or a fraction")
+            require(v is None or v >= 0, f"trainer.{key}", v, "null, a batch count or a fraction")
 
 
 @dataclass
@@ -155,7 +153,7 @@ class TrackingConfig:
         enabled: False trains without MLflow (benchmarks, notebooks).
         uri: tracking URI; None: MLFLOW_TRACKING_URI or ``sqlite:///<cwd>/mlflow.db``.
         experiment: experiment name; None: the config's ``name``.
-        record: log a Rerun recording of the models vs ground truth (when vaedmp.viz is there).
+        record: log a Rerun recording of the models vs ground truth.
         log_checkpoint: also log Lightning's last.ckpt (optimizer state included) as an artifact;
             the weights themselves are always logged as ``model.pt``.
     """
@@ -167,11 +165,7 @@ class TrackingConfig:
     log_checkpoint: bool = True
 
     def __post_init__(self) -> None:
-        for key in ("enabled", "record", "log_checkpoint"):
-            if not isinstance(getattr(self, key), bool):
-                raise ConfigError(f"tracking.{key}", getattr(self, key), "true or false")
-        if self.uri is not None and not isinstance(self.uri, str):
-            raise ConfigError("tracking.uri", self.uri, "null or a tracking URI string")
+        check_fields(self, "tracking.")
 
 
 @dataclass
@@ -186,11 +180,14 @@ class RunConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ConfigError("name", self.name, "a non-empty experiment name")
-        _check_int("seed", self.seed, None)
-        if not isinstance(self.model, dict) or "family" not in self.model:
-            raise ConfigError("model.family", None, "a model family (vae_dmp, ae_dmp, ...)")
+        require(
+            isinstance(self.model, dict) and "family" in self.model,
+            "model.family",
+            None,
+            "a model family (vae_dmp, ae_dmp, ...)",
+        )
+        check_fields(self)
+        require(bool(self.name), "name", self.name, "a non-empty experiment name")
         for key in LINKED_MODEL_KEYS:
             if key in self.model:
                 raise ConfigError(
@@ -199,23 +196,125 @@ class RunConfig:
 
     @property
     def family(self) -> str:
+        """The model family (``model.family``)."""
         return str(self.model["family"])
 
     @property
     def model_kwargs(self) -> dict[str, Any]:
+        """The model keys but ``family``: the keyword arguments of ``build_model``."""
         return {k: v for k, v in self.model.items() if k != "family"}
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as a nested dict (a deep copy)."""
         return copy.deepcopy(asdict(self))
 
     def to_yaml(self) -> str:
+        """The config as YAML text (what :func:`load_config` reads back)."""
         return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=False)
 
     def save(self, path: str | Path) -> Path:
+        """Write :meth:`to_yaml` to ``path`` (parent folders created); returns the path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(self.to_yaml())
         return path
+
+
+# ---------------------------------------------------------------------------------- validation
+_INT = re.compile(r"^[-+]?[0-9]+$")
+_FLOAT = re.compile(r"^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$")
+
+
+def require(ok: bool, key: str, value: Any, expected: str) -> None:
+    """Raise ``ConfigError(key, value, expected)`` unless ``ok``."""
+    if not ok:
+        raise ConfigError(key, value, expected)
+
+
+def require_at_least(obj: Any, prefix: str = "", **minimums: int) -> None:
+    """Check integer fields of ``obj`` against their minimum (a field that is None passes)."""
+    for name, minimum in minimums.items():
+        value = getattr(obj, name)
+        require(value is None or value >= minimum, prefix + name, value, f"an integer >= {minimum}")
+
+
+def check_fields(obj: Any, prefix: str = "") -> None:
+    """Check every field of the dataclass instance ``obj`` against its declared type.
+
+    A string given for a number field (``"1e-3"`` from a dict, a quoted YAML value) is converted
+    to that number; any other mismatch raises ConfigError with the dotted key
+    (``prefix + name``) and the expected type. See :func:`convert`.
+    """
+    hints = _type_hints(type(obj))
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        converted = convert(prefix + f.name, value, hints[f.name])
+        if converted is not value:
+            setattr(obj, f.name, converted)
+
+
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    return get_type_hints(cls)
+
+
+def convert(key: str, value: Any, hint: Any) -> Any:
+    """``value`` as the declared type ``hint``, or ConfigError naming ``key`` and the type.
+
+    Handles ``Any``, ``bool``, ``int`` (bools are not ints), ``float`` (ints are kept), ``str``,
+    ``Literal[...]``, unions with None, ``list[...]``, ``dict[...]`` (the container only) and
+    classes (an instance). Only number fields convert: a string that reads as an int for
+    ``int``, as a number for ``float``.
+    """
+    origin = get_origin(hint)
+    if hint is Any:
+        return value
+    if origin is Literal:
+        choices = get_args(hint)
+        require(value in choices, key, value, "one of " + ", ".join(repr(c) for c in choices))
+        return value
+    if origin in (Union, types.UnionType):
+        return _convert_union(key, value, get_args(hint))
+    if origin in (list, dict):
+        require(isinstance(value, origin), key, value, "a list" if origin is list else "a mapping")
+        return value
+    if hint is bool:
+        require(isinstance(value, bool), key, value, "true or false")
+    elif hint in (int, float):
+        return _convert_number(key, value, hint)
+    elif hint is str:
+        require(isinstance(value, str), key, value, "a string")
+    elif isinstance(hint, type):
+        require(isinstance(value, hint), key, value, f"a {hint.__name__}")
+    return value
+
+
+def _convert_union(key: str, value: Any, arms: tuple[Any, ...]) -> Any:
+    if value is None and type(None) in arms:
+        return None
+    expected = []
+    for arm in arms:
+        if arm is type(None):
+            expected.append("null")
+            continue
+        try:
+            return convert(key, value, arm)
+        except ConfigError as exc:
+            expected.append(exc.expected)
+    raise ConfigError(key, value, " or ".join(expected))
+
+
+def _convert_number(key: str, value: Any, hint: type) -> int | float:
+    expected = "an integer" if hint is int else "a number"
+    if isinstance(value, str):
+        text = value.strip()
+        if hint is int and _INT.match(text):
+            return int(text)
+        if hint is float and _FLOAT.match(text):
+            return float(text)
+    ok = isinstance(value, (int, float) if hint is float else int) and not isinstance(value, bool)
+    require(ok, key, value, expected)
+    return value
 
 
 # ---------------------------------------------------------------------------------- loading
@@ -244,7 +343,7 @@ def load_config(
         raw = copy.deepcopy(config)
     else:
         where = str(config)
-        raw = _read_yaml(Path(config))
+        raw, _ = yaml_io.read_yaml(config, "config file")
     _drop_options_of_another_source(raw, overrides)
     for item in overrides:
         _apply_override(raw, item)
@@ -257,9 +356,12 @@ def load_config(
 def _drop_options_of_another_source(
     raw: dict[str, Any], overrides: list[str] | tuple[str, ...]
 ) -> None:
-    """``--data.source other`` on a config written for another source: the config's
+    """Drop ``data.options`` when the overrides switch to another data source.
+
+    ``--data.source other`` on a config written for another source: the config's
     ``data.options`` belong to the old source's reader (e.g. DeepMimic clips), so they are
-    dropped before the overrides apply (options given in the overrides are kept)."""
+    dropped before the overrides apply (options given in the overrides are kept).
+    """
     data = raw.get("data")
     if not isinstance(data, dict):
         return
@@ -268,48 +370,23 @@ def _drop_options_of_another_source(
         data.pop("options", None)
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise DataError(f"cannot read the config file ({exc.strerror})", path) from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = None if mark is None else mark.line + 1
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise DataError(f"invalid YAML: {problem}", path, line) from exc
-    if raw is None:
-        return {}
-    if not isinstance(raw, dict):
-        raise DataError(f"a config file must be a YAML mapping, got {type(raw).__name__}", path, 1)
-    return raw
-
-
 def parse_override(item: str) -> tuple[list[str], Any]:
-    """``"trainer.lr=1e-3"`` -> (["trainer", "lr"], 0.001)."""
+    """Split an override into its dotted key and its YAML value.
+
+    ``"trainer.lr=1e-3"`` -> (["trainer", "lr"], 0.001); ``'data.options.classes=["1e3"]'``
+    keeps the quoted string.
+    """
     if "=" not in item:
         raise ConfigError(item, None, "an override of the form section.key=value")
     key, _, text = item.partition("=")
-    parts = [p for p in key.strip().split(".")]
+    parts = key.strip().split(".")
     if not all(parts) or parts[0] not in SECTIONS:
         raise ConfigError(key, text, f"a dotted key starting with one of {', '.join(SECTIONS)}")
     try:
-        value = yaml.safe_load(text) if text.strip() else None
+        value = yaml_io.loads(text) if text.strip() else None
     except yaml.YAMLError as exc:
         raise ConfigError(key, text, f"a YAML value ({exc})") from exc
-    if isinstance(value, str) and _looks_float(value):  # YAML 1.1 reads "1e-3" as a string
-        value = float(value)
     return parts, value
-
-
-def _looks_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _apply_override(raw: dict[str, Any], item: str) -> None:
@@ -330,7 +407,6 @@ def from_dict(raw: dict[str, Any], *, where: str | None = None) -> RunConfig:
     unknown = sorted(set(raw) - set(SECTIONS))
     if unknown:
         raise ConfigError(unknown[0], raw[unknown[0]], f"one of the sections {', '.join(SECTIONS)}")
-    raw = {k: _fix_floats(v) for k, v in raw.items()}
     kwargs: dict[str, Any] = {}
     if "name" in raw:
         kwargs["name"] = raw["name"]
@@ -360,17 +436,6 @@ def from_dict(raw: dict[str, Any], *, where: str | None = None) -> RunConfig:
     return RunConfig(**kwargs)
 
 
-def _fix_floats(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _fix_floats(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_fix_floats(v) for v in value]
-    if isinstance(value, str) and _looks_float(value) and any(c in value for c in ".eE"):
-        if value.strip().lower() not in ("inf", "-inf", "nan", "infinity"):
-            return float(value)
-    return value
-
-
 def check_model_config(model: dict[str, Any]) -> None:
     """Check the model keys against the family's config fields (imports the model factory)."""
     from vaedmp.models import factory
@@ -380,8 +445,6 @@ def check_model_config(model: dict[str, Any]) -> None:
         valid = list(factory.config_keys(family))
     except ConfigError as exc:
         raise ConfigError("model.family", family, exc.expected) from exc
-    except Exception as exc:  # noqa: BLE001 - an unknown family, whatever the factory raises
-        raise ConfigError("model.family", family, f"a known model family ({exc})") from exc
     valid_set = set(valid) - set(LINKED_MODEL_KEYS)
     for key in model:
         if key != "family" and key not in valid_set:
@@ -403,14 +466,3 @@ def flatten_config(config: RunConfig | dict[str, Any], prefix: str = "") -> dict
         else:
             out[dotted] = str(value)
     return out
-
-
-def _check_int(key: str, value: Any, minimum: int | None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(key, value, "an integer" + ("" if minimum is None else f" >= {minimum}"))
-    if minimum is not None and value < minimum:
-        raise ConfigError(key, value, f"an integer >= {minimum}")
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)

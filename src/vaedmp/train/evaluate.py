@@ -17,19 +17,11 @@ import re
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-import torch
 
 from vaedmp.data.demos import Demonstrations
+from vaedmp.models.base import MovementModel, predict
 
 PATHS = ("recon", "gen")
-
-
-def _device(model: torch.nn.Module) -> torch.device:
-    for t in model.parameters():
-        return t.device
-    for t in model.buffers():
-        return t.device
-    return torch.device("cpu")
 
 
 def metric_key(name: str) -> str:
@@ -37,23 +29,20 @@ def metric_key(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.\- ]+", "_", name)
 
 
-@torch.no_grad()
-def predictions(model: torch.nn.Module, demos: Demonstrations) -> dict[str, np.ndarray]:
-    """{"recon": (N, T, D), "gen": (N, T, D)} in original units; "gen" only for models with
-    dynamics."""
-    was_training = model.training
-    model.eval()
-    try:
-        x = torch.as_tensor(demos.normalised(), dtype=torch.float32, device=_device(model))
-        out = {"recon": demos.to_original(model.reconstruct(x).double().cpu().numpy())}
-        if getattr(model, "has_dynamics", True):
-            out["gen"] = demos.to_original(model.generate(x).x.double().cpu().numpy())
-        return out
-    finally:
-        model.train(was_training)
+def predictions(model: MovementModel, demos: Demonstrations) -> dict[str, np.ndarray]:
+    """The two evaluation paths of ``model`` on ``demos`` in original units.
+
+    Returns:
+        {"recon": (N, T, D), "gen": (N, T, D)}; "gen" only for models with dynamics.
+    """
+    pred = predict(model, demos)
+    out = {"recon": pred.recon}
+    if pred.gen is not None:
+        out["gen"] = pred.gen
+    return out
 
 
-def errors_per_demo(model: torch.nn.Module, demos: Demonstrations) -> dict[str, np.ndarray]:
+def errors_per_demo(model: MovementModel, demos: Demonstrations) -> dict[str, np.ndarray]:
     """{"recon": (N,), "gen": (N,)} MSE of every demonstration over steps and joints."""
     pred = predictions(model, demos)
     return {k: ((v - demos.values) ** 2).mean(axis=(1, 2)) for k, v in pred.items()}
@@ -62,8 +51,12 @@ def errors_per_demo(model: torch.nn.Module, demos: Demonstrations) -> dict[str, 
 def metrics_from_errors(
     errors: Mapping[str, np.ndarray], labels: Sequence[str], prefix: str = "val"
 ) -> dict[str, float]:
-    """Per-demonstration errors -> {"<prefix>/<path>_mse": .., "<prefix>/<path>_mse/<class>": ..}
-    (and ``<prefix>/<path>_sd``, the standard deviation over demonstrations)."""
+    """Per-demonstration errors -> overall and per-class metrics.
+
+    Returns:
+        ``{"<prefix>/<path>_mse": .., "<prefix>/<path>_mse/<class>": ..}`` and
+        ``<prefix>/<path>_sd``, the standard deviation over demonstrations.
+    """
     labels_arr = np.asarray(labels)
     out: dict[str, float] = {}
     for path, err in errors.items():
@@ -74,9 +67,7 @@ def metrics_from_errors(
     return out
 
 
-def evaluate(
-    model: torch.nn.Module, demos: Demonstrations, prefix: str = "val"
-) -> dict[str, float]:
+def evaluate(model: MovementModel, demos: Demonstrations, prefix: str = "val") -> dict[str, float]:
     """Reconstruction and generation MSE in original units, overall and per movement type.
 
     Returns keys ``<prefix>/recon_mse``, ``<prefix>/gen_mse`` (no ``gen`` for the plain VAE),
@@ -98,6 +89,8 @@ def results_table(
         results: {method: metrics dict as :func:`evaluate` returns}.
         classes: the movement types (columns); None: those found in the metrics.
         prefix: the metric prefix (``val``, ``train``, ``test``).
+        paths: the evaluation paths (rows), in order; missing ones are skipped.
+        unit: the unit named in the title line.
     """
     if classes is None:
         found: set[str] = set()

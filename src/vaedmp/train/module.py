@@ -20,7 +20,7 @@ import torch
 
 from vaedmp.data.batch import Batch
 from vaedmp.data.demos import Demonstrations
-from vaedmp.models.base import MovementModel
+from vaedmp.models.base import MovementModel, model_input
 from vaedmp.train.evaluate import evaluate
 
 #: names of the whole-demonstration metrics; a loss term with one of them is logged as batch_<name>
@@ -63,15 +63,15 @@ class MovementModule(pl.LightningModule):
 
     # ------------------------------------------------------------------ training
     def on_fit_start(self) -> None:
+        """Fit a closed-form model (``trainable = False``) to all training demonstrations."""
         if not self.model.trainable:
             if self.demos_train is None:
                 raise ValueError("a closed-form model needs demos_train")
-            x = torch.as_tensor(
-                self.demos_train.normalised(), dtype=torch.float32, device=self.device
-            )
-            self.model.fit_closed_form(x)  # (N, T, D)
+            x = model_input(self.model, self.demos_train.normalised())  # (N, T, D)
+            self.model.fit_closed_form(x)
 
     def training_step(self, batch: Batch, batch_idx: int):
+        """The loss at the current annealing weight (None for a closed-form model: no step)."""
         b = len(batch)
         if not self.model.trainable:  # closed form: evaluate the loss, take no step
             with torch.no_grad():
@@ -84,19 +84,24 @@ class MovementModule(pl.LightningModule):
         return loss
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        """Accumulate the loss at c = 1 on validation subsequences."""
         loss, terms = self.model.loss(batch, 1.0)
         self._accumulate("val", loss, terms, len(batch))
 
     def on_train_epoch_start(self) -> None:
+        """Reset the training sums."""
         self._sums["train"] = {}
 
     def on_train_epoch_end(self) -> None:
+        """Log the epoch means of the training loss and its terms."""
         self.log_dict(self.epoch_means("train"), on_step=False, on_epoch=True)
 
     def on_validation_epoch_start(self) -> None:
+        """Reset the validation sums."""
         self._sums["val"] = {}
 
     def on_validation_epoch_end(self) -> None:
+        """Log the validation means and the whole-demonstration errors of ``demos_val``."""
         if self.trainer.sanity_checking:
             return
         metrics = self.epoch_means("val")
@@ -138,6 +143,7 @@ class MovementModule(pl.LightningModule):
         }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """Restore the random states :meth:`on_save_checkpoint` kept."""
         import ast
         import random
 
@@ -151,6 +157,7 @@ class MovementModule(pl.LightningModule):
         random.setstate(ast.literal_eval(rng["python"]))
 
     def configure_optimizers(self):
+        """AdamW over the trainable parameters (None for a closed-form model)."""
         params = [p for p in self.model.parameters() if p.requires_grad]
         if not self.model.trainable or not params:
             return None

@@ -4,18 +4,22 @@ Trains the three methods on the same DeepMimic data and split (several movement 
 model). The AE-DMP twin (family ``ae_dmp_twin``) is VAE-DMP without its noise -- the same MLP_w,
 latent DMP and l_sub training -- so the comparison shows what the variational parts add; the
 paper's own baseline AE-DMP [5] (family ``ae_dmp``) holds one movement type per model and is
-left to ``configs/ae_dmp.yaml`` and the learning experiment. The quickstart prints the validation
-reconstruction and generation errors (radians^2) per method and movement type, logs every run to
-MLflow (experiment ``quickstart``), writes a Rerun recording of the three methods against the
-ground truth and says how to open both.
+left to ``configs/ae_dmp.yaml`` and the learning experiment. The quickstart reports the
+validation reconstruction and generation errors (radians^2) per method and movement type, logs
+every run to MLflow (experiment ``quickstart``), writes a Rerun recording of the three methods
+against the ground truth and says how to open both. Progress goes to the ``vaedmp`` logger; the
+report is returned for the command to print.
 """
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 EXPERIMENT = "quickstart"
 LATENT_DIM = 5
@@ -46,7 +50,28 @@ METHODS: tuple[tuple[str, dict[str, Any], dict[str, Any]], ...] = (
 DEFAULT_EPOCHS = 150
 
 
+@dataclass
+class QuickstartResult:
+    """What :func:`quickstart` returns.
+
+    Attributes:
+        metrics: {method: the metrics of its run}.
+        report: the result tables, what they mean and how to open MLflow and Rerun (the text
+            ``vaedmp quickstart`` prints).
+        runs: {method: MLflow run id}.
+        tracking_uri: the MLflow tracking URI of the runs.
+        recording: the Rerun recording (None when the data has no validation split).
+    """
+
+    metrics: dict[str, dict[str, float]]
+    report: str
+    runs: dict[str, str]
+    tracking_uri: str
+    recording: Path | None = None
+
+
 def method_config(name: str, model: dict[str, Any], trainer: dict[str, Any], epochs: int) -> dict:
+    """The run config of one quickstart method (``name`` is its display name)."""
     return {
         "name": EXPERIMENT,
         "seed": 0,
@@ -66,35 +91,83 @@ def quickstart(
     tracking_uri: str | None = None,
     out: str | Path = "quickstart_out",
     progress: bool = True,
-) -> dict[str, dict[str, float]]:
-    """Train the three methods, print the table, log to MLflow, write the recording.
+) -> QuickstartResult:
+    """Train the three methods, log them to MLflow, write the recording and the report.
 
-    Returns {method: metrics}."""
-    from vaedmp.train.api import train
+    Args:
+        epochs: training epochs of the two learned models (default :data:`DEFAULT_EPOCHS`).
+        tracking_uri: MLflow URI (default: SQLite in ``out``).
+        out: the output folder (MLflow store, checkpoints, recording).
+        progress: Lightning's progress output of every run.
+
+    Returns:
+        The metrics, run ids and recording, and the report text to print.
+    """
+    from vaedmp.train.callbacks import logger_level
     from vaedmp.train.evaluate import results_table
 
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     uri = tracking_uri or f"sqlite:///{out / 'mlflow.db'}"
     n_epochs = DEFAULT_EPOCHS if epochs is None else int(epochs)
-    say = _printer()
-    # the quickstart prints its own progress lines: keep Lightning's start-up notices out of them
-    import logging
-
-    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
-    say(
+    log.info(
         "quickstart: VAE-DMP, the AE-DMP twin (VAE-DMP without noise) and a joint-space DMP on "
-        f"the DeepMimic humanoid clips ({n_epochs} epochs, latent size {LATENT_DIM})"
+        "the DeepMimic humanoid clips (%d epochs, latent size %d)",
+        n_epochs,
+        LATENT_DIM,
     )
+    t_start = time.perf_counter()
+    # the quickstart logs its own progress lines: keep Lightning's start-up notices out of them
+    with logger_level("lightning.pytorch", logging.WARNING):
+        results, models, runs, demos_val = _train_methods(n_epochs, uri, out, progress)
+    classes = sorted(set(demos_val.labels)) if demos_val is not None else None
+    table = results_table(results, classes, prefix="val")
+    lines = [
+        table,
+        results_table(results, None, prefix="train"),
+        "VAE-DMP and the AE-DMP twin (VAE-DMP without its noise, not the paper's AE-DMP [5])\n"
+        "encode held-out demonstrations with one shared model; the joint-space DMP is fitted\n"
+        "to each demonstration it is shown (one DMP per movement), so its error is imitation of\n"
+        "that demonstration, not generalisation from the others.",
+    ]
+    rrd = None
+    if demos_val is not None:
+        from vaedmp.data.demos import one_per_class
+        from vaedmp.viz.compare import record_models
+
+        log.info("writing the Rerun recording (the three methods vs ground truth)")
+        rrd = record_models(
+            out / "quickstart.rrd",
+            demos_val,
+            models,
+            metadata={"runs": runs, "experiment": EXPERIMENT},
+            indices=one_per_class(demos_val.labels),  # one demonstration per type, side by side
+        )
+        _log_everywhere(uri, runs, rrd, table)
+    lines += [
+        "",
+        f"finished in {time.perf_counter() - t_start:.0f} s",
+        f"MLflow:  mlflow ui --backend-store-uri {uri}   (experiment '{EXPERIMENT}')",
+    ]
+    if rrd is not None:
+        lines.append(f"Rerun:   rerun {rrd}")
+    return QuickstartResult(
+        metrics=results, report="\n".join(lines), runs=runs, tracking_uri=uri, recording=rrd
+    )
+
+
+def _train_methods(n_epochs: int, uri: str, out: Path, progress: bool):
+    """Train every method of :data:`METHODS`: (metrics, models, run ids, validation demos)."""
+    from vaedmp.train.api import train
+
     results: dict[str, dict[str, float]] = {}
     models: dict[str, Any] = {}
     runs: dict[str, str] = {}
     demos_val = None
-    t_start = time.perf_counter()
     for i, (name, model, trainer) in enumerate(METHODS, 1):
         cfg = method_config(name, model, trainer, n_epochs)
         t0 = time.perf_counter()
-        say(f"[{i}/{len(METHODS)}] training {name} ({model['family']})")
+        log.info("[%d/%d] training %s (%s)", i, len(METHODS), name, model["family"])
         res = train(
             cfg,
             tracking_uri=uri,
@@ -107,42 +180,14 @@ def quickstart(
         models[name] = res.model
         runs[name] = res.run_id
         demos_val = res.datamodule.demos_val
-        say(
-            f"      done in {time.perf_counter() - t0:.1f} s: val recon {res.metrics.get('val/recon_mse', float('nan')):.5f}"
-            f", gen {res.metrics.get('val/gen_mse', float('nan')):.5f} rad^2 (run {res.run_id})"
+        log.info(
+            "      done in %.1f s: val recon %.5f, gen %.5f rad^2 (run %s)",
+            time.perf_counter() - t0,
+            res.metrics.get("val/recon_mse", float("nan")),
+            res.metrics.get("val/gen_mse", float("nan")),
+            res.run_id,
         )
-    classes = sorted(set(demos_val.labels)) if demos_val is not None else None
-    table = results_table(results, classes, prefix="val")
-    print()
-    print(table)
-    print(results_table(results, None, prefix="train"))
-    print(
-        "VAE-DMP and the AE-DMP twin (VAE-DMP without its noise, not the paper's AE-DMP [5])\n"
-        "encode held-out demonstrations with one shared model; the joint-space DMP is fitted\n"
-        "to each demonstration it is shown (one DMP per movement), so its error is imitation of\n"
-        "that demonstration, not generalisation from the others."
-    )
-    rrd = None
-    if demos_val is not None:
-        from vaedmp.viz.recording import record_models
-
-        say("writing the Rerun recording (the three methods vs ground truth)")
-        from vaedmp.train.api import one_per_class
-
-        rrd = record_models(
-            out / "quickstart.rrd",
-            demos_val,
-            models,
-            metadata={"runs": runs, "experiment": EXPERIMENT},
-            indices=one_per_class(demos_val),  # one demonstration per movement type, side by side
-        )
-        _log_everywhere(uri, runs, rrd, table)
-    print()
-    print(f"finished in {time.perf_counter() - t_start:.0f} s")
-    print(f"MLflow:  mlflow ui --backend-store-uri {uri}   (experiment '{EXPERIMENT}')")
-    if rrd is not None:
-        print(f"Rerun:   rerun {rrd}")
-    return results
+    return results, models, runs, demos_val
 
 
 def _log_everywhere(uri: str, runs: dict[str, str], rrd: Path, table: str) -> None:
@@ -152,10 +197,3 @@ def _log_everywhere(uri: str, runs: dict[str, str], rrd: Path, table: str) -> No
     for run_id in runs.values():
         tracking.log_file(cl, run_id, rrd)
         tracking.log_text(cl, run_id, table, "quickstart_table.txt")
-
-
-def _printer():
-    def say(msg: str) -> None:
-        print(msg, file=sys.stdout, flush=True)
-
-    return say

@@ -32,14 +32,18 @@ def resolve_uri(uri: str | None = None) -> str:
 
 
 def client(uri: str):
+    """An ``MlflowClient`` on the tracking URI ``uri``."""
     from mlflow.tracking import MlflowClient
 
     return MlflowClient(tracking_uri=uri)
 
 
 def artifact_location(uri: str, name: str) -> str | None:
-    """Where a new experiment's artifacts go: beside a SQLite store (``<db dir>/mlruns/<name>``),
-    not in whatever the working directory happens to be; None (the server decides) otherwise."""
+    """Where a new experiment's artifacts go.
+
+    Beside a SQLite store (``<db dir>/mlruns/<name>``), not in whatever the working directory
+    happens to be; None (the server decides) for other stores.
+    """
     if not uri.startswith("sqlite:///"):
         return None
     db = Path(uri[len("sqlite:///") :])
@@ -56,7 +60,7 @@ def experiment_id(cl, name: str) -> str:
         return cl.create_experiment(
             name, artifact_location=artifact_location(cl.tracking_uri, name)
         )
-    except Exception:  # noqa: BLE001 - another process created it first
+    except Exception:  # another process created it first (re-raised otherwise)
         exp = cl.get_experiment_by_name(name)
         if exp is None:
             raise
@@ -67,7 +71,7 @@ def get_run(cl, run_id: str):
     """The MLflow run ``run_id``; unknown ids raise VaedmpError naming them."""
     try:
         return cl.get_run(run_id)
-    except Exception as exc:  # noqa: BLE001 - MlflowException for unknown or malformed ids
+    except Exception as exc:  # MlflowException for unknown or malformed ids, re-raised
         raise VaedmpError(f"no MLflow run {run_id!r} in the tracking store ({exc})") from exc
 
 
@@ -81,6 +85,7 @@ def log_params(cl, run_id: str, params: dict[str, str]) -> None:
 
 
 def log_metrics(cl, run_id: str, metrics: dict[str, float], step: int) -> None:
+    """Log the finite metrics at ``step`` in batches of 500 (one timestamp for all)."""
     import math
     import time
 
@@ -93,10 +98,12 @@ def log_metrics(cl, run_id: str, metrics: dict[str, float], step: int) -> None:
 
 
 def log_text(cl, run_id: str, text: str, name: str) -> None:
+    """Log ``text`` as the artifact file ``name``."""
     cl.log_text(run_id, text, name)
 
 
 def log_file(cl, run_id: str, path: str | Path, artifact_dir: str | None = None) -> None:
+    """Log the file ``path`` as an artifact (under ``artifact_dir``)."""
     cl.log_artifact(run_id, str(path), artifact_dir)
 
 
@@ -111,7 +118,7 @@ def download(run_id: str, artifact: str, uri: str, dst: str | Path | None = None
                 run_id=run_id, artifact_path=artifact, dst_path=str(dst), tracking_uri=uri
             )
         )
-    except Exception as exc:  # noqa: BLE001 - missing artifact
+    except Exception as exc:  # a missing artifact, re-raised as VaedmpError
         raise VaedmpError(f"MLflow run {run_id!r} has no artifact {artifact!r} ({exc})") from exc
 
 
@@ -131,4 +138,5 @@ def failure_status(exc: BaseException) -> str:
 
 
 def run_tags(run: Any) -> dict[str, str]:
+    """The tags of an MLflow ``Run`` as a plain dict."""
     return dict(run.data.tags)

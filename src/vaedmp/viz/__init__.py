@@ -1,1 +1,1 @@
-"""vaedmp.viz"""
+"""Figures and Rerun recordings of data sets, trained models and experiments."""

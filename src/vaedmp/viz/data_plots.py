@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vaedmp.data.demos import Demonstrations
+from vaedmp.data.demos import Demonstrations, most_moving_joints
+from vaedmp.viz.style import label_colors
 
 
 def _pyplot():
@@ -23,19 +24,12 @@ def _pyplot():
     return plt
 
 
-def _label_colours(labels: list[str]) -> dict[str, tuple]:
-    plt = _pyplot()
-    classes = sorted(set(labels))
-    cmap = plt.get_cmap("tab10" if len(classes) <= 10 else "tab20")
-    return {c: cmap(i % cmap.N) for i, c in enumerate(classes)}
-
-
 def main_dims(demos: Demonstrations, max_dims: int) -> list[int]:
-    """Indices of the ``max_dims`` dimensions that move most (largest range), in their order."""
-    if demos.n_dims <= max_dims:
-        return list(range(demos.n_dims))
-    span = demos.values.max((0, 1)) - demos.values.min((0, 1))  # (D,)
-    return sorted(np.argsort(-span, kind="stable")[:max_dims].tolist())
+    """Indices of the ``max_dims`` dimensions that move most, in index order.
+
+    The rule is :func:`vaedmp.data.demos.most_moving_joints` (largest variance).
+    """
+    return sorted(most_moving_joints(demos.values, max_dims))
 
 
 def plot_trajectories(
@@ -47,6 +41,7 @@ def plot_trajectories(
         demos: the data set, values (N, T, D) in original units.
         path: the PNG to write (folders are created).
         max_dims: at most this many subplots.
+        dpi: the PNG's resolution.
 
     Returns:
         The written path.
@@ -60,7 +55,7 @@ def plot_trajectories(
     fig, axes = plt.subplots(
         nrows, ncols, figsize=(3.6 * ncols, 2.5 * nrows + 0.8), squeeze=False, sharex=True
     )
-    colours = _label_colours(demos.labels)
+    colours = label_colors(demos.labels)
     t = demos.times  # (T,)
     for ax, j in zip(axes.flat, dims):
         for i in range(demos.n_demos):
@@ -116,7 +111,9 @@ def plot_poses(
         path: the PNG to write.
         demo: which demonstration.
         n_frames: how many evenly spaced time steps to draw.
-        elev, azim: the 3D view angles in degrees (azim None: a view chosen for the kind).
+        dpi: the PNG's resolution.
+        elev: the 3D view's elevation in degrees.
+        azim: the 3D view's azimuth in degrees (None: a view chosen for the kind).
 
     Returns:
         The written path.
@@ -138,7 +135,7 @@ def plot_poses(
     lo, hi = pts.reshape(-1, 3).min(0), pts.reshape(-1, 3).max(0)
     centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-6) * 1.05
     fig = plt.figure(figsize=(2.9 * len(steps), 3.4))
-    colour = _label_colours(demos.labels)[demos.labels[demo]]
+    colour = label_colors(demos.labels)[demos.labels[demo]]
     for k, s in enumerate(steps):
         ax = fig.add_subplot(1, len(steps), k + 1, projection="3d")
         p = pts[s]  # (J, 3)

@@ -15,17 +15,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+
+from vaedmp.viz.style import label_colors
 
 DPI = 110
 matplotlib.rcParams.update({"axes.titlesize": 9, "figure.titlesize": 10})
-
-
-def class_colours(classes: Sequence[str]) -> dict[str, tuple]:
-    """One stable colour per movement type (tab10)."""
-    cmap = plt.get_cmap("tab10")
-    return {c: cmap(i % 10) for i, c in enumerate(classes)}
 
 
 def _save(fig, path: str | Path) -> Path:
@@ -35,6 +31,22 @@ def _save(fig, path: str | Path) -> Path:
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
+
+
+def _plot_by_class(ax, z: np.ndarray, labels: Sequence[str], fmt: str, dims=(0, 1), **style):
+    """Each trajectory ``z[n, :, dims]`` in its class colour, each class named once in the legend.
+
+    Returns:
+        The class colours (label -> RGB).
+    """
+    colours = label_colors(labels)
+    seen = set()
+    for n in range(z.shape[0]):
+        c = labels[n]
+        coords = [z[n, :, d] for d in dims]
+        ax.plot(*coords, fmt, color=colours[c], label=None if c in seen else c, **style)
+        seen.add(c)
+    return colours
 
 
 def error_bars(
@@ -51,8 +63,17 @@ def error_bars(
     """Grouped bars (Fig. 4): one group per movement, one bar per method, error bars = SD.
 
     Args:
-        mean, sd: (len(methods), len(movements)) values.
+        path: the PNG to write.
+        movements: the movement types, one group each.
+        methods: the methods, one bar in each group.
+        mean: (len(methods), len(movements)) bar heights.
+        sd: (len(methods), len(movements)) standard deviations (the error bars).
         reference: {name: (len(movements),)} drawn as horizontal ticks over each group (e.g. PCA).
+        title: the figure title.
+        ylabel: the y axis label (log scale).
+
+    Returns:
+        The written path.
     """
     mean, sd = np.asarray(mean, float), np.asarray(sd, float)
     n_m, n_c = len(methods), len(movements)
@@ -107,31 +128,23 @@ def latent_trajectories(
     """2D latent trajectories coloured by movement, one panel per model (Fig. 5, 6).
 
     Args:
+        path: the PNG to write.
         panels: {model name: (N, T, Z >= 2) latent trajectories} (the first two dims are drawn).
         labels: N movement types.
+        title: the figure title.
+
+    Returns:
+        The written path.
     """
-    colours = class_colours(sorted(set(labels)))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
     for ax, (name, z) in zip(axes[0], panels.items()):
         z = np.asarray(z)
-        seen = set()
+        colours = _plot_by_class(ax, z, labels, "-", lw=1.0, alpha=0.8)
         for n in range(z.shape[0]):
-            c = labels[n]
-            ax.plot(
-                z[n, :, 0],
-                z[n, :, 1],
-                "-",
-                color=colours[c],
-                lw=1.0,
-                alpha=0.8,
-                label=None if c in seen else c,
-            )
-            ax.plot(z[n, :, 0], z[n, :, 1], ".", color=colours[c], ms=3)
-            ax.plot(z[n, 0, 0], z[n, 0, 1], "o", color=colours[c], mfc="white", ms=5)
-            seen.add(c)
-        ax.set_xlabel("$z_1$")
-        ax.set_ylabel("$z_2$")
-        ax.set_title(name)
+            c = colours[labels[n]]
+            ax.plot(z[n, :, 0], z[n, :, 1], ".", color=c, ms=3)
+            ax.plot(z[n, 0, 0], z[n, 0, 1], "o", color=c, mfc="white", ms=5)
+        ax.set(xlabel="$z_1$", ylabel="$z_2$", title=name)
         ax.legend(fontsize=7)
     if title:
         fig.suptitle(title)
@@ -139,26 +152,21 @@ def latent_trajectories(
 
 
 def latent_3d(path: str | Path, z: np.ndarray, labels: Sequence[str], *, title: str = "") -> Path:
-    """3D latent trajectories coloured by movement (Fig. 7). z: (N, T, Z >= 3)."""
-    colours = class_colours(sorted(set(labels)))
+    """3D latent trajectories coloured by movement (Fig. 7).
+
+    Args:
+        path: the PNG to write.
+        z: (N, T, Z >= 3) latent trajectories (the first three dims are drawn).
+        labels: N movement types.
+        title: the axes title.
+
+    Returns:
+        The written path.
+    """
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
-    seen = set()
-    for n in range(z.shape[0]):
-        c = labels[n]
-        ax.plot(
-            z[n, :, 0],
-            z[n, :, 1],
-            z[n, :, 2],
-            color=colours[c],
-            lw=1.0,
-            label=None if c in seen else c,
-        )
-        seen.add(c)
-    ax.set_xlabel("$z_1$")
-    ax.set_ylabel("$z_2$")
-    ax.set_zlabel("$z_3$")
-    ax.set_title(title)
+    _plot_by_class(ax, z, labels, "-", dims=(0, 1, 2), lw=1.0)
+    ax.set(xlabel="$z_1$", ylabel="$z_2$", zlabel="$z_3$", title=title)
     ax.legend(fontsize=7)
     return _save(fig, path)
 
@@ -176,33 +184,24 @@ def heat_map(
     """A scalar field over a 2D latent grid with demonstrations on top (Fig. 8).
 
     Args:
+        path: the PNG to write.
         extent: (z1_min, z1_max, z2_min, z2_max).
         values: (G2, G1) field, rows along z2.
-        z_demos: (N, T, 2) latent demonstrations to draw on top.
+        z_demos: (N, T, 2) latent demonstrations to draw on top (with ``labels``).
+        labels: N movement types of ``z_demos`` (their colours).
+        title: the axes title.
+        cbar_label: the colour bar's label.
+
+    Returns:
+        The written path.
     """
     fig, ax = plt.subplots(figsize=(5.6, 4.6))
     im = ax.imshow(values, origin="lower", extent=extent, cmap="gray", aspect="auto")
     fig.colorbar(im, ax=ax, label=cbar_label)
     if z_demos is not None and labels is not None:
-        colours = class_colours(sorted(set(labels)))
-        seen = set()
-        for n in range(z_demos.shape[0]):
-            c = labels[n]
-            ax.plot(
-                z_demos[n, :, 0],
-                z_demos[n, :, 1],
-                ".",
-                ms=3,
-                color=colours[c],
-                label=None if c in seen else c,
-            )
-            seen.add(c)
+        _plot_by_class(ax, z_demos, labels, ".", ms=3)
         ax.legend(fontsize=7, loc="upper right")
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    ax.set_xlabel("$z_1$")
-    ax.set_ylabel("$z_2$")
-    ax.set_title(title)
+    ax.set(xlim=extent[:2], ylim=extent[2:], xlabel="$z_1$", ylabel="$z_2$", title=title)
     return _save(fig, path)
 
 
@@ -219,11 +218,16 @@ def postures(
     """Decoded skeletons on a latent grid, shaded by prior density (Fig. 9).
 
     Args:
+        path: the PNG to write.
         grid: (G, G, 2) latent coordinates of the grid points.
         points: (G, G, J, 3) joint positions (metres) of the decoded pose at each grid point.
         bone_pairs: (parent, child) index pairs into J.
         density: (G, G) prior density N(z; 0, I) at each grid point.
         view: the two position axes drawn (default x forward, y up: a side view).
+        title: the axes title.
+
+    Returns:
+        The written path.
     """
     g1, g2 = grid.shape[:2]
     fig, ax = plt.subplots(figsize=(1.1 * g1 + 1.5, 1.1 * g2 + 0.8))
@@ -254,9 +258,7 @@ def postures(
                 fontsize=8,
                 color="0.35",
             )
-    ax.set_xlabel("$z_1$")
-    ax.set_ylabel("$z_2$")
-    ax.set_aspect("equal")
+    ax.set(xlabel="$z_1$", ylabel="$z_2$", aspect="equal")
     ax.set_title(title, fontsize=11)
     return _save(fig, path)
 
@@ -276,11 +278,19 @@ def switching(
     """Movement switching in latent space and in one joint over time (Fig. 10).
 
     Args:
+        path: the PNG to write.
         times: (T,) seconds.
+        start: the first step of the switch window (marked).
+        end: the last step of the switch window.
         latent: {name: (T, Z >= 2)} latent trajectories (demo A, demo B, switched, goal only).
         joint: {name: (T,)} one joint's angle (radians) for the same curves.
         plane: x label, y label and title of the left panel (a joint-space DMP has no latent
             space: pass two joints' angles in ``latent`` and name them here).
+        joint_name: the joint of ``joint`` (the right panel's y label).
+        title: the figure title.
+
+    Returns:
+        The written path.
     """
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     styles = {
@@ -294,17 +304,13 @@ def switching(
         axes[0].plot(z[:, 0], z[:, 1], ls, color=col, label=name, lw=1.3)
         if k >= 2:
             axes[0].plot(z[start : end + 1, 0], z[start : end + 1, 1], "o", color=col, ms=3)
-    axes[0].set_xlabel(plane[0])
-    axes[0].set_ylabel(plane[1])
-    axes[0].set_title(plane[2])
+    axes[0].set(xlabel=plane[0], ylabel=plane[1], title=plane[2])
     axes[0].legend(fontsize=7)
     for k, (name, q) in enumerate(joint.items()):
         col, ls = styles.get(k, (None, "-"))
         axes[1].plot(times, q, ls, color=col, label=name, lw=1.3)
     axes[1].axvspan(times[start], times[end], color="gray", alpha=0.15, label="switch window")
-    axes[1].set_xlabel("time (s)")
-    axes[1].set_ylabel(f"{joint_name} (rad)")
-    axes[1].set_title("joint space")
+    axes[1].set(xlabel="time (s)", ylabel=f"{joint_name} (rad)", title="joint space")
     axes[1].legend(fontsize=7)
     if title:
         fig.suptitle(title)
@@ -322,9 +328,14 @@ def end_effector_paths(
     """End-effector paths in the x-y plane (Fig. 11, 12).
 
     Args:
+        path: the PNG to write.
         demos: (N, T, 3) demonstrated paths (grey).
         paths: {name: (T, 3)} generated paths.
         optimal: {name: (T, 3)} straight-line optimal paths (dashed).
+        title: the axes title.
+
+    Returns:
+        The written path.
     """
     fig, ax = plt.subplots(figsize=(5.6, 5.2))
     for n in range(demos.shape[0]):
@@ -352,10 +363,7 @@ def end_effector_paths(
     for name, p in paths.items():
         ax.plot(p[:, 0], p[:, 1], "-", lw=1.6, label=name)
         ax.plot(p[-1, 0], p[-1, 1], "x", color="black")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_aspect("equal")
-    ax.set_title(title)
+    ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=title)
     ax.legend(fontsize=7)
     return _save(fig, path)
 
@@ -372,8 +380,15 @@ def joint_trajectories(
     """One panel per joint with every curve and the joint limits (Fig. 12).
 
     Args:
+        path: the PNG to write.
+        times: (T,) seconds.
         curves: {name: (T, D)} joint trajectories in radians.
+        joint_names: the D joint names (panel titles).
         limits: (D, 2) lower/upper bounds, drawn as red lines.
+        title: the figure title.
+
+    Returns:
+        The written path.
     """
     d = len(joint_names)
     cols = 3 if d > 4 else d
@@ -398,4 +413,50 @@ def joint_trajectories(
     axes[0][0].legend(fontsize=7)
     if title:
         fig.suptitle(title)
+    return _save(fig, path)
+
+
+def reconstruction_figure(
+    path: str | Path,
+    model,
+    demos,
+    indices: Sequence[int],
+    n_joints: int = 4,
+) -> Path:
+    """Ground truth, reconstruction and generation of a few demonstrations, in radians.
+
+    Rows are the demonstrations ``indices`` (one per class in ``train()``), columns the most
+    moving joints; generation is drawn where the model has dynamics.
+
+    Args:
+        path: the PNG to write.
+        model: a trained :class:`~vaedmp.models.base.MovementModel`.
+        demos: the :class:`~vaedmp.data.demos.Demonstrations` the indices point into.
+        indices: which demonstrations to draw.
+        n_joints: how many joints (columns), at most D.
+
+    Returns:
+        ``path``.
+    """
+    from vaedmp.data.demos import most_moving_joints
+    from vaedmp.models.base import predict
+
+    sub = demos.subset(list(indices))
+    pred = predict(model, sub)
+    joints = most_moving_joints(sub.values, n_joints)
+    rows, cols = len(indices), len(joints)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.2 * rows), squeeze=False)
+    t = sub.times
+    for r in range(rows):
+        for c, j in enumerate(joints):
+            ax = axes[r][c]
+            ax.plot(t, sub.values[r, :, j], "k-", lw=1.5, label="ground truth")
+            ax.plot(t, pred.recon[r, :, j], "C0--", lw=1.2, label="reconstruction")
+            if pred.gen is not None:
+                ax.plot(t, pred.gen[r, :, j], "C1:", lw=1.2, label="generation")
+            ax.set_title(f"{sub.labels[r]}: {sub.joint_names[j]}", fontsize=8)
+            ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=6)
+    fig.supxlabel("time (s)", fontsize=8)
+    fig.supylabel("rad", fontsize=8)
     return _save(fig, path)

@@ -1,7 +1,7 @@
 """``vaedmp data list | show | fetch-cmu``: look at the data sources.
 
-This module only builds the parser; the readers, numpy and matplotlib are imported inside the
-command functions so that ``vaedmp data --help`` answers fast.
+The readers, numpy and matplotlib are imported inside the command functions so that
+``vaedmp data --help`` answers fast.
 """
 
 from __future__ import annotations
@@ -95,6 +95,7 @@ def parse_options(items: list[str]) -> dict:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    """Print the built-in sources, the accepted file types and the DeepMimic clips."""
     from vaedmp.data.sources import list_sources
 
     sources = list_sources()
@@ -128,6 +129,7 @@ def _out_name(name: str) -> str:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    """Print a data set's summary and write its trajectory and pose figures."""
     from pathlib import Path
 
     from vaedmp.data.sources import load_demonstrations, resolve_source
@@ -162,6 +164,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_fetch(args: argparse.Namespace) -> int:
+    """Download a CMU subject's skeleton and trials."""
     from vaedmp.data.fetch import fetch_cmu
 
     kwargs = {"timeout": args.timeout}

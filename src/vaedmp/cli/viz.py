@@ -1,12 +1,11 @@
 """``vaedmp record`` and ``vaedmp view``: write a comparison recording, open it in Rerun.
 
-This module only builds the parser and holds small process helpers; rerun, torch and mlflow are
-imported inside the functions so that ``vaedmp --help`` answers fast.
+This module builds the parsers and holds the viewer's process handling; rerun, torch and mlflow
+are imported inside the functions so that ``vaedmp --help`` answers fast.
 
 - ``vaedmp record --run RUN_ID [--compare RUN_ID ...] [--tracking-uri URI] [--demos 0,3] -o f.rrd``
-  loads the runs (``train.api.load_run``), takes the first run's data as the ground truth and
-  writes :func:`vaedmp.viz.recording.write_recording`'s recording, then checks it with
-  ``rerun rrd verify``.
+  loads the runs (``train.runs.load_run``), writes :func:`vaedmp.viz.compare.record_runs`'s
+  recording (the first run's data is the ground truth), then checks it with ``rerun rrd verify``.
 - ``vaedmp view FILE.rrd`` opens the desktop viewer (the ``rerun`` binary shipped with
   rerun-sdk, exec'd in place of this process); ``vaedmp view --web FILE.rrd [--port 9090]`` serves
   the web viewer on 127.0.0.1 from its own process group and stops the whole group on Ctrl-C or
@@ -23,9 +22,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from vaedmp.errors import ConfigError, DataError, VaedmpError
-
-RRD_MAGIC = b"RRF2"
+from vaedmp.errors import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -86,53 +83,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# the rerun binary
-
-
-def rerun_binary() -> Path:
-    """The ``rerun`` executable shipped inside the rerun-sdk wheel (not the Python wrapper, which
-    starts it as a child it does not stop)."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("rerun_cli")
-    if spec is None or spec.origin is None:
-        raise VaedmpError("rerun-sdk is not installed: pip install rerun-sdk")
-    exe = Path(spec.origin).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
-    if not exe.exists():
-        raise VaedmpError(f"the rerun viewer binary is missing at {exe}; reinstall rerun-sdk")
-    return exe
-
-
-def check_rrd(path: str | Path) -> Path:
-    """``path`` as a Path if it is an existing Rerun recording, else a DataError naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError("no such recording file; expected an existing .rrd file", path)
-    with open(path, "rb") as fh:
-        head = fh.read(4)
-    if path.suffix != ".rrd" or head != RRD_MAGIC:
-        raise DataError(
-            f"not a Rerun recording (expected a .rrd file starting with {RRD_MAGIC!r})", path
-        )
-    return path
-
-
-def verify_rrd(path: str | Path, timeout: float = 120.0) -> None:
-    """Run ``rerun rrd verify`` on ``path``; a failure raises DataError with rerun's message."""
-    path = check_rrd(path)
-    proc = subprocess.run(
-        [str(rerun_binary()), "rrd", "verify", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        stdin=subprocess.DEVNULL,
-    )
-    if proc.returncode != 0:
-        msg = (proc.stderr or proc.stdout).strip().splitlines()
-        raise DataError(f"rerun rrd verify failed: {msg[-1] if msg else proc.returncode}", path)
-
-
-# ---------------------------------------------------------------------------------------------
 # record
 
 
@@ -150,14 +100,6 @@ def _indices(text: str | None) -> list[int] | None:
     return out
 
 
-def _config_dict(config: object) -> object:
-    import dataclasses
-
-    if dataclasses.is_dataclass(config) and not isinstance(config, type):
-        return dataclasses.asdict(config)
-    return config
-
-
 def record(
     run_ids: Sequence[str],
     output: str | Path,
@@ -169,66 +111,27 @@ def record(
 ) -> Path:
     """Write a comparison recording of MLflow runs; the first run's data is the ground truth.
 
-    Every model is run on the ground truth normalised with its *own* run's statistics. Runs
-    whose data differ in shape or joint names cannot be compared (ConfigError).
+    Loads each run, writes :func:`vaedmp.viz.compare.record_runs`'s recording and, with
+    ``verify``, checks it with ``rerun rrd verify``.
 
     Returns:
         The recording's path.
     """
-    from vaedmp.train.api import load_run
-    from vaedmp.viz import recording as rec
+    from vaedmp.train.runs import load_run
+    from vaedmp.viz.compare import record_runs
+    from vaedmp.viz.rerun_io import verify_rrd
 
     if not run_ids:
         raise ConfigError("--run", None, "at least one MLflow run id")
     runs = [load_run(r, tracking_uri=tracking_uri) for r in run_ids]
-    gt = runs[0].demos
-    n = gt.n_demos
-    idx = list(range(n)) if indices is None else list(indices)
-    if not idx or any(not 0 <= i < n for i in idx):
-        raise ConfigError("--demos", ",".join(map(str, idx)), f"indices in 0..{n - 1}")
-    sub = gt.subset(idx)
-    tracks, used, meta_runs = [], set(), []
-    for run in runs:
-        d = run.demos
-        if (d.n_steps, d.n_dims, d.joint_names) != (gt.n_steps, gt.n_dims, gt.joint_names):
-            raise ConfigError(
-                "--compare",
-                run.run_id,
-                f"a run on data with the first run's T = {gt.n_steps}, D = {gt.n_dims} and joint names",
-            )
-        family = getattr(run.model, "family", "model")
-        name = rec.FAMILY_NAMES.get(family, family)
-        if rec.slug(name) in used:
-            name = f"{name} {run.run_id[:8]}"
-        used.add(rec.slug(name))
-        tracks.append(rec.model_track(run.model, sub.with_statistics(d.mean, d.scale), name))
-        meta_runs.append(
-            {
-                "method": name,
-                "run_id": run.run_id,
-                "family": family,
-                "data_hash": d.content_hash(),
-                "config": _config_dict(run.config),
-            }
-        )
-    metadata = {"run_id": runs[0].run_id, "runs": meta_runs}
-    if tracking_uri:
-        metadata["tracking_uri"] = tracking_uri
-    path = rec.write_recording(
-        output,
-        sub,
-        tracks,
-        joints=joints,
-        metadata=metadata,
-        demo_ids=idx,
-        classes=gt.classes,
-    )
+    path = record_runs(runs, output, indices=indices, joints=joints, tracking_uri=tracking_uri)
     if verify:
         verify_rrd(path)
     return path
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    """Write (and verify) the comparison recording of ``--run`` and ``--compare``."""
     joints = (
         None if args.joints is None else [j.strip() for j in args.joints.split(",") if j.strip()]
     )
@@ -260,6 +163,8 @@ def start_web_viewer(path: str | Path, port: int = 9090, grpc_port: int = 9876) 
     Returns:
         The process; stop it with :func:`stop_process_group`.
     """
+    from vaedmp.viz.rerun_io import check_rrd, rerun_binary
+
     path = check_rrd(path)
     cmd = [
         str(rerun_binary()),
@@ -322,6 +227,9 @@ def serve_web(path: str | Path, port: int = 9090, grpc_port: int = 9876) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    """Open the recording in the desktop viewer (exec) or serve the web viewer."""
+    from vaedmp.viz.rerun_io import check_rrd, rerun_binary
+
     path = check_rrd(args.file)
     if args.web:
         return serve_web(path, args.port, args.grpc_port)

@@ -1,6 +1,6 @@
 """``vaedmp fit | validate | test | predict | quickstart``: a light argparse front-end.
 
-Nothing heavy is imported here: ``vaedmp fit --help`` answers without importing torch, Lightning
+Nothing heavy is imported at module level: ``vaedmp fit --help`` answers without importing torch, Lightning
 or MLflow (they load inside the command functions). Dotted options ``--section.key value`` (or
 ``--section.key=value``) are collected generically into config overrides, e.g.
 ``vaedmp fit -c configs/humanoid_5d.yaml --model.latent_dim 3 --trainer.max_epochs 50``.
@@ -24,10 +24,13 @@ config overrides:
 
 
 class DottedArgumentParser(argparse.ArgumentParser):
-    """An ArgumentParser that turns ``--section.key value`` options into ``args.overrides``
-    (a list of ``"section.key=value"`` strings) instead of rejecting them."""
+    """An ArgumentParser that collects ``--section.key value`` options instead of rejecting them.
+
+    They land in ``args.overrides`` as a list of ``"section.key=value"`` strings.
+    """
 
     def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        """Parse ``args`` with the dotted options taken out first (see :func:`split_dotted`)."""
         args = list(sys.argv[1:] if args is None else args)
         rest, overrides = split_dotted(args)
         ns, extra = super().parse_known_args(rest, namespace)
@@ -148,6 +151,7 @@ def register(subparsers) -> None:
 
 # ---------------------------------------------------------------------------------- commands
 def cmd_fit(args: argparse.Namespace) -> int:
+    """Train from a config, a sweep trial or a run to resume; print the tables and the run."""
     from vaedmp.errors import VaedmpError
     from vaedmp.train.config import load_config
 
@@ -162,7 +166,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     elif args.config:
         cfg = load_config(args.config, overrides)
     elif args.resume:
-        from vaedmp.train.api import run_config
+        from vaedmp.train.runs import run_config
 
         cfg = load_config(run_config(args.resume, args.tracking_uri), overrides)
     else:
@@ -194,11 +198,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Evaluate a run on its validation split or all demonstrations; log the metrics."""
     from vaedmp.errors import VaedmpError
     from vaedmp.train import tracking
-    from vaedmp.train.api import load_run
     from vaedmp.train.config import parse_override
     from vaedmp.train.evaluate import evaluate, results_table
+    from vaedmp.train.runs import load_run
 
     run = load_run(args.run, args.tracking_uri)
     data_over = _data_overrides(args.overrides, parse_override)
@@ -236,14 +241,14 @@ def _data_overrides(overrides: list[str], parse) -> dict[str, Any]:
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
+    """Write a run's generated or reconstructed trajectories (radians) to an .npz file."""
     from pathlib import Path
 
     import numpy as np
-    import torch
 
     from vaedmp.data.demos import atomic_write_bytes
-    from vaedmp.train.api import load_run
     from vaedmp.train.config import parse_override
+    from vaedmp.train.runs import load_run
 
     run = load_run(args.run, args.tracking_uri)
     dm = run.datamodule(**_data_overrides(args.overrides, parse_override))
@@ -252,23 +257,14 @@ def cmd_predict(args: argparse.Namespace) -> int:
         from vaedmp.errors import VaedmpError
 
         raise VaedmpError("this data split has no validation demonstrations")
-    x = torch.as_tensor(demos.normalised(), dtype=torch.float32)
-    with torch.no_grad():
-        if args.mode == "generate":
-            if not run.model.has_dynamics:
-                raise run.model._no_dynamics()
-            roll = run.model.generate(x)
-            out, z = roll.x, roll.z
-        else:
-            out = run.model.reconstruct(x)
-            z = run.model.encode(x)
+    x, z = _trajectories(run.model, demos, args.mode)
     import io
 
     buf = io.BytesIO()
     np.savez(
         buf,
-        x=demos.to_original(out.double().numpy()),  # (N, T, D) radians
-        z=z.double().numpy(),  # (N, T, Z)
+        x=x,  # (N, T, D) radians
+        z=z,  # (N, T, Z)
         t=demos.times,  # (T,) seconds
         ground_truth=demos.values,
         joint_names=np.array(demos.joint_names),
@@ -287,10 +283,34 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trajectories(model, demos, mode: str) -> tuple:
+    """(x in radians, z) of ``mode`` "generate" or "reconstruct" on ``demos``.
+
+    z is the latent trajectory of the generated movement, or the encoding of the demonstrations
+    for "reconstruct"; for the joint-space DMP (z = x) the normalised joint trajectory.
+    """
+    from vaedmp.models.base import predict
+
+    if mode == "generate" and not model.has_dynamics:
+        raise model._no_dynamics()
+    pred = predict(model, demos)
+    if mode == "generate":
+        x, z = pred.gen, pred.z
+        if model.joint_space:
+            z = demos.to_normalised(x)
+    else:
+        x, z = pred.recon, pred.z_demo if model.has_dynamics else pred.z
+        if model.joint_space:
+            z = demos.normalised()
+    return x, z
+
+
 def cmd_quickstart(args: argparse.Namespace) -> int:
+    """Train the three quickstart models and print their comparison."""
     from vaedmp.train.quickstart import quickstart
 
-    quickstart(
+    result = quickstart(
         epochs=args.epochs, tracking_uri=args.tracking_uri, out=args.out, progress=not args.quiet
     )
+    print(result.report)
     return 0

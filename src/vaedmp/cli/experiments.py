@@ -1,4 +1,8 @@
-"""``vaedmp experiment NAME``, ``vaedmp generate``, ``vaedmp report`` (argparse only here)."""
+"""``vaedmp experiment NAME``, ``vaedmp generate``, ``vaedmp report``.
+
+The experiments, the generalisation functions and the report builder are imported inside the
+command functions so that ``vaedmp --help`` answers fast.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +23,13 @@ SWITCH_RE = re.compile(r"^(?P<a>[^:@]+):(?P<b>[^:@]+)@(?P<s>-?\d+)-(?P<e>-?\d+)$
 
 
 def register(sub) -> None:
+    """Add experiment, generate and report to the ``vaedmp`` parser."""
+    _add_experiment(sub)
+    _add_generate(sub)
+    _add_report(sub)
+
+
+def _add_experiment(sub) -> None:
     p = sub.add_parser(
         "experiment",
         help="run one of the paper's experiments",
@@ -48,6 +59,8 @@ def register(sub) -> None:
     p.add_argument("--tracking-uri", default=None)
     p.set_defaults(func=cmd_experiment)
 
+
+def _add_generate(sub) -> None:
     g = sub.add_parser(
         "generate",
         help="generate joint trajectories from a trained run",
@@ -87,6 +100,8 @@ def register(sub) -> None:
     g.add_argument("--tracking-uri", default=None)
     g.set_defaults(func=cmd_generate)
 
+
+def _add_report(sub) -> None:
     r = sub.add_parser(
         "report",
         help="assemble reports/ from the experiments",
@@ -111,6 +126,7 @@ def register(sub) -> None:
 
 
 def parse_runs(items: list[str]) -> dict[str, str]:
+    """``["ROLE=ID", "ID"]`` -> ``{"ROLE": "ID", "*": "ID"}`` (a bare id stands for every role)."""
     runs: dict[str, str] = {}
     for item in items:
         role, sep, rid = item.partition("=")
@@ -122,6 +138,7 @@ def parse_runs(items: list[str]) -> dict[str, str]:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    """Run one experiment and print what it measured and where it wrote."""
     from vaedmp.experiments import run_experiment
 
     res = run_experiment(
@@ -137,7 +154,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def parse_switch(text: str):
+def parse_switch(text: str) -> tuple[str, str, int, int]:
+    """``"A:B@START-END"`` -> (A, B, START, END), else a ConfigError naming ``--switch``."""
     from vaedmp.errors import ConfigError
 
     m = SWITCH_RE.match(text.strip())
@@ -146,7 +164,8 @@ def parse_switch(text: str):
     return m["a"], m["b"], int(m["s"]), int(m["e"])
 
 
-def parse_goal(text: str):
+def parse_goal(text: str) -> list[float]:
+    """``"v1,v2,..."`` -> the numbers, else a ConfigError naming ``--goal``."""
     from vaedmp.errors import ConfigError
 
     try:
@@ -158,6 +177,7 @@ def parse_goal(text: str):
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    """Generate trajectories (new goal, switch or samples) from a run and export them."""
     from vaedmp import generalize as G
 
     path = G.check_export_path(args.output)  # before any work
@@ -177,7 +197,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         from vaedmp.errors import ConfigError
 
         raise ConfigError("--sample", args.sample, "a positive number of samples")
-    from vaedmp.train.api import load_run
+    from vaedmp.train.runs import load_run
 
     loaded = load_run(args.run, tracking_uri=args.tracking_uri)
     model, demos = loaded.model, loaded.demos
@@ -187,9 +207,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
             model, demos, a, b, s, e, mode="goal_only" if args.goal_only else "blend"
         )
     elif goal is not None:
-        out = G.generate_goal(
-            model, demos, goal, movement=args.movement, goal_mode=goal_mode, settle=args.settle
-        )
+        options = G.GoalOptions(goal_mode=goal_mode, settle=args.settle)
+        out = G.generate_goal(model, demos, goal, options, movement=args.movement)
     else:
         out = G.generate_samples(model, demos, args.sample, sigma=args.sigma, seed=args.seed)
     G.export_trajectories(
@@ -220,8 +239,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def reference_indices(out) -> list[int]:
-    """The demonstration each generated trajectory is compared with in the recording: the
-    movement sent to the new goal, the switch's target B, or a sample's first source."""
+    """The demonstration each generated trajectory is compared with in the recording.
+
+    That is the movement sent to the new goal, the switch's target B, or a sample's first source.
+    """
     meta = out.meta
     m = out.x.shape[0]
     if meta.get("kind") == "switch":
@@ -231,12 +252,14 @@ def reference_indices(out) -> list[int]:
 
 
 def _write_rrd(path: str, out, demos, model, run_id: str) -> None:
-    """The generated trajectories against their reference demonstrations (the recording
-    module's comparison layout: poses, latent, joints, error)."""
-    from vaedmp.viz.recording import MethodTrack, is_joint_space, write_recording
+    """Record the generated trajectories against their reference demonstrations.
+
+    The layout is the comparison recording's: poses, latent, joints, error.
+    """
+    from vaedmp.viz.compare import MethodTrack, write_recording
 
     idx = reference_indices(out)
-    track = MethodTrack("generated", out.x, z=None if is_joint_space(model) else out.z)
+    track = MethodTrack("generated", out.x, z=None if model.joint_space else out.z)
     ref = demos.subset(idx)
     n = out.x.shape[1]
     if n > ref.n_steps:  # a settled movement runs past T: the references hold their last frame
@@ -258,6 +281,7 @@ def _write_rrd(path: str, out, demos, model, run_id: str) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    """Build the report pages (running the experiments unless --from-existing)."""
     from vaedmp.report import build_report
 
     index = build_report(

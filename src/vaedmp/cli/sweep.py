@@ -7,8 +7,8 @@ Forms::
     vaedmp sweep dashboard [--storage URL] [--port 8081] [--host 127.0.0.1]
 
 ``sweep FILE`` and ``sweep status`` share one argparse entry: the first word picks the form
-(``run FILE`` is accepted too). Only argparse is imported here; the work happens in the
-functions below, which import Optuna, MLflow and torch.
+(``run FILE`` is accepted too). Only argparse is imported at module level; the command functions
+import Optuna, MLflow and torch when they run.
 """
 
 from __future__ import annotations
@@ -70,6 +70,7 @@ def _dashboard_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``sweep`` command to the ``vaedmp`` parser."""
     p = subparsers.add_parser(
         "sweep",
         help="Optuna sweeps: run a sweep file | status STUDY | dashboard",
@@ -103,6 +104,7 @@ def parse(args: argparse.Namespace) -> tuple[str, argparse.Namespace]:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Run the form of ``sweep`` that the first word picks."""
     form, ns = parse(args)
     if form == "status":
         return cmd_status(ns)
@@ -112,6 +114,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def cmd_run(ns: argparse.Namespace) -> int:
+    """Run (or continue) a sweep file; exit code 1 when no trial completed."""
     from vaedmp.errors import ConfigError
     from vaedmp.sweep.runner import auto_seed_offset, run_sweep
     from vaedmp.sweep.spec import load_spec
@@ -138,6 +141,7 @@ def cmd_run(ns: argparse.Namespace) -> int:
 
 
 def cmd_status(ns: argparse.Namespace) -> int:
+    """Print a study's trials, states and best trial (a table or JSON)."""
     import json
 
     from vaedmp.sweep.status import format_status, study_status
@@ -148,6 +152,7 @@ def cmd_status(ns: argparse.Namespace) -> int:
 
 
 def cmd_dashboard(ns: argparse.Namespace) -> int:
+    """Start optuna-dashboard on the storage and wait for it (Ctrl-C stops it)."""
     from vaedmp.sweep.status import start_dashboard
 
     proc = start_dashboard(ns.storage, port=ns.port, host=ns.host)

@@ -1,0 +1,7 @@
+"""``python -m vaedmp.cli``: the ``vaedmp`` command."""
+
+import sys
+
+from vaedmp.cli import main
+
+sys.exit(main())

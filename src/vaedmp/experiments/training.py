@@ -1,0 +1,380 @@
+"""The runs an experiment trains: run configs per mode, training or reusing runs, worker processes.
+
+Every model an experiment uses comes from :func:`train_all` (or :func:`train_or_load` for one):
+an ordinary :func:`vaedmp.train.api.train` run in the MLflow experiment ``experiment-<name>``,
+or the run that ``runs`` gives for its role. The run configs are built by :func:`run_config`
+from the sizes of the mode, the ``-c`` config and the experiment's design; configs that two
+experiments share (see ``vaedmp.report.SHARED_RUNS``) come from the same function here.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vaedmp.errors import ConfigError, VaedmpError
+from vaedmp.experiments.common import check_mode
+
+logger = logging.getLogger("vaedmp.experiments")
+
+#: the trainer settings per mode (reduced: seconds; full: the settings that train well on the
+#: embedded clips, as in configs/humanoid_5d.yaml): full mode trains to convergence by the
+#: plateau criterion (relative change of the training loss between two 10-epoch windows below
+#: 1e-3, see vaedmp.train.callbacks.PlateauStopping), with max_epochs as the cap that keeps the
+#: report within its time budget on 2 cores; every page says how many runs converged
+TRAINER = {
+    "reduced": {"max_epochs": 2, "anneal_epochs": 1, "check_val_every_n_epoch": 100},
+    "full": {
+        "max_epochs": 300,
+        "lr": 2e-3,
+        "anneal_epochs": 30,
+        "check_val_every_n_epoch": 1000,
+        "plateau_tol": 1e-3,
+        "plateau_patience": 10,
+    },
+}
+#: model sizes per mode for the humanoid (paper: 200 hidden units, h = 10, K = 50, 70 steps)
+HUMANOID_MODEL = {
+    "reduced": {"hidden": 16, "hidden2": 8, "h": 2, "n_basis": 6, "g_hidden": 8},
+    "full": {"hidden": 200, "h": 10, "n_basis": 50},
+}
+HUMANOID_DATA = {
+    "reduced": {"n_steps": 20, "l_sub": 5, "stride": 3, "batch_size": 64},
+    "full": {"n_steps": 70, "l_sub": 10, "stride": 1, "batch_size": 64},
+}
+#: DeepMimic options per mode: reduced mode uses the three movement types in few clips
+HUMANOID_OPTIONS = {
+    "reduced": {"windows": 1, "classes": ["walking", "jogging", "kicking"]},
+    "full": {"windows": 3},
+}
+#: keys an experiment fixes whatever the -c config says (the experiment's design)
+FIXED_KEYS = ("family", "latent_dim", "goal_scaling")
+
+
+def _family_keys(family: str) -> set[str]:
+    from vaedmp.models.factory import config_keys
+
+    return set(config_keys(family))
+
+
+def _model_section(
+    mode: str, family: str, base: Mapping[str, Any], model: Mapping[str, Any] | None
+) -> dict[str, Any]:
+    """The model section: the mode's sizes, then ``base``'s, then the design; foreign keys dropped."""
+    keys = _family_keys(family)
+    m: dict[str, Any] = dict(HUMANOID_MODEL[mode])
+    m.update({k: v for k, v in (base.get("model") or {}).items() if k not in FIXED_KEYS})
+    m.update(model or {})
+    if family in ("vae_dmp", "vae_dmp_single") and "noise_hidden" not in m and "hidden" in m:
+        m["noise_hidden"] = m["hidden"]
+    return {"family": family, **{k: v for k, v in m.items() if k in keys}}
+
+
+def run_config(
+    name: str,
+    mode: str,
+    *,
+    family: str = "vae_dmp",
+    model: Mapping[str, Any] | None = None,
+    data: Mapping[str, Any] | None = None,
+    trainer: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    base: str | Path | Mapping[str, Any] | None = None,
+    tracking_uri: str | None = None,
+) -> dict[str, Any]:
+    """A run configuration dict for :func:`vaedmp.train.api.train`.
+
+    Layers, later wins: the mode's defaults (:data:`HUMANOID_MODEL`, :data:`HUMANOID_DATA`,
+    :data:`TRAINER`); then ``base`` (a YAML path or a dict: the ``-c`` option), which applies
+    to *every* model the experiment trains (model sizes, data and trainer sections; model keys
+    the family does not take are dropped, e.g. ``h`` for the plain VAE); then the experiment's
+    own design (``model``/``data``/``trainer``: family, latent size, movement types, seed).
+    Tracking is always the experiment's (``experiment-<name>``, no per-run recording).
+    """
+    from vaedmp.train.config import load_config
+
+    check_mode(mode)
+    b: dict[str, Any] = {}
+    if base is not None:
+        b = load_config(base, check_model_keys=False).to_dict()
+    d = dict(HUMANOID_DATA[mode])
+    d.update(b.get("data") or {})
+    d.update(data or {})
+    d["seed"] = int(seed)
+    t = dict(TRAINER[mode])
+    t.update(b.get("trainer") or {})
+    if family == "joint_dmp":  # closed form: Lightning refuses clipping without an optimiser
+        t.update(grad_clip=None, max_epochs=1, anneal_epochs=0)
+    t.update(trainer or {})
+    return {
+        "name": f"experiment-{name}",
+        "seed": int(seed),
+        "model": _model_section(mode, family, b, model),
+        "data": d,
+        "trainer": t,
+        "tracking": {
+            "uri": tracking_uri,
+            "experiment": f"experiment-{name}",
+            "record": False,
+            "log_checkpoint": False,
+        },
+    }
+
+
+def humanoid_data(mode: str, classes: Sequence[str] | None = None, **extra: Any) -> dict:
+    """The data section of a DeepMimic experiment: all frames train (val_fraction 0)."""
+    opts = dict(HUMANOID_OPTIONS[mode])
+    if classes is not None:
+        opts["classes"] = list(classes)
+    return {"source": "deepmimic", "val_fraction": 0.0, "options": opts, **extra}
+
+
+def humanoid_config(
+    name: str,
+    mode: str,
+    latent_dim: int,
+    *,
+    family: str = "vae_dmp",
+    seed: int = 0,
+    config: Any = None,
+    tracking_uri: str | None = None,
+) -> dict[str, Any]:
+    """The run config of a model on every humanoid movement type at ``latent_dim``.
+
+    The one config behind the runs that experiments share in a report run: the learning
+    experiment's VAE-DMP 2D/3D/5D, the latent experiment's VAE-DMP and VAE, the models that
+    smoothness and postures analyse and the ablations' baseline and latent rows.
+    """
+    return run_config(
+        name,
+        mode,
+        family=family,
+        model={"latent_dim": latent_dim},
+        data=humanoid_data(mode),
+        seed=seed,
+        base=config,
+        tracking_uri=tracking_uri,
+    )
+
+
+def joint_dmp_for(demos: Any, cfg: Mapping[str, Any], **kwargs: Any):
+    """The joint-space DMP baseline fitted in closed form (eq. 4-5) to all of ``demos``.
+
+    Args:
+        demos: the demonstrations to fit.
+        cfg: a run config; its ``model.n_basis`` is the basis size (the same K as the latent DMP).
+        **kwargs: further options of the joint DMP (e.g. ``goal_scaling``).
+
+    Returns:
+        The fitted :class:`~vaedmp.models.joint_dmp.JointDMP` in eval mode.
+    """
+    from vaedmp.models.base import model_input
+    from vaedmp.models.factory import build_model
+
+    n_basis = int(cfg["model"].get("n_basis", HUMANOID_MODEL["full"]["n_basis"]))
+    dmp = build_model(
+        "joint_dmp", n_dims=demos.n_dims, n_steps=demos.n_steps, n_basis=n_basis, **kwargs
+    )
+    dmp.fit_closed_form(model_input(dmp, demos.normalised()))
+    dmp.eval()
+    return dmp
+
+
+@dataclass
+class Trained:
+    """A model ready for evaluation: the model, its (training) demonstrations and the run id."""
+
+    model: Any
+    demos: Any
+    run_id: str
+    config: Any = None
+    convergence: dict[str, Any] = field(default_factory=dict)
+
+
+def pick_run(runs: Mapping[str, str] | None, role: str) -> str | None:
+    """The run id given for ``role`` (or under ``"*"`` for every role)."""
+    if not runs:
+        return None
+    return runs.get(role) or runs.get("*")
+
+
+def _train(config: Mapping[str, Any], role: str, tracking_uri: str | None, out_dir: str | Path):
+    """One :func:`vaedmp.train.api.train` run named and tagged by its role."""
+    from vaedmp.train import api
+
+    return api.train(
+        dict(config),
+        tracking_uri=tracking_uri,
+        run_name=role,
+        tags={"vaedmp.role": role},
+        progress=False,
+        out_dir=str(out_dir),
+    )
+
+
+def train_or_load(
+    config: Mapping[str, Any],
+    role: str,
+    *,
+    runs: Mapping[str, str] | None = None,
+    tracking_uri: str | None = None,
+    out_dir: str | Path = "outputs",
+) -> Trained:
+    """Train the model of ``role``, or load the run that ``runs`` gives for it instead.
+
+    The run is named ``role`` and tagged ``vaedmp.role`` in MLflow.
+    """
+    run_id = pick_run(runs, role)
+    if run_id:
+        return load_trained(run_id, tracking_uri)
+    res = _train(config, role, tracking_uri, out_dir)
+    res.model.eval()
+    return Trained(res.model, res.demos, res.run_id, res.config, res.convergence)
+
+
+def load_trained(run_id: str, tracking_uri: str | None = None) -> Trained:
+    """A finished run read back from MLflow as a :class:`Trained` (eval mode)."""
+    from vaedmp.train.runs import load_run
+
+    loaded = load_run(run_id, tracking_uri=tracking_uri)
+    loaded.model.eval()
+    return Trained(loaded.model, loaded.demos, loaded.run_id, loaded.config, loaded.convergence)
+
+
+def default_workers() -> int:
+    """Training processes an experiment runs at once: ``VAEDMP_WORKERS`` or min(2, cores).
+
+    Each process trains with one torch thread (the fastest setting for these small models), so
+    on 2 cores two runs side by side take about the time of one.
+    """
+    env = os.environ.get("VAEDMP_WORKERS")
+    if env:
+        try:
+            n = int(env)
+        except ValueError as exc:
+            raise ConfigError("VAEDMP_WORKERS", env, "a positive integer") from exc
+        if n < 1:
+            raise ConfigError("VAEDMP_WORKERS", env, "a positive integer")
+        return n
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _train_job(
+    config: dict[str, Any], role: str, tracking_uri: str, out_dir: str
+) -> tuple[str, dict[str, Any], float]:
+    """One training run in a worker process: (MLflow run id, convergence record, wall s)."""
+    t0 = time.perf_counter()
+    res = _train(config, role, tracking_uri, out_dir)
+    return res.run_id, res.convergence, time.perf_counter() - t0
+
+
+def _worker_init(parent_pid: int) -> None:
+    """End a worker process with its parent.
+
+    On Linux PR_SET_PDEATHSIG makes a killed experiment take its training processes with it;
+    a parent already gone before this ran ends the worker too.
+    """
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import contextlib
+        import ctypes
+
+        with contextlib.suppress(OSError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1: PDEATHSIG
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _done_line(k: int, n: int, role: str, convergence: dict[str, Any], wall: float) -> str:
+    word = {True: "converged", False: "not converged (epoch cap)", None: "fixed epochs"}
+    state = word[convergence.get("converged")]
+    return f"  run {k}/{n} {role}: {convergence.get('epochs', 0)} epochs, {state} ({wall:.0f} s)"
+
+
+def _train_in_processes(
+    todo: Sequence[tuple[dict[str, Any], str]], n: int, uri: str, out_dir: str | Path
+) -> dict[str, str]:
+    """{role: run id} of the ``todo`` jobs trained in ``n`` worker processes, logged as they end."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ids: dict[str, str] = {}
+    with ProcessPoolExecutor(
+        max_workers=n,
+        mp_context=mp.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    ) as pool:
+        futures = {
+            pool.submit(_train_job, cfg, role, uri, str(out_dir)): role for cfg, role in todo
+        }
+        for k, fut in enumerate(as_completed(futures), start=1):
+            run_id, convergence, wall = fut.result()
+            ids[futures[fut]] = run_id
+            logger.info(_done_line(k, len(todo), futures[fut], convergence, wall))
+    return ids
+
+
+def train_all(
+    jobs: Sequence[tuple[Mapping[str, Any], str]],
+    *,
+    runs: Mapping[str, str] | None = None,
+    tracking_uri: str | None = None,
+    workers: int | None = None,
+    out_dir: str | Path = "outputs",
+) -> dict[str, Trained]:
+    """Train (or load) the run of every ``(config, role)`` job; returns {role: Trained}.
+
+    Roles that ``runs`` names are loaded. The others are trained in ``workers`` processes
+    (:func:`default_workers`), in the order given (put the longest first), each one an
+    ordinary :func:`vaedmp.train.api.train` run, then read back from MLflow. The tracking store
+    and the experiments are created here first, so that the workers never race to create them.
+    Each finished run logs a line ``run k/n <role>: ...`` to the ``vaedmp.experiments`` logger.
+    """
+    from vaedmp.train import tracking
+
+    roles = [role for _, role in jobs]
+    if len(set(roles)) != len(roles):
+        raise VaedmpError("train_all: every job needs its own role")
+    todo = [(dict(cfg), role) for cfg, role in jobs if not pick_run(runs, role)]
+    n = default_workers() if workers is None else int(workers)
+    if n <= 1 or len(todo) <= 1:
+        return {
+            role: train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir)
+            for cfg, role in jobs
+        }
+    uri = tracking.resolve_uri(tracking_uri)
+    cl = tracking.client(uri)
+    for name in {str(cfg["tracking"].get("experiment") or cfg["name"]) for cfg, _ in todo}:
+        tracking.experiment_id(cl, name)
+    ids = _train_in_processes(todo, n, uri, out_dir)
+    out: dict[str, Trained] = {}
+    for _, role in jobs:
+        rid = ids.get(role) or pick_run(runs, role)
+        assert rid is not None
+        out[role] = load_trained(rid, uri)
+    return out
+
+
+def humanoid_vae_dmp_2d(
+    name: str,
+    mode: str,
+    *,
+    runs: Mapping[str, str] | None = None,
+    config: Any = None,
+    tracking_uri: str | None = None,
+) -> Trained:
+    """The 2D VAE-DMP on every humanoid movement type (Fig. 5, 8, 9).
+
+    Trained for experiment ``name``, or loaded from the run that ``runs`` gives for the role
+    ``vae_dmp_2d``.
+    """
+    cfg = humanoid_config(name, mode, 2, config=config, tracking_uri=tracking_uri)
+    return train_or_load(cfg, "vae_dmp_2d", runs=runs, tracking_uri=tracking_uri)

@@ -1,0 +1,121 @@
+"""Trained runs read back from MLflow.
+
+``load_run(run_id) -> LoadedRun`` (the model, its data and config), a run's logged config and
+its convergence record.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vaedmp.data.datamodule import MotionDataModule
+from vaedmp.data.demos import Demonstrations
+from vaedmp.models.base import MovementModel
+from vaedmp.train import tracking
+from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, load_model
+from vaedmp.train.config import RunConfig, load_config
+
+TAG_CONVERGED = "vaedmp.converged"
+TAG_CRITERION = "vaedmp.convergence"
+
+
+@dataclass
+class LoadedRun:
+    """A trained run read back from MLflow.
+
+    Attributes:
+        model: the trained model (eval mode, on the CPU).
+        demos: the run's data (or the one given to :func:`load_run`) with the training statistics.
+        config: the run's resolved config.
+        run_id: the MLflow run id.
+        stats: (mean (D,), scale (D,)) training normalisation.
+        tracking_uri: the MLflow tracking URI it was read from.
+        convergence: the run's convergence record (see :func:`run_convergence`).
+    """
+
+    model: MovementModel
+    demos: Demonstrations
+    config: RunConfig
+    run_id: str
+    stats: tuple[np.ndarray, np.ndarray] = field(default=(np.zeros(0), np.zeros(0)))
+    tracking_uri: str | None = None
+    convergence: dict[str, Any] = field(default_factory=dict)
+
+    def datamodule(self, **data_overrides: Any) -> MotionDataModule:
+        """The run's data module (same split), optionally with other data settings."""
+        kwargs = {**self.config.to_dict()["data"], **data_overrides}
+        return MotionDataModule(**kwargs).setup().set_statistics(*self.stats)
+
+
+def converged_word(converged: bool | None) -> str:
+    """The ``vaedmp.converged`` tag value: ``"true"``, ``"false"`` or ``"unknown"`` (None)."""
+    return "unknown" if converged is None else ("true" if converged else "false")
+
+
+def run_convergence(run: Any) -> dict[str, Any]:
+    """The convergence record of a finished MLflow run (its tags and metrics)."""
+    tags, metrics = run.data.tags, run.data.metrics
+    word = tags.get(TAG_CONVERGED, "unknown")
+    return {
+        "converged": None if word == "unknown" else word == "true",
+        "epochs": int(metrics.get("convergence/epochs", 0)),
+        "criterion": tags.get(TAG_CRITERION),
+        "change": metrics.get("convergence/rel_change"),
+    }
+
+
+def load_run(
+    run_id: str, tracking_uri: str | None = None, *, demos: Demonstrations | None = None
+) -> LoadedRun:
+    """Rebuild a trained model and its data from an MLflow run.
+
+    Args:
+        run_id: the MLflow run id.
+        tracking_uri: the MLflow tracking URI (default: see ``tracking.resolve_uri``).
+        demos: the data to attach instead of the run's own source (given the run's statistics).
+
+    Raises:
+        VaedmpError: an unknown run id (named), a run without ``model.pt`` or with a bad one.
+    """
+    uri = tracking.resolve_uri(tracking_uri)
+    cl = tracking.client(uri)
+    run = tracking.get_run(cl, run_id)
+    with tempfile.TemporaryDirectory(prefix="vaedmp-load-") as tmp:
+        artifact = load_model(tracking.download(run_id, MODEL_ARTIFACT, uri, tmp))
+        cfg_path = tracking.download(run_id, CONFIG_ARTIFACT, uri, tmp)
+        cfg = load_config(cfg_path, check_model_keys=False)
+    if demos is None:
+        demos = MotionDataModule(**artifact.data).setup().demos
+    return LoadedRun(
+        model=artifact.model,
+        demos=demos.with_statistics(*artifact.stats),
+        config=cfg,
+        run_id=run_id,
+        stats=artifact.stats,
+        tracking_uri=uri,
+        convergence=run_convergence(run),
+    )
+
+
+def run_config(run_id: str, tracking_uri: str | None = None) -> RunConfig:
+    """The resolved config.yaml a run logged (for ``fit --resume RUN_ID`` without ``-c``)."""
+    uri = tracking.resolve_uri(tracking_uri)
+    cl = tracking.client(uri)
+    tracking.get_run(cl, run_id)
+    with tempfile.TemporaryDirectory(prefix="vaedmp-cfg-") as tmp:
+        return load_config(tracking.download(run_id, CONFIG_ARTIFACT, uri, tmp))
+
+
+__all__ = [
+    "TAG_CONVERGED",
+    "TAG_CRITERION",
+    "LoadedRun",
+    "converged_word",
+    "load_run",
+    "run_config",
+    "run_convergence",
+]

@@ -217,3 +217,35 @@ def test_labels_and_names_of_the_wrong_length(tmp_path: Path) -> None:
     np.savez(tmp_path / "l.npz", values=_values(), joint_limits=np.zeros((3, 2)))
     with pytest.raises(DataError, match="joint_limits"):
         load_arrays(tmp_path / "l.npz")
+
+
+@pytest.mark.parametrize(
+    ("ext", "shape"),
+    [(".npz", (0, 50, 3)), (".npz", (2, 1, 3)), (".npz", (2, 0, 3)), (".npy", (0, 50, 3))],
+)
+@pytest.mark.parametrize("n_steps", [None, 20])
+def test_empty_shapes_are_one_line_errors(tmp_path: Path, ext: str, shape, n_steps) -> None:
+    # (0, 50, 3) was an IndexError; (2, 1, 3) resampled was an error without the file
+    path = tmp_path / f"empty{ext}"
+    if ext == ".npz":
+        np.savez(path, values=np.zeros(shape))
+    else:
+        np.save(path, np.zeros(shape))
+    with pytest.raises(DataError) as ex:
+        load_arrays(path, n_steps=n_steps)
+    msg = str(ex.value)
+    assert "\n" not in msg and msg.startswith(str(path))
+    assert str(shape) in msg and "at least one demonstration" in msg and "at least 2 steps" in msg
+
+
+def test_csv_without_a_header_row_is_an_error(tmp_path: Path) -> None:
+    # the first data row used to become the joint names ("0.1", "0.2", "0.3")
+    path = _write_csv(tmp_path / "bare.csv", "# no header\n0.1,0.2,0.3\n0.2,0.3,0.4\n0.3,0.4,0.5\n")
+    with pytest.raises(DataError) as ex:
+        load_arrays(path)
+    msg = str(ex.value)
+    assert msg.startswith(f"{path}:2: ") and "\n" not in msg
+    assert "all numbers, not a header" in msg and "header row" in msg
+    # a header with one numeric-looking name among names is still a header
+    ok = _write_csv(tmp_path / "named.csv", "q1,2\n0.1,0.2\n0.2,0.3\n")
+    assert load_arrays(ok).joint_names == ["q1", "2"]

@@ -261,3 +261,34 @@ def test_asf_errors(tmp_path):
     assert "limits" in e.message
     e = _asf_error(tmp_path, ASF[: ASF.index(":hierarchy") - 10])
     assert "truncated" in e.message or "hierarchy" in e.message
+
+
+def _twin(v):  # the same Acclaim rotation rx ry rz (M = Rz Ry Rx): (rx + 180, 180 - ry, rz + 180)
+    return [v[0] + 180, 180 - v[1], v[2] + 180 - 360]
+
+
+def test_twin_frames_continuous_and_fk_unchanged(files):
+    frames = random_frames(12)
+    for i in (4, 5, 9):  # frames written as their twin, as exporters do
+        frames[i] = dict(frames[i], lfemur=_twin(frames[i]["lfemur"]))
+    (files / "07_03.amc").write_text(amc(frames))
+    d = mocap.load_mocap([files / "07_03.amc"], n_steps=12, keep_constant=True)
+    ref = mocap.load_mocap([files / "07_01.amc"], n_steps=12, keep_constant=True)
+    v = d.values[0]
+    step, span = np.abs(np.diff(v, axis=0)).max(), np.ptp(v, axis=0).max()
+    assert step <= np.pi / 2 and span <= 2 * np.pi, f"max step {step:.3f}, span {span:.3f} rad"
+    assert np.allclose(v, ref.values[0], atol=1e-9)  # the twins are read back as the originals
+    err = np.abs(mocap.skeleton_fk(d.pose, v) - mocap.skeleton_fk(ref.pose, ref.values[0])).max()
+    assert err <= 1e-6, f"FK differs by {err:.2e} m"
+    # the fixtures themselves meet the goal at their frame rate
+    for name in ("07_01.amc", "07_02.amc"):
+        v = mocap.load_mocap([files / name], n_steps=12 if name == "07_01.amc" else 9).values[0]
+        step, span = np.abs(np.diff(v, axis=0)).max(), np.ptp(v, axis=0).max()
+        assert step <= np.pi / 2 and span <= 2 * np.pi, f"{name}: step {step:.3f}, span {span:.3f}"
+
+
+def test_amc_nan_reported_at_its_line(files):
+    lines = amc(random_frames(3)).splitlines()
+    lines[10] = "lfemur 1 nan 3"  # line 11, in frame 2
+    e = _amc_error(files, "\n".join(lines))
+    assert "frame 2" in e.message and "'nan'" in e.message and e.line == 11, str(e)

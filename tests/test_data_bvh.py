@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from vaedmp.data import mocap
 from vaedmp.data.bvh import read_bvh
@@ -180,3 +181,88 @@ def test_different_layouts_rejected(tmp_path):
     b = write(tmp_path, TWO_JOINT.replace("LeftHip", "LeftUpLeg"), "b.bvh")
     with pytest.raises(DataError, match="channel layout differs"):
         mocap.load_mocap([a, b])
+
+
+def _local_rotation_jumps(clip):
+    """(F - 1, J) geodesic angle (rad) between consecutive frames of each joint's own rotation."""
+    full = clip.radians()
+    out, col = [], 0
+    for chs in clip.skeleton.channels:
+        rot = [(col + k, c[0].upper()) for k, c in enumerate(chs) if c.lower().endswith("rotation")]
+        col += len(chs)
+        if not rot:
+            out.append(np.zeros(clip.n_frames - 1))
+            continue
+        r = Rotation.from_euler("".join(a for _, a in rot), full[:, [c for c, _ in rot]])
+        out.append((r[1:] * r[:-1].inv()).magnitude())
+    return np.stack(out, axis=1)
+
+
+def test_cmu_angles_continuous_at_frame_rate_and_fk_unchanged():
+    path = shared_file(CMU)
+    clip = read_bvh(path)
+    d = mocap.load_mocap([path], n_steps=clip.n_frames)
+    v = d.values[0]  # (994, D), 8.3 ms apart
+    step, span = np.abs(np.diff(v, axis=0)), np.ptp(v, axis=0)
+    worst = d.joint_names[int(np.argmax(span))]
+    assert span.max() <= 2 * np.pi, f"max span {span.max():.3f} rad ({worst})"
+    # a step > pi/2 only where the file's own joint rotation jumps by > 2.5 rad in one frame
+    # (RThumb: its bone reverses in 8 ms, 8 times): no equivalent triple can avoid those
+    jumps = _local_rotation_jumps(clip)  # (F - 1, J)
+    joint_of = [d.pose["names"].index(n.rsplit("_", 1)[0]) for n in d.joint_names]
+    big_t, big_c = np.nonzero(step > np.pi / 2)
+    glitch = jumps[big_t, np.asarray(joint_of)[big_c]]
+    assert np.all(glitch > 2.5), (
+        f"steps > pi/2 without a jump of the file's rotation: max step "
+        f"{step.max():.3f} rad, at {[(int(t), d.joint_names[c]) for t, c in zip(big_t, big_c)]}"
+    )
+    assert {d.joint_names[c].split("_")[0] for c in big_c} <= {"RThumb"}
+    assert len(set(big_t.tolist())) == 8
+    rest = np.delete(step, sorted(set(big_t.tolist())), axis=0)
+    assert rest.max() <= np.pi / 2, f"max step outside the glitch frames {rest.max():.3f} rad"
+    # forward kinematics of the converted angles = that of the file's frames (root removed)
+    full = clip.radians()
+    full[:, :6] = 0
+    s = clip.skeleton
+    ref = mocap.forward_kinematics(s.names, s.parents, s.offsets, s.channels, full)
+    err = np.abs(mocap.skeleton_fk(d.pose, v) - ref).max()
+    assert err <= 1e-6, f"FK differs by {err:.2e} file units"
+
+
+def test_twin_and_wrapped_triples_become_continuous(tmp_path):
+    # frames 2 and 3: the same rotation written as its twin (a + 180, 180 - b, c + 180), wrapped
+    text = TWO_JOINT.replace("Frames: 3", "Frames: 4").replace(
+        "1 2 3 0 0 0 0 0 0\n",
+        "1 2 3 0 0 0 170 100 -175\n1 2 3 0 0 0 -15 76 10\n",
+    )
+    text = text.replace("5 6 7 90 0 0 0 0 90", "5 6 7 0 0 0 0 85 0")
+    text = text.replace("5 6 7 0 0 0 0 0 0", "5 6 7 0 0 0 -5 80 0", 1)
+    p = write(tmp_path, text)
+    clip = read_bvh(p)
+    d = mocap.load_mocap([p], n_steps=4, keep_constant=True)
+    v = np.rad2deg(d.values[0])
+    step = np.abs(np.diff(v, axis=0)).max()
+    assert step <= 20, f"max step {step:.1f} deg:\n{v}"
+    full = clip.radians()
+    full[:, :6] = 0
+    s = clip.skeleton
+    ref = mocap.forward_kinematics(s.names, s.parents, s.offsets, s.channels, full)
+    assert np.abs(mocap.skeleton_fk(d.pose, d.values[0]) - ref).max() <= 1e-9
+
+
+@pytest.mark.parametrize("count", ["-5", "99999999999999"])
+def test_bad_frame_count(tmp_path, count):
+    e = _err(tmp_path, TWO_JOINT.replace("Frames: 3", f"Frames: {count}"))
+    assert f"Frames: {count}" in e.message and len(str(e).splitlines()) == 1, str(e)
+    assert e.line == (17 if count == "-5" else 21), str(e)
+
+
+def test_nan_reported_at_its_file_line(tmp_path):
+    e = _err(tmp_path, TWO_JOINT.replace("5 6 7 90 0 0 0 0 90", "5 6 7 90 0 0 nan 0 90"))
+    assert e.line == 20 and "frame 1" in e.message and "'nan'" in e.message, str(e)
+    # through load_demonstrations too: the file's line, not a step of the resampled grid
+    from vaedmp.data.sources import load_demonstrations
+
+    with pytest.raises(DataError) as e2:
+        load_demonstrations(str(tmp_path / "bad.bvh"), n_steps=70, use_cache=False)
+    assert e2.value.line == 20 and "step" not in e2.value.message

@@ -5,6 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vaedmp.data.resample import (
+    euler_continuity,
+    euler_twin_map,
     resample_linear,
     resample_linear_at,
     resample_quaternions,
@@ -75,3 +77,30 @@ def test_bad_inputs():
         resample_linear_at(np.zeros((3, 2)), np.array([0.0, 0.0, 1.0]), np.array([0.5]))
     with pytest.raises(DataError):
         resample_quaternions(np.zeros((3, 4)), 5)
+
+
+@pytest.mark.parametrize("axes", ["xyz", "zxy", "yzx", "zyx", "xzx", "yxy"])
+def test_euler_twin_is_the_same_rotation(axes):
+    sign, offset = euler_twin_map(axes)
+    e = np.random.default_rng(1).uniform(-3, 3, size=(50, 3))
+    a = Rotation.from_euler(axes.upper(), e).as_matrix()
+    b = Rotation.from_euler(axes.upper(), e * sign + offset).as_matrix()
+    assert np.allclose(a, b, atol=1e-12)
+    assert euler_twin_map("xy") is None and euler_twin_map("xxy") is None
+
+
+def test_euler_continuity_undoes_twins_and_wraps_but_not_real_jumps():
+    t = np.linspace(0, 1, 40)
+    e = np.stack([3.0 * t - 1.5, 1.3 + 0.2 * t, np.sin(6 * t)], axis=1)[:, None]  # (40, 1, 3)
+    sign, offset = euler_twin_map("zxy")
+    flipped = e.copy()
+    flipped[10:20] = flipped[10:20] * sign + offset  # written as the twin
+    flipped = (flipped + np.pi) % (2 * np.pi) - np.pi  # and wrapped
+    out = euler_continuity(flipped, sign[None], offset[None])
+    assert np.allclose(out, e, atol=1e-12), np.abs(out - e).max()
+    # a jump of the rotation itself (a bone reversing) is kept, restarting in [-pi, pi)
+    jump = e.copy()
+    jump[25:, 0, 1] += np.pi / 1.2
+    out = euler_continuity(jump, sign[None], offset[None])
+    assert np.abs(np.diff(out[:, 0], axis=0)).max() > np.pi / 2
+    assert np.all(np.abs(out) <= np.pi)

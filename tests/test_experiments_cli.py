@@ -93,6 +93,7 @@ def kr5_run(tmp_path_factory):
     return _joint_dmp_run(tmp, "cli-kr5", data, model={"goal_scaling": "delta"})
 
 
+@pytest.mark.slow  # its fixture trains on the KR5 set
 def test_generate_task_goal_on_the_kr5(kr5_run, tmp_path, capsys):
     from vaedmp.data.kuka import kr5_fk
     from vaedmp.generalize import read_trajectories

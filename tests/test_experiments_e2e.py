@@ -25,7 +25,13 @@ def _entities(path) -> set[str]:
     return {c.entity_path for c in RrdReader(path).stream().to_chunks()}
 
 
-@pytest.mark.parametrize("name", list(EXPERIMENTS))
+# the experiments that train several models (seconds to a minute each) run with the slow tests
+QUICK = {"smoothness", "postures"}
+
+
+@pytest.mark.parametrize(
+    "name", [n if n in QUICK else pytest.param(n, marks=pytest.mark.slow) for n in EXPERIMENTS]
+)
 def test_experiment_reduced(store, name):
     import mlflow
 
@@ -55,6 +61,7 @@ def test_experiment_reduced(store, name):
             assert again.metrics[k] == pytest.approx(v, rel=1e-5, abs=1e-9), k
 
 
+@pytest.mark.slow  # trains the learning experiment
 def test_report_shares_the_latent_model(store):
     """In a report run smoothness and postures analyse the latent experiment's 2D VAE-DMP."""
     from vaedmp.report import build_report

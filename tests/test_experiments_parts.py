@@ -158,6 +158,7 @@ def test_joint_dmp_for_uses_the_config_basis_and_reconstructs():
     assert err < 1e-3 * values.var() and err < err_c  # the basis size was used
 
 
+@pytest.mark.slow  # trains in worker processes
 def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monkeypatch, caplog):
     """Two runs trained side by side in worker processes give the weights of the same runs
     trained in this process, and come back with their MLflow run ids and demonstrations; each
@@ -211,6 +212,7 @@ def test_train_all_rejects_duplicate_roles():
         T.train_all([(cfg, "a"), (cfg, "a")])
 
 
+@pytest.mark.slow  # a kill fault test
 def test_train_all_workers_end_with_a_killed_parent(tmp_path):
     """kill -9 of the experiment process takes its training workers with it."""
     import os

@@ -81,3 +81,13 @@ def test_two_workers_on_postgres(postgres_url, sweep_base, tmp_path, monkeypatch
     best = [r for r in children if r.data.tags.get("optuna.best_trial") == "true"]
     assert [int(r.data.tags["optuna.trial_number"]) for r in best] == [study.best_trial.number]
     assert main(["sweep", "status", "pg-tiny", "--storage", postgres_url]) == 0
+
+
+def test_killed_sweep_on_postgres_finishes_when_rerun(postgres_url, sweep_base, tmp_path):
+    """kill -9 of the sweep's process group mid-trial, rerun: every trial accounted for."""
+    import signal
+
+    from test_sweep_recovery import killed_sweep_finishes
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    killed_sweep_finishes(tmp_path, sweep_base(max_epochs=6), postgres_url, uri, signal.SIGKILL)

@@ -45,9 +45,9 @@ def make_spec(n_trials=6, **changes):
     return from_dict(d)
 
 
-@pytest.mark.parametrize(
-    "kind", [pytest.param("sqlite", marks=pytest.mark.slow), "journal"]
-)  # the parallel RDB case runs against PostgreSQL in test_sweep_postgres.py
+@pytest.mark.slow  # two worker processes training real trials
+@pytest.mark.parametrize("kind", ["sqlite", "journal"])
+# the parallel RDB case also runs against PostgreSQL in test_sweep_postgres.py
 def test_two_workers_share_one_study_and_the_budget(tmp_path, kind):
     storage = (
         f"sqlite:///{tmp_path / 'o.db'}" if kind == "sqlite" else f"journal:///{tmp_path}/o.log"
@@ -87,6 +87,7 @@ def test_two_workers_share_one_study_and_the_budget(tmp_path, kind):
     assert result.best_values is not None and result.best_values[0] < 200.0
 
 
+@pytest.mark.slow  # a fault test with real trials
 def test_failing_trials_are_recorded_and_do_not_stop_the_sweep(tmp_path):
     def sometimes_fails(trial):
         x = trial.suggest_int("data.l_sub", 0, 3)
@@ -141,6 +142,7 @@ def _worker(tmp_path, spec, storage, sleep, n):
 
 
 @pytest.mark.parametrize("kind", ["sqlite", "journal"])
+@pytest.mark.slow  # a kill fault test
 def test_killed_worker_trial_is_failed_and_retried(tmp_path, kind):
     storage = (
         f"sqlite:///{tmp_path / 'o.db'}" if kind == "sqlite" else f"journal:///{tmp_path}/o.log"
@@ -183,6 +185,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow  # a kill fault test
 def test_sigterm_to_the_sweep_stops_its_workers(tmp_path):
     script = tmp_path / "sweep_main.py"
     script.write_text(

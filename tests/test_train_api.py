@@ -160,6 +160,7 @@ def test_pruned_run_ends_killed(train_tiny, mlflow_uri):
     assert "pruned at epoch 0" in run.data.tags["vaedmp.failure"]
 
 
+@pytest.mark.slow  # a resume fault test (tests/test_train_cli.py has the quick one)
 def test_resume_continues_run_and_annealing(train_tiny, tiny_demos, mlflow_uri, tmp_path):
     first = train_tiny(tiny_config(epochs=2))
     steps_per_epoch = len(first.datamodule.train_dataloader())

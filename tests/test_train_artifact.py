@@ -21,6 +21,7 @@ from vaedmp.models.factory import build_model
 from vaedmp.train.artifact import (
     FORMAT_VERSION,
     PAYLOAD_KEYS,
+    check_checkpoint,
     load_model,
     load_payload,
     model_payload,
@@ -126,3 +127,32 @@ def test_weights_that_do_not_fit_are_named(tmp_path):
 
 if __name__ == "__main__":
     write_golden()
+
+
+def test_check_checkpoint_finds_truncated_and_damaged_files(tmp_path):
+    sound = tmp_path / "epoch3.ckpt"
+    torch.save({"epoch": 3, "state_dict": {"w": torch.arange(5000.0)}}, sound)
+    assert check_checkpoint(sound) == sound
+    whole = sound.read_bytes()
+    last = tmp_path / "last.ckpt"
+    flipped = bytearray(whole)
+    flipped[len(whole) // 2] ^= 0xFF  # a flipped byte inside the weights: a CRC failure
+    cases = {
+        "truncated": whole[: len(whole) // 2],
+        "empty": b"",
+        "damaged": bytes(flipped),
+        "not torch": b"epoch: 3\n",
+    }
+    for case, data in cases.items():
+        last.write_bytes(data)
+        with pytest.raises(VaedmpError) as ex:
+            check_checkpoint(last)
+        msg = str(ex.value)
+        assert "\n" not in msg and msg.startswith(f"{last}: checkpoint unreadable or truncated")
+        assert "copy a sound one of epoch3.ckpt over it" in msg, case
+        assert last.read_bytes() == data  # read only
+    sound.unlink()
+    with pytest.raises(VaedmpError, match="delete it and start a new fit, or resume another run"):
+        check_checkpoint(last)
+    with pytest.raises(VaedmpError, match="unreadable or truncated"):
+        check_checkpoint(tmp_path / "gone.ckpt")

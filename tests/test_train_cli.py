@@ -158,6 +158,7 @@ def _run_id(uri: str) -> str:
     return run.info.run_id
 
 
+@pytest.mark.slow  # a kill-and-resume fault test: a real fit killed mid-run
 def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
     # the kill comes as soon as the checkpoint of epoch 1 exists (so epoch 0 is logged and
     # last.ckpt, written atomically, is there), and the run has far more epochs than can pass
@@ -230,3 +231,107 @@ def test_commands_are_registered(command, capsys):
         main([command, "--help"])
     assert ex.value.code == 0
     assert "usage" in capsys.readouterr().out
+
+
+def _tree(root: Path) -> dict[str, int]:
+    """Every file under ``root`` and its size."""
+    return {str(p.relative_to(root)): p.stat().st_size for p in root.rglob("*") if p.is_file()}
+
+
+def _error_line(err: str) -> str:
+    """The one ``error:`` line of stderr (MLflow's artifact download bar aside); no traceback."""
+    assert "Traceback" not in err, err
+    lines = [x for x in err.splitlines() if "error:" in x]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def _resume(run_id: str, *args: str) -> int:
+    return main(["fit", "--resume", run_id, *args])
+
+
+def test_resume_from_a_truncated_checkpoint_is_a_one_line_error(
+    tmp_path, capsys, tiny_demos, mlflow_uri
+):
+    # a run as a killed fit leaves it: its config.yaml, RUNNING, a last.ckpt cut in half (a kill
+    # in the middle of a copy, a full disk) next to a sound epoch checkpoint
+    import torch
+    from mlflow.tracking import MlflowClient
+
+    from vaedmp.train import tracking
+
+    ckpts = tmp_path / "checkpoints"
+    ckpts.mkdir()
+    torch.save({"epoch": 1, "state_dict": {"w": torch.arange(5000.0)}}, ckpts / "epoch1.ckpt")
+    whole = (ckpts / "epoch1.ckpt").read_bytes()
+    last = ckpts / "last.ckpt"
+    last.write_bytes(whole[: len(whole) // 2])
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    cl = MlflowClient(tracking_uri=mlflow_uri)
+    run_id = cl.create_run(
+        cl.create_experiment("cli"), tags={tracking.TAG_CHECKPOINT_DIR: str(ckpts)}
+    ).info.run_id
+    logged = tmp_path / "logged" / "config.yaml"  # the name fit logs its config under
+    logged.parent.mkdir()
+    logged.write_text(cfg.read_text())
+    cl.log_artifact(run_id, str(logged))
+    files = _tree(tmp_path / "checkpoints")
+    capsys.readouterr()
+
+    assert _resume(run_id, "--tracking-uri", mlflow_uri, "--quiet") == 2  # was a traceback
+    err = _error_line(capsys.readouterr().err)
+    assert f"{last}: checkpoint unreadable or truncated" in err
+    assert "delete it" in err and "copy a sound one of epoch1.ckpt over it" in err
+    # nothing written: the run is as it was, no metric, no checkpoint touched
+    run = cl.get_run(run_id)
+    assert run.info.status == "RUNNING" and run.data.metrics == {}
+    assert _tree(ckpts) == files
+
+
+@pytest.mark.slow
+def test_resume_of_a_real_fit_from_a_truncated_checkpoint(tmp_path, capsys, tiny_demos, mlflow_uri):
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    out = tmp_path / "out"
+    common = ["--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"]
+    assert _fit(cfg, *common) == 0
+    run_id = _run_id(mlflow_uri)
+    last = out / "checkpoints" / run_id / "last.ckpt"
+    whole = last.read_bytes()
+    last.write_bytes(whole[: len(whole) // 2])
+    from mlflow.tracking import MlflowClient
+
+    cl = MlflowClient(tracking_uri=mlflow_uri)
+    before = (cl.get_run(run_id).info.status, len(cl.get_metric_history(run_id, "train/loss")))
+    files = _tree(out)
+    capsys.readouterr()
+
+    assert _resume(run_id, *common) == 2  # was a traceback from Lightning
+    err = _error_line(capsys.readouterr().err)
+    assert str(last) in err and "unreadable or truncated" in err and "epoch1.ckpt" in err
+    after = (cl.get_run(run_id).info.status, len(cl.get_metric_history(run_id, "train/loss")))
+    assert after == before == ("FINISHED", 2)
+    assert _tree(out) == files
+    # the advice works: the epoch checkpoint copied over it resumes
+    last.write_bytes((last.parent / "epoch1.ckpt").read_bytes())
+    assert _resume(run_id, *common) == 0
+    assert cl.get_run(run_id).info.status == "FINISHED"
+
+
+@pytest.mark.parametrize(
+    ("options", "key", "expected"),
+    [
+        (["--model.latent_dim", "abc"], "model.latent_dim", "an integer >= 1"),
+        (["--model.alpha=-1"], "model.alpha", "a positive number"),
+        (["--model.basis", "fourier"], "model.basis", "one of 'time', 'phase'"),
+        (["--data.n_steps=3", "--model.alpha=200"], "data.n_steps", "a stable DMP"),
+    ],
+)
+def test_print_config_checks_model_values(tmp_path, capsys, options, key, expected):
+    # `--print_config --model.latent_dim abc` printed the config without complaint
+    cfg = write_config(tmp_path, tmp_path / "missing.npz")  # never read: no data is built
+    before = _tree(tmp_path)
+    assert _fit(cfg, *options, "--print_config") == 2
+    captured = capsys.readouterr()
+    err = _error_line(captured.err)
+    assert captured.out == "" and f"config key '{key}'" in err and expected in err
+    assert _tree(tmp_path) == before and not (tmp_path / "mlflow.db").exists()

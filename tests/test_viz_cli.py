@@ -155,6 +155,7 @@ def test_stop_process_group_kills_children_too(tmp_path):
     assert group_members(group) == [] and not alive(child)
 
 
+@pytest.mark.slow  # trains two runs; tests/test_recording.py checks record_runs quickly
 def test_record_command_on_a_trained_run(tmp_path, mlflow_uri, capsys):
     from rerun.chunk import RrdReader
 

@@ -164,13 +164,15 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_fetch(args: argparse.Namespace) -> int:
-    """Download a CMU subject's skeleton and trials."""
-    from vaedmp.data.fetch import fetch_cmu
+    """Download a CMU subject's skeleton and trials, each verified; print what became of each.
 
-    kwargs = {"timeout": args.timeout}
-    if args.base_url:
-        kwargs["base_url"] = args.base_url
-    paths = fetch_cmu(args.subject, list(args.trials) or None, args.dest, **kwargs)
-    for path in paths:
-        print(f"wrote {path}")
+    Each file gets one line, ``wrote``, ``skipped`` or ``failed``, as soon as it is done; a
+    failure ends the command with one error line and exit code 2 after every file was tried.
+    """
+    from vaedmp.data.fetch import check_base_url, fetch_cmu
+
+    kwargs = {"timeout": args.timeout, "report": lambda r: print(r.line, flush=True)}
+    if args.base_url is not None:
+        kwargs["base_url"] = check_base_url(args.base_url, key="--base-url")
+    fetch_cmu(args.subject, list(args.trials) or None, args.dest, **kwargs)
     return 0

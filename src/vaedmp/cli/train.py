@@ -173,6 +173,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
         raise VaedmpError(
             "give a config file (-c configs/<name>.yaml), --from-trial STUDY[:N] or --resume RUN_ID"
         )
+    from vaedmp.train.config import check_model_values
+
+    check_model_values(cfg)  # the model's own checks, before anything is built or written
     if args.print_config:
         print(cfg.to_yaml(), end="")
         return 0

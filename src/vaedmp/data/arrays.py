@@ -25,7 +25,8 @@ should report, radians for joint angles). What each format may hold:
     1,wave,0.00,0.50,0.40,0.30
     ...
 
-    The first non-comment row is the header: column names, comma-separated. The columns named
+    The first non-comment row is the header: column names, comma-separated (required: a first
+    row of numbers only is an error, never taken for the names). The columns named
     ``demo``, ``label`` and ``time`` (any case) are optional and reserved; every other column is a
     dimension (its header is the joint name) and every cell in it must be a number. ``demo``: the
     demonstration id (any string; rows with the same id form one demonstration, in file order;
@@ -81,8 +82,9 @@ def load_arrays(
 
     Raises:
         DataError: a missing or unreadable file, an unknown extension, a missing key, a wrong
-            rank, NaN/inf values, a non-numeric or missing CSV cell, ragged rows, or names/labels of
-            the wrong length. The message names the file (and the line for CSV).
+            rank or an empty shape (N < 1, T < 2 or D < 1), NaN/inf values, a CSV without a
+            header row, a non-numeric or missing CSV cell, ragged rows, or names/labels of the
+            wrong length. The message names the file (and the line for CSV).
     """
     path = Path(path)
     parts = _read_parts(path)
@@ -195,6 +197,13 @@ def _as_demos(arr: np.ndarray, path: Path, key: str) -> list[np.ndarray]:
         raise DataError(
             f"{key!r} has shape {arr.shape}; expected (N demonstrations, T steps, D dims) "
             "or (T, D) for one demonstration",
+            path,
+        )
+    n, t, d = arr.shape
+    if n < 1 or t < 2 or d < 1:
+        raise DataError(
+            f"{key!r} has shape {arr.shape}; expected at least one demonstration (N >= 1) with "
+            "at least 2 steps (T >= 2) and one dimension (D >= 1)",
             path,
         )
     return [a.astype(np.float64) for a in arr]
@@ -316,6 +325,13 @@ def _csv_header(
     """(column names, column of each reserved name, data columns) of a CSV's header row."""
     header_line, header = rows[0]
     header = [h.strip() for h in header]
+    if all(_is_number(h) for h in header):
+        raise DataError(
+            "the first row is all numbers, not a header; expected a header row of column names "
+            "(joint names, optionally demo, label, time) before the data",
+            path,
+            header_line,
+        )
     lower = [h.lower() for h in header]
     for h in _RESERVED:
         if lower.count(h) > 1:
@@ -331,6 +347,15 @@ def _csv_header(
     if len(rows) < 2:
         raise DataError("no data rows after the header", path, header_line)
     return header, col, dims
+
+
+def _is_number(cell: str) -> bool:
+    """Whether a CSV cell reads as a number (``float`` accepts it: 1, -2.5e-3, nan, inf)."""
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
 
 
 def _read_csv(path: Path) -> dict:

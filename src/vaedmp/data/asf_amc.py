@@ -275,7 +275,7 @@ def _check_limit(nums: list[str], path: Path, line: int) -> list[str]:
 
 
 def _amc_bone_values(
-    parts: list[str], dof_order: dict[str, list[str]], path: Path, no: int
+    parts: list[str], dof_order: dict[str, list[str]], path: Path, no: int, frame: str = "?"
 ) -> tuple[list[str], list[float]]:
     """The dofs and values of an AMC ``bone v1 v2 ...`` line, checked against the skeleton."""
     bone, vals = parts[0], parts[1:]
@@ -289,11 +289,19 @@ def _amc_bone_values(
             no,
         )
     try:
-        return dofs, [float(v) for v in vals]
+        nums = [float(v) for v in vals]
     except ValueError:
         raise DataError(
             f"bone {bone!r}: non-numeric value in {' '.join(vals)!r}", path, no
         ) from None
+    bad = [v for v, x in zip(vals, nums) if not np.isfinite(x)]
+    if bad:
+        raise DataError(
+            f"frame {frame}, bone {bone!r}: value {bad[0]!r} is not finite; expected a number",
+            path,
+            no,
+        )
+    return dofs, nums
 
 
 def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME_TIME) -> MocapClip:
@@ -323,7 +331,7 @@ def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME
     needed = {b for b, d in dof_order.items() if d}
     frames: list[np.ndarray] = []
     seen: set[str] = set()
-    frame_line = 0
+    frame_line, frame_no = 0, "?"
     current: np.ndarray | None = None
 
     def close(no: int) -> None:
@@ -351,12 +359,12 @@ def read_amc(path: str | Path, skeleton: Skeleton, frame_time: float = CMU_FRAME
                 close(no)
             current = np.zeros(n_channels)
             seen = set()
-            frame_line = no
+            frame_line, frame_no = no, parts[0]
             continue
         bone = parts[0]
         if current is None:
             raise DataError(f"expected a frame number before bone {bone!r}", path, no)
-        dofs, nums = _amc_bone_values(parts, dof_order, path, no)
+        dofs, nums = _amc_bone_values(parts, dof_order, path, no, frame_no)
         for d, v in zip(dofs, nums):
             current[col[(bone, d)]] = v
         seen.add(bone)

@@ -162,47 +162,58 @@ def _header(lines: list[str], i: int, key: str, path: Path) -> tuple[str, int]:
 def _read_motion(
     lines: list[str], motion_line: int, n_channels: int, path: Path
 ) -> tuple[np.ndarray, float]:
-    value, i = _header(lines, motion_line, "Frames:", path)
+    value, frames_line = _header(lines, motion_line, "Frames:", path)
     try:
         n_frames = int(value)
     except ValueError:
-        raise DataError(f"Frames: expected an integer, got {value!r}", path, i) from None
-    value, i = _header(lines, i, "Frame Time:", path)
+        raise DataError(f"Frames: expected an integer, got {value!r}", path, frames_line) from None
+    value, i = _header(lines, frames_line, "Frame Time:", path)
     try:
         frame_time = float(value)
     except ValueError:
         raise DataError(f"Frame Time: expected seconds, got {value!r}", path, i) from None
     if not frame_time > 0:
         raise DataError(f"Frame Time must be > 0 s, got {frame_time}", path, i)
-    frames = np.empty((n_frames, n_channels))
-    k = 0
-    for j in range(i, len(lines)):
-        parts = lines[j].split()
-        if not parts:
-            continue
-        if k >= n_frames:
-            raise DataError(f"more frame lines than 'Frames: {n_frames}'", path, j + 1)
-        if len(parts) != n_channels:
-            raise DataError(
-                f"frame {k}: expected {n_channels} values (one per channel), got {len(parts)}",
-                path,
-                j + 1,
-            )
-        try:
-            frames[k] = [float(v) for v in parts]
-        except ValueError:
-            bad = next(v for v in parts if not _is_float(v))
-            raise DataError(f"frame {k}: non-numeric value {bad!r}", path, j + 1) from None
-        k += 1
-    if k < n_frames:
+    if n_frames < 0:
+        raise DataError(f"'Frames: {n_frames}': expected a count >= 0", path, frames_line)
+    rows = [(j + 1, parts) for j in range(i, len(lines)) if (parts := lines[j].split())]
+    if len(rows) > n_frames:
+        raise DataError(f"more frame lines than 'Frames: {n_frames}'", path, rows[n_frames][0])
+    if len(rows) < n_frames:  # checked before anything the size of n_frames is allocated
         raise DataError(
-            f"truncated MOTION section: 'Frames: {n_frames}' but only {k} frame lines",
+            f"truncated MOTION section: 'Frames: {n_frames}' (line {frames_line}) but only "
+            f"{len(rows)} frame lines",
             path,
             len(lines),
         )
-    if not np.all(np.isfinite(frames)):
-        raise DataError("frames contain NaN/inf values", path)
+    frames = np.empty((n_frames, n_channels))
+    for k, (no, parts) in enumerate(rows):
+        frames[k] = _frame_values(parts, k, n_channels, path, no)
     return frames, frame_time
+
+
+def _frame_values(parts: list[str], k: int, n_channels: int, path: Path, no: int) -> list[float]:
+    """The values of frame ``k`` (0-based) on line ``no``: one finite number per channel."""
+    if len(parts) != n_channels:
+        raise DataError(
+            f"frame {k}: expected {n_channels} values (one per channel), got {len(parts)}",
+            path,
+            no,
+        )
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        bad = next(v for v in parts if not _is_float(v))
+        raise DataError(f"frame {k}: non-numeric value {bad!r}", path, no) from None
+    bad_col = next((c for c, v in enumerate(values) if not np.isfinite(v)), None)
+    if bad_col is not None:
+        raise DataError(
+            f"frame {k}: value {parts[bad_col]!r} in column {bad_col + 1} is not finite; "
+            "expected a number",
+            path,
+            no,
+        )
+    return values
 
 
 def _is_float(v: str) -> bool:

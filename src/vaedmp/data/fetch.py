@@ -1,8 +1,18 @@
 """`vaedmp data fetch-cmu`: download CMU motion capture files (ASF skeleton, AMC trials) over HTTP.
 
-Files are written atomically (a temp file in the destination folder, then ``os.replace``), so an
-interrupted download never leaves a partial file under the final name; files already present are
-skipped. Only the standard library (urllib) is used.
+Every download is verified before it gets its final name: the body is streamed into a temp file
+in the destination folder, an empty body is refused, the byte count must equal the response's
+``Content-Length`` (when the server sends one: a chunked response cannot be checked), and only
+then is the temp file renamed (``os.replace``). A failed or interrupted download never leaves a
+partial file under the final name.
+
+A file already present is not trusted: a HEAD request asks the server for its size, and the file
+is skipped only when it is non-empty and exactly that size. Otherwise (a different size, an
+empty file, a server that gives no size) it is downloaded again and verified as above. A size
+check cannot tell two files of one size apart; CMU publishes no checksums to do better.
+
+Each file is reported as ``wrote``, ``skipped`` or ``failed``; after all files were tried, a
+failure raises :class:`FetchError`. Only the standard library (urllib) is used.
 
 CMU's layout: ``http://mocap.cs.cmu.edu/subjects/07/07.asf`` and ``.../07/07_01.amc``. Data from
 mocap.cs.cmu.edu, created with funding from NSF EIA-0196217.
@@ -10,53 +20,211 @@ mocap.cs.cmu.edu, created with funding from NSF EIA-0196217.
 
 from __future__ import annotations
 
+import http.client
 import os
 import re
+import string
 import tempfile
 import urllib.error
+import urllib.parse
 import urllib.request
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 from vaedmp.errors import ConfigError, VaedmpError
 
 CMU_BASE_URL = "http://mocap.cs.cmu.edu/subjects/{subject:02d}/"
 FORMATS = ("asf", "amc", "c3d")
+_TEMPLATE = "an http(s) URL pattern with the one placeholder {subject}, e.g. "
+_EXAMPLE = "'http://host/subjects/{subject:02d}/'"
+
+
+@dataclass(frozen=True)
+class Fetched:
+    """What happened to one file: ``status`` is ``"wrote"``, ``"skipped"`` or ``"failed"``.
+
+    Attributes:
+        path: the file's final path.
+        url: where it comes from.
+        status: ``"wrote"`` (downloaded and verified now), ``"skipped"`` (present and of the
+            size the server announces) or ``"failed"``.
+        detail: the sizes checked, or why it failed.
+    """
+
+    path: Path
+    url: str
+    status: str
+    detail: str
+
+    @property
+    def line(self) -> str:
+        """One line for the user: ``wrote PATH (...)``, ``failed PATH: reason``."""
+        sep = ": " if self.status == "failed" else " "
+        detail = self.detail if self.status == "failed" else f"({self.detail})"
+        return f"{self.status} {self.path}{sep}{detail}"
+
+
+class FetchError(VaedmpError):
+    """Some files failed to download (the others were written or skipped).
+
+    Args:
+        results: every file's :class:`Fetched`, in order.
+    """
+
+    def __init__(self, results: list[Fetched]):
+        self.results = results
+        failed = [r for r in results if r.status == "failed"]
+        more = f" (first of {len(failed)} failures)" if len(failed) > 1 else ""
+        super().__init__(f"{len(failed)} of {len(results)} files failed: {failed[0].detail}{more}")
+
+
+def check_base_url(base_url: str, key: str = "base_url") -> str:
+    """Check a subject folder URL pattern; returns it.
+
+    Args:
+        base_url: the pattern, e.g. ``"http://host/subjects/{subject:02d}/"``.
+        key: the name of the setting, for the error (``--base-url`` on the command line).
+
+    Raises:
+        ConfigError: no ``{subject}`` placeholder, another placeholder, a bad format spec or
+            brace, or not an http(s) URL.
+    """
+    try:
+        fields = {f for _, f, _, _ in string.Formatter().parse(base_url) if f is not None}
+        url = base_url.format(subject=1)
+    except KeyError as exc:
+        raise ConfigError(
+            key, base_url, f"{_TEMPLATE}{_EXAMPLE}: unknown placeholder {exc}"
+        ) from None
+    except (ValueError, IndexError, AttributeError, TypeError) as exc:
+        raise ConfigError(key, base_url, f"{_TEMPLATE}{_EXAMPLE}: {exc}") from None
+    if "subject" not in fields:
+        raise ConfigError(key, base_url, f"{_TEMPLATE}{_EXAMPLE}: no {{subject}} placeholder")
+    other = sorted(fields - {"subject"})
+    if other:
+        raise ConfigError(key, base_url, f"{_TEMPLATE}{_EXAMPLE}: unknown placeholder {other}")
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.netloc:
+        raise ConfigError(key, base_url, f"{_TEMPLATE}{_EXAMPLE}: not an http(s) URL")
+    return base_url
+
+
+def _failure(url: str, exc: Exception) -> VaedmpError:
+    if isinstance(exc, urllib.error.HTTPError):
+        return VaedmpError(f"download failed: HTTP {exc.code} {exc.reason} for {url}")
+    if isinstance(exc, http.client.IncompleteRead):
+        got, left = len(exc.partial), exc.expected
+        return VaedmpError(
+            f"download failed: truncated, received {got} of the {got + left} bytes "
+            f"announced (Content-Length) from {url}"
+        )
+    if isinstance(exc, http.client.HTTPException):
+        return VaedmpError(f"download failed: broken HTTP response from {url} ({exc!r})")
+    reason = getattr(exc, "reason", exc)
+    return VaedmpError(f"download failed: cannot reach {url} ({reason})")
+
+
+_NET_ERRORS = (urllib.error.URLError, OSError, http.client.HTTPException, ValueError)
+
+
+def _length(resp) -> int | None:
+    try:
+        value = int(resp.headers.get("Content-Length", ""))
+    except ValueError:
+        return None
+    return value if value >= 0 else None
 
 
 def _get(url: str, timeout: float) -> bytes:
     try:
         with urllib.request.urlopen(url, timeout=timeout) as resp:
             return resp.read()
-    except urllib.error.HTTPError as exc:
-        raise VaedmpError(f"download failed: HTTP {exc.code} {exc.reason} for {url}") from exc
-    except (urllib.error.URLError, OSError) as exc:
-        reason = getattr(exc, "reason", exc)
-        raise VaedmpError(f"download failed: cannot reach {url} ({reason})") from exc
+    except _NET_ERRORS as exc:
+        raise _failure(url, exc) from exc
 
 
-def _download(url: str, dest: Path, timeout: float) -> None:
+def _stream(url: str, fh: BinaryIO, timeout: float) -> tuple[int, int | None]:
+    """Copy the body of ``url`` into ``fh``: (bytes received, announced size or None).
+
+    The bytes received are verified non-zero and equal to the announced size.
+    """
+    received = 0
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as resp:
+            expected = _length(resp)
+            while chunk := resp.read(1 << 16):
+                fh.write(chunk)
+                received += len(chunk)
+    except _NET_ERRORS as exc:
+        raise _failure(url, exc) from exc
+    if received == 0:
+        raise VaedmpError(f"download failed: empty body from {url}")
+    if expected is not None and received != expected:
+        raise VaedmpError(
+            f"download failed: truncated, received {received} of the {expected} bytes "
+            f"announced (Content-Length) from {url}"
+        )
+    return received, expected
+
+
+def _download(url: str, dest: Path, timeout: float) -> tuple[int, int | None]:
+    """Download ``url`` to a temp file beside ``dest``, verify it, rename it (see _stream)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent)
     try:
-        try:
-            with urllib.request.urlopen(url, timeout=timeout) as resp, os.fdopen(fd, "wb") as fh:
-                while chunk := resp.read(1 << 16):
-                    fh.write(chunk)
-                fh.flush()
-                os.fsync(fh.fileno())
-        except urllib.error.HTTPError as exc:
-            raise VaedmpError(f"download failed: HTTP {exc.code} {exc.reason} for {url}") from exc
-        except (urllib.error.URLError, OSError) as exc:
-            reason = getattr(exc, "reason", exc)
-            raise VaedmpError(f"download failed: cannot reach {url} ({reason})") from exc
+        with os.fdopen(fd, "wb") as fh:
+            sizes = _stream(url, fh, timeout)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, dest)
+        return sizes
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
 
 
+def _announced(url: str, timeout: float) -> int | None:
+    """The size the server announces for ``url`` (HEAD); None when it does not say."""
+    try:
+        req = urllib.request.Request(url, method="HEAD")
+        with urllib.request.urlopen(req, timeout=timeout) as resp:
+            return _length(resp)
+    except urllib.error.HTTPError as exc:
+        if exc.code in (405, 501):  # no HEAD: the GET verifies instead
+            return None
+        raise _failure(url, exc) from exc
+    except _NET_ERRORS as exc:
+        raise _failure(url, exc) from exc
+
+
+def _fetch_one(url: str, path: Path, timeout: float) -> Fetched:
+    try:
+        before = ""
+        if path.is_file():
+            size = path.stat().st_size
+            announced = _announced(url, timeout)
+            if size > 0 and announced == size:
+                return Fetched(path, url, "skipped", f"present, {size} bytes as announced")
+            said = "no size" if announced is None else f"{announced} bytes"
+            before = f"; the file present had {size} bytes, the server announces {said}"
+        size, expected = _download(url, path, timeout)
+        checked = "as announced" if expected is not None else "the server announced no size"
+        return Fetched(path, url, "wrote", f"{size} bytes, {checked}{before}")
+    except VaedmpError as exc:
+        return Fetched(path, url, "failed", str(exc))
+    except OSError as exc:
+        return Fetched(path, url, "failed", f"cannot write {path} ({exc.strerror or exc})")
+
+
 def list_trials(subject: int, base_url: str = CMU_BASE_URL, timeout: float = 30) -> list[int]:
-    """Trial numbers of ``subject`` found as ``<subject>_<trial>.amc`` links in the folder's index."""
-    url = base_url.format(subject=subject)
+    """Trial numbers of ``subject`` found as ``<subject>_<trial>.amc`` links in the folder's index.
+
+    Raises:
+        ConfigError: a bad ``base_url`` pattern.
+        VaedmpError: the index cannot be read, or lists no trial.
+    """
+    url = check_base_url(base_url).format(subject=subject)
     page = _get(url, timeout).decode("utf-8", errors="replace")
     found = {int(m) for m in re.findall(rf"\b{subject:02d}_(\d+)\.amc\b", page)}
     if not found:
@@ -71,8 +239,9 @@ def fetch_cmu(
     base_url: str = CMU_BASE_URL,
     formats: tuple[str, ...] = ("asf", "amc"),
     timeout: float = 30,
-) -> list[Path]:
-    """Download a CMU subject's skeleton and trials into ``dest``.
+    report: Callable[[Fetched], None] | None = None,
+) -> list[Fetched]:
+    """Download a CMU subject's skeleton and trials into ``dest``, each verified.
 
     Args:
         subject: CMU subject number (e.g. 35).
@@ -82,13 +251,16 @@ def fetch_cmu(
         formats: any of ``"asf"`` (``<subject>.asf``), ``"amc"`` and ``"c3d"``
             (``<subject>_<trial>.<fmt>``).
         timeout: seconds per request.
+        report: called with each file's :class:`Fetched` as soon as it is done.
 
     Returns:
-        The paths of all requested files (downloaded now or already present).
+        One :class:`Fetched` per requested file (all ``wrote`` or ``skipped``).
 
     Raises:
-        ConfigError: a bad subject, trial or format.
-        VaedmpError: an HTTP error (404 ...) or an unreachable server, naming the URL.
+        ConfigError: a bad subject, trial, format or ``base_url`` pattern (nothing is written).
+        FetchError: some files failed (an HTTP error, an unreachable server, an empty or
+            truncated body), after every file was tried; it names the first failure's URL.
+        VaedmpError: the folder index (``trials=None``) cannot be read.
     """
     if not isinstance(subject, int) or subject < 1:
         raise ConfigError("subject", subject, "a positive CMU subject number")
@@ -97,9 +269,7 @@ def fetch_cmu(
         raise ConfigError("formats", formats, f"a non-empty subset of {FORMATS}")
     if trials is not None and any(not isinstance(t, int) or t < 1 for t in trials):
         raise ConfigError("trials", trials, "positive trial numbers")
-    dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
-    url = base_url.format(subject=subject)
+    url = check_base_url(base_url).format(subject=subject)
     if not url.endswith("/"):
         url += "/"
     names = []
@@ -110,10 +280,13 @@ def fetch_cmu(
         if trials is None:
             trials = list_trials(subject, base_url, timeout)
         names += [f"{subject:02d}_{t:02d}.{f}" for t in trials for f in per_trial]
-    out = []
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    results = []
     for name in names:
-        path = dest / name
-        if not path.is_file():
-            _download(url + name, path, timeout)
-        out.append(path)
-    return out
+        results.append(_fetch_one(url + name, dest / name, timeout))
+        if report is not None:
+            report(results[-1])
+    if any(r.status == "failed" for r in results):
+        raise FetchError(results)
+    return results

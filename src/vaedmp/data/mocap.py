@@ -11,10 +11,14 @@ serves both (BVH's):
 for ASF, whose dof order is stored reversed so that the same product rule holds).
 
 :func:`load_mocap` applies the preprocessing of the paper: root translation and orientation
-removed (the root is fixed at the origin), rotation channels in radians (unwrapped in time so that
-Euler angles do not jump by 2 pi), degrees of freedom that never move across all given files
-dropped (their constant values are kept in the pose spec), each clip resampled to ``n_steps`` over
-its own duration. The per-joint zero mean is the container's (``Demonstrations.mean``).
+removed (the root is fixed at the origin), rotation channels in radians and continuous in time
+(:func:`continuous_radians`: each joint's Euler triple becomes, frame by frame, the equivalent
+triple nearest the previous frame's, its twin ``(a + pi, pi - b, c + pi)`` or 2 pi shifts
+included, so that neither flips nor wraps make a channel jump; whole turns bring each channel's
+mean into [-pi, pi]), degrees of freedom that never move across all given files dropped (their
+constant values are kept in the pose spec), each clip resampled to ``n_steps`` over its own
+duration, linearly per channel (on continuous angles this interpolates between neighbouring
+rotations). The per-joint zero mean is the container's (``Demonstrations.mean``).
 
 Shapes: F frames, C channels, T steps, D kept channels, J joints (end sites included).
 """
@@ -28,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from vaedmp.data.demos import Demonstrations
-from vaedmp.data.resample import resample_linear_at, uniform_grid
+from vaedmp.data.resample import euler_continuity, euler_twin_map, resample_linear_at, uniform_grid
 from vaedmp.errors import DataError
 
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -282,13 +286,48 @@ def _read_clips(paths: list[str | Path], asf: str | Path | None) -> list[MocapCl
     return clips
 
 
-def _unwrapped_radians(clip: MocapClip, rot: np.ndarray) -> np.ndarray:
-    """(F, C) frames in radians, rotation channels ``rot`` unwrapped, their means in [-pi, pi]."""
+def _euler_triples(skel: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Columns (G, 3) of the joints whose 3 rotation channels have a twin, its sign and offset."""
+    cols, signs, offsets = [], [], []
+    col = 0
+    for chs in skel.channels:
+        rot = [
+            (col + k, channel_kind(c)[1]) for k, c in enumerate(chs) if channel_kind(c)[0] == "rot"
+        ]
+        col += len(chs)
+        twin = euler_twin_map("".join("xyz"[a] for _, a in rot)) if len(rot) == 3 else None
+        if twin is not None:
+            cols.append([c for c, _ in rot])
+            signs.append(twin[0])
+            offsets.append(twin[1])
+    shape = (len(cols), 3)
+    return (
+        np.asarray(cols, dtype=np.int64).reshape(shape),
+        np.asarray(signs, dtype=np.float64).reshape(shape),
+        np.asarray(offsets, dtype=np.float64).reshape(shape),
+    )
+
+
+def continuous_radians(clip: MocapClip) -> np.ndarray:
+    """(F, C) frames in radians with continuous rotation channels, their means in [-pi, pi].
+
+    Each joint's Euler triple is, frame by frame, the equivalent triple (itself or its twin, each
+    up to 2 pi per angle) nearest to the previous frame's (:func:`euler_continuity`); rotation
+    channels outside such triples (joints with 1 or 2 rotation channels) are unwrapped. Whole
+    turns then bring each channel's mean into [-pi, pi]. Every frame keeps its rotations: the
+    forward kinematics of the result equals that of the file's frames.
+    """
     f = clip.radians()  # (F, C)
-    unwrapped = np.unwrap(f[:, rot], axis=0)  # no 2 pi jumps between frames
-    # whole turns back so that each channel's mean lies in [-pi, pi]
-    turns = np.round(unwrapped.mean(axis=0) / (2 * np.pi))
-    f[:, rot] = unwrapped - 2 * np.pi * turns
+    skel = clip.skeleton
+    rot = skel.rotation_mask
+    cols, sign, offset = _euler_triples(skel)
+    if len(cols):
+        f[:, cols] = euler_continuity(f[:, cols], sign, offset)  # (F, G, 3)
+    single = rot.copy()
+    single[cols.ravel()] = False
+    f[:, single] = np.unwrap(f[:, single], axis=0)  # no 2 pi jumps between frames
+    turns = np.round(f[:, rot].mean(axis=0) / (2 * np.pi))
+    f[:, rot] -= 2 * np.pi * turns
     return f
 
 
@@ -363,7 +402,7 @@ def load_mocap(
     clips = _read_clips(paths, asf)
     skel = clips[0].skeleton
     layout = skel.channel_names
-    full = [_unwrapped_radians(clip, skel.rotation_mask) for clip in clips]
+    full = [continuous_radians(clip) for clip in clips]
     c = len(layout)
     stacked = np.concatenate(full, axis=0)  # (sum F, C)
     root = skel.channel_joint == 0

@@ -130,3 +130,74 @@ def rotvec_continuity(r: np.ndarray) -> np.ndarray:
         k = np.round((r[i - 1] @ u - theta) / (2 * np.pi))  # nearest of (theta + 2 pi k) u
         r[i] = (theta + 2 * np.pi * k) * u
     return r
+
+
+def euler_twin_map(axes: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(sign, offset)`` (3,) with ``sign * e + offset`` the twin of Euler triples about ``axes``.
+
+    ``axes`` names the three rotation axes in product order (``"zxy"``: ``R = R_z(a) R_x(b)
+    R_y(c)``). Three distinct axes (Tait-Bryan) have the twin
+    ``(a + pi, pi - b, c + pi)``; a repeated outer axis (proper Euler, ``"zxz"``) has
+    ``(a + pi, -b, c + pi)``. Both describe the same rotation as ``(a, b, c)``. Any other axis
+    sequence has no twin (None).
+    """
+    axes = axes.lower()
+    if len(axes) != 3 or any(a not in "xyz" for a in axes) or axes[0] == axes[1] == axes[2]:
+        return None
+    sign = np.array([1.0, -1.0, 1.0])
+    if len(set(axes)) == 3:
+        return sign, np.array([np.pi, np.pi, np.pi])
+    if axes[0] == axes[2]:
+        return sign, np.array([np.pi, 0.0, np.pi])
+    return None
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    """Angles wrapped into [-pi, pi)."""
+    return (x + np.pi) % (2 * np.pi) - np.pi
+
+
+def _nearest_turn(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``x + 2 pi k`` (elementwise integer k) nearest to ``ref``."""
+    return x + 2 * np.pi * np.round((ref - x) / (2 * np.pi))
+
+
+def euler_continuity(
+    angles: np.ndarray, sign: np.ndarray, offset: np.ndarray, max_step: float = np.pi / 2
+) -> np.ndarray:
+    """Make (T, G, 3) Euler triples (radians) continuous in time, each still the same rotation.
+
+    Every rotation has two Euler triples (the triple and its twin ``sign * e + offset``, see
+    :func:`euler_twin_map`; ``sign``/``offset`` are (G, 3), one row a triple), each up to 2 pi per
+    angle. Frame by frame, each triple becomes the one of these equivalents nearest (Euclidean) to
+    the previous frame's choice; the first frame is kept. This removes both the 2 pi wraps and the
+    flips to the twin that exporters make (e.g. when a middle angle passes +-pi/2), so that a
+    linear interpolation of the channels between two frames passes near the rotations between them.
+
+    Where even the nearest equivalent steps by more than ``max_step`` in some angle, the rotation
+    itself jumps (a glitch of the recording, e.g. a bone that reverses in one frame): no choice
+    makes it continuous, and the triple restarts from the frame's own values wrapped into
+    [-pi, pi) (or their twin, whichever is nearer the previous frame) instead of carrying whole
+    turns picked across the jump into the rest of the track.
+
+    Returns:
+        (T, G, 3) continuous triples.
+    """
+    e = np.asarray(angles, dtype=np.float64)
+    if e.ndim != 3 or e.shape[2] != 3:
+        raise DataError(f"Euler triples must be (T, G, 3), got shape {e.shape}")
+    twin = e * sign + offset  # (T, G, 3)
+    out = np.empty_like(e)
+    out[0] = e[0]
+    for t in range(1, e.shape[0]):
+        prev = out[t - 1]
+        a, b = _nearest_turn(e[t], prev), _nearest_turn(twin[t], prev)
+        use_twin = np.sum((b - prev) ** 2, axis=1) < np.sum((a - prev) ** 2, axis=1)
+        best = np.where(use_twin[:, None], b, a)  # (G, 3)
+        jump = np.abs(best - prev).max(axis=1) > max_step  # the rotation itself jumps
+        if jump.any():  # restart in [-pi, pi): the triple or its twin, whichever is nearer
+            we, wt = _wrap(e[t]), _wrap(twin[t])
+            use_twin = np.sum((wt - prev) ** 2, axis=1) < np.sum((we - prev) ** 2, axis=1)
+            best[jump] = np.where(use_twin[:, None], wt, we)[jump]
+        out[t] = best
+    return out

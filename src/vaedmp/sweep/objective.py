@@ -4,7 +4,8 @@ Each trial becomes one child MLflow run of the study's parent run (``train`` wri
 per-epoch metrics; the pruning callback reports ``objective.monitor`` every validation epoch).
 A trial that raises (NaN loss, an impossible combination such as ``l_sub > n_steps``) records
 its reason as the trial's user attribute ``fail_reason`` and on its FAILED run, then re-raises so
-Optuna marks it FAIL and the sweep goes on.
+Optuna marks it FAIL and the sweep goes on. A SIGTERM ends the run with the reason and stops the
+worker (:class:`vaedmp.sweep.recovery.Recovering` fails and retries the trial).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from vaedmp.errors import VaedmpError
 from vaedmp.sweep import tracking
 from vaedmp.sweep.spec import SweepSpec
+from vaedmp.sweep.storage import WorkerTerminated
 
 if TYPE_CHECKING:  # pragma: no cover
     import optuna
@@ -74,6 +76,16 @@ class TrialObjective:
                 self.parent_run_id,
                 trial,
                 f"pruned: {exc}",
+                status="KILLED",
+            )
+            raise
+        except (WorkerTerminated, SystemExit):  # SIGTERM: Recovering fails the trial
+            tracking.record_failed_trial(
+                self.tracking_uri,
+                self.experiment_id,
+                self.parent_run_id,
+                trial,
+                "worker stopped by SIGTERM",
                 status="KILLED",
             )
             raise

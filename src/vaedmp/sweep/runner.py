@@ -23,11 +23,13 @@ from typing import TYPE_CHECKING, Any
 
 from vaedmp.errors import ConfigError
 from vaedmp.sweep import tracking
+from vaedmp.sweep.recovery import Recovering, recover, sigterm_as_interrupt, sigterm_raises
 from vaedmp.sweep.spec import SweepSpec, from_dict
 from vaedmp.sweep.storage import (
-    WORKER_ATTR,
     StorageURL,
-    fail_dead_local_trials,
+    TrialInterrupted,
+    WorkerTerminated,
+    fail_dead_trials,
     make_storage,
     parse_storage,
     retried_number,
@@ -169,25 +171,6 @@ def prepare_study(
 
 
 # ---------------------------------------------------------------------------------- worker
-class _Recovering:
-    """An objective wrapper that stamps ``host:pid`` on each trial.
-
-    For storages without a heartbeat it also fails (and retries) the trials whose local worker
-    died, before each new trial.
-    """
-
-    def __init__(self, func: ObjectiveFn, heartbeat: bool, max_retry: int) -> None:
-        self.func = func
-        self.heartbeat = heartbeat
-        self.max_retry = max_retry
-
-    def __call__(self, trial: optuna.Trial) -> Any:
-        trial.set_user_attr(WORKER_ATTR, worker_id())
-        if not self.heartbeat:
-            fail_dead_local_trials(trial.study, max_retry=self.max_retry)
-        return self.func(trial)
-
-
 def run_worker(
     spec: SweepSpec | dict[str, Any],
     storage: str | None = None,
@@ -226,7 +209,6 @@ def run_worker(
 
         torch.set_num_threads(threads)
     parsed = _storage_for(spec, storage)
-    heartbeat = parsed.kind != "journal"
     study = _load_worker_study(spec, parsed, worker_index)
     budget = remaining_trials(study, spec.n_trials)
     quota = budget if n_trials is None else min(n_trials, budget)
@@ -235,23 +217,27 @@ def run_worker(
     if objective is None:
         objective = _train_objective(spec, study, tracking_uri, threads, out_dir)
     before = len(study.get_trials(deepcopy=False))
-    study.optimize(
-        _Recovering(objective, heartbeat, spec.heartbeat["max_retry"]),
-        n_trials=quota,
-        timeout=timeout if timeout is not None else spec.timeout,
-        catch=(Exception,),
-        callbacks=[StopAtBudget(spec.n_trials)],
-        gc_after_trial=True,
-        show_progress_bar=False,
-    )
+    restore = sigterm_raises()  # SIGTERM fails the running trial (TrialInterrupted) and stops
+    try:
+        study.optimize(
+            Recovering(objective, spec.heartbeat["max_retry"]),
+            n_trials=quota,
+            timeout=timeout if timeout is not None else spec.timeout,
+            catch=(Exception,),
+            callbacks=[StopAtBudget(spec.n_trials)],
+            gc_after_trial=True,
+            show_progress_bar=False,
+        )
+    finally:
+        restore()
     return max(0, len(study.get_trials(deepcopy=False)) - before)
 
 
 def _load_worker_study(spec: SweepSpec, parsed: StorageURL, worker_index: int) -> optuna.Study:
     """Load the study with this worker's sampler seed; fail the trials of dead workers first.
 
-    RDB storages fail the trials whose heartbeat went stale; the journal storage, which has no
-    heartbeat, fails those whose worker process on this host is gone.
+    Dead: a stale heartbeat (RDB storages) or a recorded worker process on this host that is
+    gone (every storage).
     """
     import optuna
 
@@ -265,10 +251,7 @@ def _load_worker_study(spec: SweepSpec, parsed: StorageURL, worker_index: int) -
         sampler=sampler,
         pruner=spec.make_pruner(),
     )
-    if parsed.kind != "journal":
-        optuna.storages.fail_stale_trials(study)
-    else:
-        fail_dead_local_trials(study, max_retry=spec.heartbeat["max_retry"])
+    fail_dead_trials(study, max_retry=spec.heartbeat["max_retry"])
     return study
 
 
@@ -310,7 +293,10 @@ def _worker_main(kwargs: dict[str, Any]) -> None:
     import warnings
 
     warnings.filterwarnings("ignore", category=UserWarning)
-    run_worker(**kwargs)
+    try:
+        run_worker(**kwargs)
+    except (TrialInterrupted, WorkerTerminated):  # SIGTERM: the trial is failed, retried
+        raise SystemExit(143) from None
 
 
 # ---------------------------------------------------------------------------------- sweep
@@ -351,6 +337,7 @@ def run_sweep(
     uri = resolve_tracking_uri(spec, tracking_uri)
     parsed = _storage_for(spec, storage)
     study, exp_id, parent = prepare_study(spec, storage or spec.storage, uri)
+    recover(study, uri, spec.heartbeat["max_retry"])  # before the budget is counted
     remaining = remaining_trials(study, spec.n_trials)
     k = max(1, min(spec.workers, remaining)) if remaining else 0
     if verbose:
@@ -374,18 +361,45 @@ def run_sweep(
         "objective": objective,
         "out_dir": out_dir,
     }
-    exitcodes: list[int] = []
-    if k == 1:
-        run_worker(spec, n_trials=remaining, worker_index=seed_offset, **common)
-    elif k > 1:
-        exitcodes = _spawn_workers(spec, k, remaining, seed_offset, common)
+    exitcodes = _run_workers(spec, study, uri, k, remaining, seed_offset, common)
     summary = tracking.finalize_parent_run(study, uri)
+    if not summary["terminated"] and verbose:
+        log.info(
+            "vaedmp sweep: trials still RUNNING elsewhere: the MLflow parent run stays RUNNING"
+        )
     result = summarize(study, exp_id, parent, uri, parsed, time.perf_counter() - start)
     result.best_run_ids = summary["best_run_ids"]
     result.worker_exitcodes = exitcodes
     if verbose:
         log.info("%s", format_result(result))
     return result
+
+
+def _run_workers(
+    spec: SweepSpec,
+    study: optuna.Study,
+    uri: str,
+    k: int,
+    remaining: int,
+    seed_offset: int,
+    common: dict[str, Any],
+) -> list[int]:
+    """Run ``remaining`` trials in this process (k = 1) or in ``k`` workers; their exit codes.
+
+    On Ctrl-C or SIGTERM the trials the workers left RUNNING are failed, the parent run ends
+    KILLED unless trials of other commands still run, and KeyboardInterrupt is raised.
+    """
+    exitcodes: list[int] = []
+    try:
+        if k == 1:
+            run_worker(spec, n_trials=remaining, worker_index=seed_offset, **common)
+        elif k > 1:
+            exitcodes = _spawn_workers(spec, k, remaining, seed_offset, common)
+    except (KeyboardInterrupt, WorkerTerminated):
+        recover(study, uri, spec.heartbeat["max_retry"])
+        tracking.finalize_parent_run(study, uri, status="KILLED")
+        raise KeyboardInterrupt from None
+    return exitcodes
 
 
 def _spawn_workers(
@@ -405,7 +419,7 @@ def _spawn_workers(
         )
         p.start()
         procs.append(p)
-    restore = _sigterm_as_interrupt()
+    restore = sigterm_as_interrupt()
     try:
         for p in procs:
             p.join()
@@ -421,25 +435,6 @@ def _spawn_workers(
     finally:
         restore()
     return [int(p.exitcode or 0) for p in procs]
-
-
-def _sigterm_as_interrupt():
-    """Turn SIGTERM into KeyboardInterrupt while the parent waits on its workers.
-
-    Only in the main thread (elsewhere nothing changes). Returns the function that puts the
-    previous handler back.
-    """
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def auto_seed_offset() -> int:

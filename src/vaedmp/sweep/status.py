@@ -106,6 +106,14 @@ def format_status(status: dict[str, Any]) -> str:
     lines = [
         f"study {status['study']!r} ({', '.join(f'{d} {n}' for d, n in zip(status['directions'], names))})",
         f"trials: {states}" + (f" (budget {budget})" if budget else ""),
+        *(
+            [
+                f"{running} trial(s) RUNNING: the MLflow parent run stays RUNNING until none runs"
+                " (a rerun of `vaedmp sweep FILE` fails the trials of dead workers)"
+            ]
+            if (running := status["states"].get("RUNNING"))
+            else []
+        ),
         "",
         f"{'#':>4}  {'state':<8}  {'value':>10}  {'epochs':>6}  {'time s':>7}  params / reason",
     ]

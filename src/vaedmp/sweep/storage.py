@@ -9,11 +9,14 @@ URL forms (``--storage``):
 * ``postgresql://user:pass@host:port/db`` -- multi-machine sweeps (taken as
   ``postgresql+psycopg2://``; another ``postgresql+driver://`` is kept).
 
-RDB storages (SQLite, PostgreSQL) get a heartbeat: a trial whose worker stopped beating for
-``grace`` seconds is marked FAIL by the next worker that starts a trial, and
-``RetryHeartbeatStaleTrialCallback`` enqueues a retry with the same parameters. The journal backend has no
-heartbeat; there every trial records ``host:pid`` of its worker and :func:`fail_dead_local_trials`
-does the same for trials whose worker process on *this* host is gone.
+Every trial records ``host:pid`` of its worker (user attribute ``worker``, with the process's
+start time in ``worker_start`` against reused pids). :func:`fail_dead_trials` marks FAIL, with a
+``fail_reason``, the RUNNING trials whose worker is gone: on every storage those whose process on
+*this* host no longer exists, on RDB storages (SQLite, PostgreSQL, with a heartbeat) also those
+whose worker on any host stopped beating for ``grace`` seconds. ``run_sweep`` calls it before it
+counts the budget, and every worker before each trial. A failed trial is retried once per
+``max_retry`` (:func:`retry_trial`: the same parameters, ``retry_of`` set); a worker stopped by
+SIGTERM fails its trial the same way (:class:`WorkerTerminated`).
 """
 
 from __future__ import annotations
@@ -31,7 +34,17 @@ if TYPE_CHECKING:  # pragma: no cover
 
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 WORKER_ATTR = "worker"
+WORKER_START_ATTR = "worker_start"
 RETRY_OF_ATTR = "retry_of"
+FAIL_REASON_ATTR = "fail_reason"
+
+
+class WorkerTerminated(BaseException):
+    """Raised in a sweep worker by SIGTERM; not an ``Exception``, so no ``except`` swallows it."""
+
+
+class TrialInterrupted(KeyboardInterrupt):
+    """Raised out of a trial stopped by SIGTERM: Optuna marks the trial FAIL and re-raises it."""
 
 
 @dataclass(frozen=True)
@@ -99,7 +112,7 @@ def make_storage(
     import warnings
 
     import optuna
-    from optuna.storages import JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
+    from optuna.storages import JournalStorage, RDBStorage
     from optuna.storages.journal import JournalFileBackend
 
     # heartbeats, fail_stale_trials and retried_trial_number are "experimental" since 2.9: they
@@ -122,7 +135,7 @@ def make_storage(
         engine_kwargs=engine_kwargs,
         heartbeat_interval=heartbeat_interval,
         grace_period=grace_period,
-        heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=max_retry),
+        heartbeat_stale_trial_callback=RetryStaleTrial(max_retry),
     )
 
 
@@ -131,57 +144,113 @@ def worker_id() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def _pid_alive(pid: int) -> bool:
+def process_start(pid: int | None = None) -> str | None:
+    """The start time of process ``pid`` (this one by default) in clock ticks, from /proc."""
+    try:
+        stat = Path(f"/proc/{pid or os.getpid()}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()[19]
+
+
+def _pid_alive(pid: int, start: str | None) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
-    return True
+        pass
+    now = process_start(pid)
+    return start is None or now is None or now == start  # another start time: a reused pid
 
 
-def fail_dead_local_trials(study: optuna.Study, *, max_retry: int = 1) -> list[int]:
-    """Mark FAIL the RUNNING trials whose worker process on this host has died; retry them.
+def dead_worker_reason(
+    trial: optuna.trial.FrozenTrial, host: str, stale_ids: set[int], grace: int | None = None
+) -> str | None:
+    """Why the worker of the RUNNING ``trial`` is gone, or None while it may still run."""
+    owner = str(trial.user_attrs.get(WORKER_ATTR, ""))
+    owner_host, _, pid = owner.rpartition(":")
+    start = trial.user_attrs.get(WORKER_START_ATTR)
+    if owner_host == host and pid.isdigit() and not _pid_alive(int(pid), start):
+        return f"worker {owner} died (no such process on {host})"
+    if trial._trial_id in stale_ids:
+        return f"worker {owner or '(unknown)'} sent no heartbeat for {grace or '?'} s"
+    return None
 
-    Used for storages without a heartbeat (the journal file). A retry is enqueued with the same
-    parameters and ``retry_of`` set, unless the trial was already retried ``max_retry`` times.
+
+def fail_dead_trials(study: optuna.Study, *, max_retry: int = 1) -> list[int]:
+    """Mark FAIL the RUNNING trials whose worker is gone, with a ``fail_reason``; retry them.
+
+    Gone: the recorded ``host:pid`` is this host and the process no longer exists (every
+    storage), or no heartbeat came for the grace period (storages with a heartbeat). Each failed
+    trial is retried by :func:`retry_trial` unless it already was ``max_retry`` times.
 
     Returns:
         the numbers of the trials that were failed.
     """
+    from optuna.storages._heartbeat import BaseHeartbeat, is_heartbeat_enabled
     from optuna.trial import TrialState
 
+    storage = study._storage
+    stale: set[int] = set()
+    grace = None
+    if isinstance(storage, BaseHeartbeat) and is_heartbeat_enabled(storage):
+        stale = set(storage._get_stale_trial_ids(study._study_id))
+        grace = getattr(storage, "grace_period", None)
     host = socket.gethostname()
     failed = []
-    trials = study.get_trials(deepcopy=False)
-    by_number = {x.number: x for x in trials}
-    for t in trials:
-        if t.state != TrialState.RUNNING:
-            continue
-        owner = str(t.user_attrs.get(WORKER_ATTR, ""))
-        owner_host, _, pid = owner.rpartition(":")
-        if owner_host != host or not pid.isdigit() or _pid_alive(int(pid)):
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        reason = dead_worker_reason(t, host, stale, grace)
+        if reason is None:
             continue
         try:
-            study._storage.set_trial_user_attr(t._trial_id, "fail_reason", f"worker {owner} died")
-            study._storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
-        except RuntimeError:  # another worker got there first
+            storage.set_trial_user_attr(t._trial_id, FAIL_REASON_ATTR, reason)
+            if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                continue
+        except RuntimeError:  # another process failed or finished it first
             continue
         failed.append(t.number)
-        depth, cur = 0, t  # how many retries led to this trial
-        while RETRY_OF_ATTR in cur.user_attrs and int(cur.user_attrs[RETRY_OF_ATTR]) in by_number:
-            depth += 1
-            cur = by_number[int(cur.user_attrs[RETRY_OF_ATTR])]
-        if depth < max_retry:
-            study.enqueue_trial(t.params, user_attrs={RETRY_OF_ATTR: t.number})
+        retry_trial(study, t, max_retry)
     return failed
 
 
-def retried_number(trial: optuna.trial.FrozenTrial) -> int | None:
-    """The number of the failed trial that ``trial`` retries, or None (both retry mechanisms)."""
-    from optuna.storages import RetryHeartbeatStaleTrialCallback
+def retry_depth(study: optuna.Study, trial: Any) -> int:
+    """How many retries led to ``trial`` (0 for an original trial)."""
+    by_number = {x.number: x for x in study.get_trials(deepcopy=False)}
+    depth, cur, seen = 0, trial, {trial.number}
+    while (prev := retried_number(cur)) is not None and prev in by_number and prev not in seen:
+        depth += 1
+        seen.add(prev)
+        cur = by_number[prev]
+    return depth
 
+
+def retry_trial(study: optuna.Study, trial: Any, max_retry: int) -> bool:
+    """Enqueue a retry of the failed ``trial`` (same parameters, ``retry_of``) within ``max_retry``.
+
+    Returns:
+        whether a retry was enqueued.
+    """
+    if retry_depth(study, trial) >= max_retry:
+        return False
+    study.enqueue_trial(dict(trial.params), user_attrs={RETRY_OF_ATTR: trial.number})
+    return True
+
+
+class RetryStaleTrial:
+    """The heartbeat callback of RDB storages: retry a stale trial like any dead worker's."""
+
+    def __init__(self, max_retry: int) -> None:
+        self.max_retry = max_retry
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        """Retry ``trial``, which Optuna just failed because its heartbeat went stale."""
+        retry_trial(study, trial, self.max_retry)
+
+
+def retried_number(trial: Any) -> int | None:
+    """The number of the failed trial that ``trial`` retries, or None (both retry mechanisms)."""
     if RETRY_OF_ATTR in trial.user_attrs:
         return int(trial.user_attrs[RETRY_OF_ATTR])
-    return RetryHeartbeatStaleTrialCallback.retried_trial_number(trial)
+    failed = trial.system_attrs.get("failed_trial")  # RetryHeartbeatStaleTrialCallback's
+    return None if failed is None else int(failed)

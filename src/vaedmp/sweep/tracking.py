@@ -72,15 +72,18 @@ def record_failed_trial(
     tracking_uri: str,
     experiment_id: str,
     parent_run_id: str,
-    trial: optuna.Trial,
+    trial: optuna.Trial | optuna.trial.FrozenTrial,
     reason: str,
     status: str = "FAILED",
+    *,
+    study_name: str | None = None,
 ) -> str:
     """Make sure trial ``trial`` has a child run in state ``status`` with the failure reason.
 
     ``train`` closes its own run when it fails inside fit; a trial that fails before ``train``
-    opens a run (an impossible config such as ``l_sub > n_steps``) gets one here. The reason
-    goes in the ``vaedmp.failure`` tag.
+    opens a run (an impossible config such as ``l_sub > n_steps``), or whose worker died, gets
+    one here; a run still RUNNING (or FINISHED with a non-finite objective) is ended. The reason
+    goes in the ``vaedmp.failure`` tag. ``study_name`` is needed for a ``FrozenTrial``.
     """
     client = run_tracking.client(tracking_uri)
     runs = client.search_runs(
@@ -98,7 +101,7 @@ def record_failed_trial(
         run = client.create_run(
             experiment_id,
             run_name=trial_run_name(trial.number),
-            tags={**trial_tags(trial), run_tracking.PARENT_TAG: parent_run_id},
+            tags={**trial_tags(trial, study_name), run_tracking.PARENT_TAG: parent_run_id},
         )
         run_id = run.info.run_id
         for k, v in trial.params.items():
@@ -108,15 +111,48 @@ def record_failed_trial(
     return run_id
 
 
+def close_failed_trial_runs(study: optuna.Study, tracking_uri: str) -> list[int]:
+    """End FAILED the child run of every FAIL trial whose run is still open or missing.
+
+    Trials failed because their worker died (:func:`vaedmp.sweep.storage.fail_dead_trials`, or
+    Optuna's own heartbeat check in a worker) leave their run RUNNING; this gives each one a
+    final state and the trial's ``fail_reason`` as its ``vaedmp.failure`` tag.
+
+    Returns:
+        the numbers of the trials whose run was ended or created.
+    """
+    from optuna.trial import TrialState
+
+    parent = study.user_attrs.get(PARENT_ATTR)
+    exp_id = study.user_attrs.get(EXPERIMENT_ATTR)
+    failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+    if parent is None or exp_id is None or not failed:
+        return []
+    runs: dict[int, list[Any]] = {}
+    for run in child_runs(tracking_uri, exp_id, parent):
+        number = run.data.tags.get("optuna.trial_number")
+        if number is not None and number.isdigit():
+            runs.setdefault(int(number), []).append(run)
+    closed = []
+    for t in failed:
+        mine = runs.get(t.number, [])
+        if mine and all(r.info.status not in ("RUNNING", "SCHEDULED") for r in mine):
+            continue
+        reason = str(t.user_attrs.get("fail_reason") or "the trial's worker stopped")
+        record_failed_trial(tracking_uri, exp_id, parent, t, reason, study_name=study.study_name)
+        closed.append(t.number)
+    return closed
+
+
 def trial_run_name(number: int) -> str:
     """The MLflow run name of trial ``number`` (``trial-0007``)."""
     return f"trial-{number:04d}"
 
 
-def trial_tags(trial: optuna.Trial) -> dict[str, str]:
+def trial_tags(trial: Any, study_name: str | None = None) -> dict[str, str]:
     """The MLflow tags of a trial's child run: study, trial number, parameters as JSON."""
     return {
-        "optuna.study": trial.study.study_name,
+        "optuna.study": study_name or trial.study.study_name,
         "optuna.trial_number": str(trial.number),
         "optuna.params": json.dumps(trial.params, default=str),
     }
@@ -142,14 +178,17 @@ def best_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
 
 
 def finalize_parent_run(
-    study: optuna.Study, tracking_uri: str, *, terminate: bool = True
+    study: optuna.Study, tracking_uri: str, *, terminate: bool = True, status: str = "FINISHED"
 ) -> dict[str, Any]:
     """Tag the best child run(s), log the study's figures and best config on the parent run.
 
+    The child runs of failed trials are ended first (:func:`close_failed_trial_runs`). The parent
+    run is ended (``status``) only when no trial runs: with trials still RUNNING (another
+    command's workers) it stays RUNNING, and its tag ``optuna.n_running`` says how many.
     Idempotent: every worker and every rerun may call it; the last call wins.
 
     Returns:
-        a summary {"best_run_ids", "best_value", "figures"}.
+        a summary {"best_run_ids", "best_value", "figures", "terminated"}.
     """
     import matplotlib
 
@@ -160,7 +199,8 @@ def finalize_parent_run(
     parent = study.user_attrs.get(PARENT_ATTR)
     exp_id = study.user_attrs.get(EXPERIMENT_ATTR)
     if parent is None or exp_id is None:
-        return {"best_run_ids": [], "best_value": None, "figures": []}
+        return {"best_run_ids": [], "best_value": None, "figures": [], "terminated": False}
+    close_failed_trial_runs(study, tracking_uri)
     client = run_tracking.client(tracking_uri)
     best = best_trials(study)
     best_numbers = {t.number for t in best}
@@ -172,9 +212,15 @@ def finalize_parent_run(
             best_run_ids.append(run.info.run_id)
         if is_best or run.data.tags.get(BEST_TAG) == "true":
             client.set_tag(run.info.run_id, BEST_TAG, "true" if is_best else "false")
-    summary: dict[str, Any] = {"best_run_ids": best_run_ids, "best_value": None, "figures": []}
     states = trial_states(study)
-    for state, count in states.items():
+    running = states.get("RUNNING", 0)
+    summary: dict[str, Any] = {
+        "best_run_ids": best_run_ids,
+        "best_value": None,
+        "figures": [],
+        "terminated": terminate and not running,
+    }
+    for state, count in {"RUNNING": 0, **states}.items():
         client.set_tag(parent, f"optuna.n_{state.lower()}", str(count))
     if best:
         top = best[0]
@@ -191,8 +237,8 @@ def finalize_parent_run(
         if config is not None:
             client.log_text(parent, yaml.safe_dump(config, sort_keys=False), "best_config.yaml")
         summary["figures"] = _log_figures(client, parent, study, plt)
-    if terminate:
-        client.set_terminated(parent, "FINISHED")
+    if summary["terminated"]:
+        client.set_terminated(parent, status)
     return summary
 
 

@@ -27,7 +27,7 @@ from vaedmp.data.demos import Demonstrations, one_per_class
 from vaedmp.errors import VaedmpError
 from vaedmp.models.base import MovementModel
 from vaedmp.train import tracking
-from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, save_model
+from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, check_checkpoint, save_model
 from vaedmp.train.config import RunConfig, flatten_config, load_config
 from vaedmp.train.evaluate import evaluate
 from vaedmp.train.runs import TAG_CONVERGED, TAG_CRITERION, converged_word
@@ -310,6 +310,7 @@ def _open_run(
         ckpt_path = ckpt_dir / "last.ckpt"
         if not ckpt_path.is_file():
             raise VaedmpError(f"cannot resume run {run_id!r}: no checkpoint {ckpt_path}")
+        check_checkpoint(ckpt_path)  # before the run is touched: a bad file changes nothing
         cl.update_run(run_id, status="RUNNING")
     else:
         if cl is not None:

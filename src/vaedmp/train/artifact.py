@@ -144,6 +144,43 @@ def load_model(path: str | Path) -> ModelArtifact:
     )
 
 
+def check_checkpoint(path: str | Path) -> Path:
+    """Check that a Lightning checkpoint (``last.ckpt``) is a whole, readable torch file.
+
+    ``torch.save`` writes a zip archive; a truncated or damaged file lacks its central directory
+    or fails a member's CRC. Every byte is read, nothing is written.
+
+    Args:
+        path: the checkpoint.
+
+    Returns:
+        The path.
+
+    Raises:
+        VaedmpError: the file cannot be read, is not a zip archive or fails a CRC (one line,
+            naming the file and what to do).
+    """
+    path = Path(path)
+    bad: str | None = None
+    try:
+        with zipfile.ZipFile(path) as archive:
+            member = archive.testzip()
+        if member is not None:
+            bad = f"member {member!r} fails its CRC check"
+    except OSError as exc:
+        bad = exc.strerror or type(exc).__name__
+    except (zipfile.BadZipFile, EOFError, ValueError) as exc:
+        bad = str(exc) or type(exc).__name__
+    if bad is None:
+        return path
+    others = sorted(p.name for p in path.parent.glob("*.ckpt") if p != path)
+    instead = f"copy a sound one of {', '.join(others)} over it" if others else "resume another run"
+    raise VaedmpError(
+        f"{path}: checkpoint unreadable or truncated ({bad}); delete it and start a new fit, "
+        f"or {instead}"
+    )
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
@@ -160,6 +197,7 @@ __all__ = [
     "MODEL_ARTIFACT",
     "PAYLOAD_KEYS",
     "ModelArtifact",
+    "check_checkpoint",
     "load_model",
     "load_payload",
     "model_payload",

@@ -453,6 +453,37 @@ def check_model_config(model: dict[str, Any]) -> None:
             )
 
 
+#: n_dims stand-in of :func:`check_model_values` (no model check depends on the joint count)
+_PLACEHOLDER_DIMS = 1
+#: n_steps stand-in of :func:`check_model_values` when ``data.n_steps`` is None (the file's own):
+#: enough steps for every step-dependent check to pass, so that only the model's own keys fail
+_PLACEHOLDER_STEPS = 10_000
+
+
+def check_model_values(cfg: RunConfig) -> None:
+    """Check the model's keys and values without the data: the family's config is built.
+
+    ``models.factory.build_config`` runs the family's own checks; ``n_dims`` and ``n_steps``,
+    linked from the data, get ``data.n_steps`` where it is set and stand-ins otherwise.
+
+    Raises:
+        ConfigError: an unknown key or a bad value, naming the dotted key (``model.latent_dim``;
+            ``data.n_steps`` when the data's length is what fails).
+    """
+    from vaedmp.models import factory
+
+    check_model_config(cfg.model)
+    n_steps = cfg.data.n_steps if cfg.data.n_steps is not None else _PLACEHOLDER_STEPS
+    try:
+        factory.build_config(
+            cfg.family, n_dims=_PLACEHOLDER_DIMS, n_steps=n_steps, **cfg.model_kwargs
+        )
+    except ConfigError as exc:
+        key = "data.n_steps" if exc.key == "n_steps" else f"model.{exc.key}"
+        value = cfg.model.get(exc.key, exc.value)
+        raise ConfigError(key, value, exc.expected) from exc
+
+
 def flatten_config(config: RunConfig | dict[str, Any], prefix: str = "") -> dict[str, str]:
     """Nested config -> {"model.latent_dim": "5", ...} (MLflow params: strings, lists as JSON)."""
     raw = config.to_dict() if isinstance(config, RunConfig) else config

@@ -6,8 +6,10 @@ MLflow's ``file:`` store, which MLflow 3 refuses.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,11 +33,55 @@ def resolve_uri(uri: str | None = None) -> str:
     return f"sqlite:///{Path.cwd() / 'mlflow.db'}"
 
 
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI (query string dropped); None for other stores."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    path = uri[len("sqlite:///") :].split("?", 1)[0]
+    return Path(path) if path and path != ":memory:" else None
+
+
+@contextlib.contextmanager
+def store_lock(db: Path) -> Iterator[None]:
+    """An exclusive ``fcntl.flock`` on ``<db>.lock`` (beside the database) while the block runs.
+
+    The lock file is created when missing and never removed (removing it would let two processes
+    lock two different files). Where it cannot be created (a read-only folder: nobody can create
+    or migrate the database there either) the block runs unlocked.
+    """
+    import fcntl
+
+    try:
+        db.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(f"{db}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
 def client(uri: str):
-    """An ``MlflowClient`` on the tracking URI ``uri``."""
+    """An ``MlflowClient`` on the tracking URI ``uri``, its store created and migrated.
+
+    MLflow creates (and migrates) a new SQLite store's tables on first use without any lock
+    between processes: two processes on a new file crash (``duplicate column name: step``,
+    ``table _alembic_tmp_tags already exists``). The first use of a SQLite store in a process
+    therefore runs under :func:`store_lock`; later processes wait there, then find the schema
+    complete. MLflow caches the store per process: later calls hold the lock only for an instant.
+    """
     from mlflow.tracking import MlflowClient
 
-    return MlflowClient(tracking_uri=uri)
+    db = sqlite_path(uri)
+    if db is None:
+        return MlflowClient(tracking_uri=uri)
+    with store_lock(db):
+        cl = MlflowClient(tracking_uri=uri)  # its TracingClient creates the store (and tables)
+        cl.search_experiments(max_results=1)  # the store, should a later MLflow defer it
+    return cl
 
 
 def artifact_location(uri: str, name: str) -> str | None:
@@ -112,6 +158,7 @@ def download(run_id: str, artifact: str, uri: str, dst: str | Path | None = None
     import mlflow.artifacts
 
     dst = Path(dst or tempfile.mkdtemp(prefix="vaedmp-"))
+    client(uri)  # the store first, under the lock of a new SQLite file
     try:
         return Path(
             mlflow.artifacts.download_artifacts(

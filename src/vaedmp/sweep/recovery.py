@@ -1,0 +1,100 @@
+"""Recovery of a sweep from killed workers: stamping trials, SIGTERM, failing dead trials first.
+
+* :class:`Recovering` wraps the objective: it stamps ``host:pid`` (and the process start time)
+  on each trial, fails the trials of dead workers before each new one, and turns a SIGTERM in
+  the trial into a FAIL with a reason and a retry (Optuna itself would leave it RUNNING).
+* :func:`recover` is what ``run_sweep`` calls before it counts the budget: the trials of dead
+  workers are failed (and retried) and their MLflow child runs ended FAILED.
+* :func:`sigterm_raises` / :func:`sigterm_as_interrupt`: SIGTERM handlers for a worker and for
+  the parent waiting on its workers.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from vaedmp.sweep import tracking
+from vaedmp.sweep.storage import (
+    FAIL_REASON_ATTR,
+    WORKER_ATTR,
+    WORKER_START_ATTR,
+    TrialInterrupted,
+    WorkerTerminated,
+    fail_dead_trials,
+    process_start,
+    retry_trial,
+    worker_id,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    import optuna
+
+log = logging.getLogger("vaedmp.sweep")
+
+
+class Recovering:
+    """An objective wrapper: stamps the worker on each trial, fails dead workers' trials first.
+
+    A :class:`WorkerTerminated` (SIGTERM) or ``SystemExit`` inside the trial records ``fail_reason``, enqueues a
+    retry (within ``max_retry``) and leaves as :class:`TrialInterrupted`, which Optuna turns into
+    a FAIL before it re-raises it (the worker then stops).
+    """
+
+    def __init__(self, func: Callable[[optuna.Trial], Any], max_retry: int) -> None:
+        self.func = func
+        self.max_retry = max_retry
+
+    def __call__(self, trial: optuna.Trial) -> Any:
+        """Run one trial of ``func``."""
+        trial.set_user_attr(WORKER_ATTR, worker_id())
+        trial.set_user_attr(WORKER_START_ATTR, process_start())
+        fail_dead_trials(trial.study, max_retry=self.max_retry)
+        try:
+            return self.func(trial)
+        except (WorkerTerminated, SystemExit) as exc:  # SystemExit: Lightning's own on SIGTERM
+            how = "SIGTERM" if isinstance(exc, WorkerTerminated) else type(exc).__name__
+            reason = f"worker {worker_id()} stopped by {how}"
+            study = trial.study
+            if not study._storage.get_trial(trial._trial_id).user_attrs.get(FAIL_REASON_ATTR):
+                trial.set_user_attr(FAIL_REASON_ATTR, reason)
+            retry_trial(study, study._storage.get_trial(trial._trial_id), self.max_retry)
+            raise TrialInterrupted(reason) from exc
+
+
+def recover(study: optuna.Study, tracking_uri: str, max_retry: int) -> list[int]:
+    """Fail (and retry) the RUNNING trials of dead workers; end their MLflow runs FAILED.
+
+    Returns:
+        the numbers of the trials failed now.
+    """
+    failed = fail_dead_trials(study, max_retry=max_retry)
+    if failed:
+        log.info("vaedmp sweep: failed trial(s) %s of dead workers", failed)
+    tracking.close_failed_trial_runs(study, tracking_uri)
+    return failed
+
+
+def sigterm_raises() -> Callable[[], Any]:
+    """SIGTERM raises :class:`WorkerTerminated` (main thread only); returns the restorer."""
+    return _on_sigterm(WorkerTerminated, "SIGTERM")
+
+
+def sigterm_as_interrupt() -> Callable[[], Any]:
+    """SIGTERM raises KeyboardInterrupt while the parent waits on its workers; the restorer."""
+    return _on_sigterm(KeyboardInterrupt)
+
+
+def _on_sigterm(exc_type: type[BaseException], *args: Any) -> Callable[[], Any]:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum, frame):
+        raise exc_type(*args)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    return lambda: signal.signal(signal.SIGTERM, previous)

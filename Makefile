@@ -6,7 +6,7 @@ TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: help venv quickstart test test-slow test-postgres lint format bench clean report
+.PHONY: help venv quickstart test test-slow test-postgres test-stack lint format bench clean report
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,9 @@ test-slow: $(STAMP) ## run the slow tests
 
 test-postgres: $(STAMP) ## run the PostgreSQL-backed sweep tests
 	$(BIN)/pytest -m postgres
+
+test-stack: $(STAMP) ## run docker/compose.yaml's sweep stack as local services, one worker killed
+	$(BIN)/pytest -m stack
 
 lint: $(STAMP) ## ruff check, ruff format --check and the import-linter layer contract
 	$(BIN)/ruff check src tests benchmarks

@@ -22,8 +22,14 @@ COPY src ./src
 RUN pip install .
 COPY configs ./configs
 COPY sweeps ./sweeps
+# the stack's entrypoint (compose.yaml): refuses the placeholder password, passes it as PGPASSWORD
+COPY docker/entrypoint.sh ./docker/entrypoint.sh
 
-RUN useradd --create-home --uid 1000 vaedmp && mkdir -p /data && chown vaedmp /data
+# /data and /mlartifacts owned by the user the services run as: a new named volume mounted there
+# starts with this owner, so the workers and the MLflow server can write to it
+RUN chmod 755 /app/docker/entrypoint.sh \
+    && useradd --create-home --uid 1000 vaedmp \
+    && mkdir -p /data /mlartifacts && chown vaedmp /data /mlartifacts
 USER vaedmp
 WORKDIR /data
 CMD ["vaedmp", "--help"]

@@ -1,6 +1,9 @@
 # vae-dmp sweep stack: PostgreSQL (Optuna + MLflow), an MLflow server, N sweep workers,
-# optuna-dashboard and a Rerun web viewer. Passwords come from docker/.env (see .env.example);
-# every port is bound to ${BIND_ADDRESS} (127.0.0.1 unless you change it).
+# optuna-dashboard and a Rerun web viewer. The password comes from docker/.env (see .env.example)
+# into each container's environment only: entrypoint.sh refuses an unset password or the
+# placeholder `change-me` and hands it to libpq as PGPASSWORD, so the PostgreSQL URLs below carry
+# no password and no command line shows one. Every port is bound to ${BIND_ADDRESS} (127.0.0.1
+# unless you change it). tests/test_stack.py runs these commands as local processes.
 #
 #   cp docker/.env.example docker/.env        # then set POSTGRES_PASSWORD
 #   docker compose -f docker/compose.yaml up --build --scale worker=4
@@ -12,6 +15,7 @@ x-platform: &platform
     dockerfile: docker/Dockerfile
   image: vaedmp:cpu
   env_file: .env
+  entrypoint: ["/app/docker/entrypoint.sh"]
   volumes:
     - data:/data
 
@@ -19,11 +23,15 @@ services:
   postgres:
     image: postgres:15-bookworm
     env_file: .env
+    # the same password guard as the platform, then the image's own entrypoint
+    entrypoint: ["sh", "/vaedmp/entrypoint.sh", "docker-entrypoint.sh"]
+    command: ["postgres"]
     environment:
       POSTGRES_DB: optuna
     volumes:
       - pgdata:/var/lib/postgresql/data
       - ./postgres-init.sql:/docker-entrypoint-initdb.d/10-databases.sql:ro
+      - ./entrypoint.sh:/vaedmp/entrypoint.sh:ro
     healthcheck:
       test: ["CMD-SHELL", "pg_isready -U $${POSTGRES_USER} -d optuna"]
       interval: 5s
@@ -37,7 +45,7 @@ services:
       - mlflow
       - server
       - --backend-store-uri
-      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in docker/.env}@postgres:5432/mlflow
+      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}@postgres:5432/mlflow
       - --artifacts-destination
       - /mlartifacts
       - --serve-artifacts
@@ -45,8 +53,14 @@ services:
       - 0.0.0.0
       - --port
       - "5000"
+      - --workers
+      - ${MLFLOW_WORKERS:-2}
+      # the Host headers MLflow answers (DNS-rebinding protection): the service name for the
+      # workers, localhost for the published port; add yours here if BIND_ADDRESS opens it
       - --allowed-hosts
-      - "*"
+      - mlflow:5000,localhost:${MLFLOW_PORT:-5000},127.0.0.1:${MLFLOW_PORT:-5000}
+    # a named volume starts as a copy of the image's /mlartifacts, which the Dockerfile creates
+    # owned by the user the server runs as (vaedmp, uid 1000): the server can write artifacts
     volumes:
       - mlartifacts:/mlartifacts
     ports:
@@ -61,8 +75,21 @@ services:
       retries: 20
     restart: unless-stopped
 
-  # the study is created by whichever worker starts first; optuna creates it idempotently on
-  # PostgreSQL (the race of two processes creating one SQLite file does not apply to a server)
+  # Optuna's tables, created once before the workers and the dashboard start: workers that
+  # start together on an empty database race to create them (`type "studydirection" already
+  # exists`), and optuna-dashboard does not create them (`relation "version_info" does not exist`)
+  optuna-schema:
+    <<: *platform
+    command:
+      - python
+      - -c
+      - "import sys, optuna; optuna.storages.RDBStorage(sys.argv[1])"
+      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}@postgres:5432/optuna
+    depends_on:
+      postgres:
+        condition: service_healthy
+
+  # the study is created by whichever worker starts first (create_study with load_if_exists)
   worker:
     <<: *platform
     command:
@@ -70,7 +97,7 @@ services:
       - sweep
       - ${SWEEP_FILE:-/app/sweeps/humanoid.yaml}
       - --storage
-      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in docker/.env}@postgres:5432/optuna
+      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}@postgres:5432/optuna
       - --tracking-uri
       - http://mlflow:5000
       - --workers
@@ -82,8 +109,8 @@ services:
     deploy:
       replicas: ${SWEEP_WORKERS:-2}
     depends_on:
-      postgres:
-        condition: service_healthy
+      optuna-schema:
+        condition: service_completed_successfully
       mlflow:
         condition: service_healthy
     restart: on-failure
@@ -92,7 +119,7 @@ services:
     <<: *platform
     command:
       - optuna-dashboard
-      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in docker/.env}@postgres:5432/optuna
+      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}@postgres:5432/optuna
       - --host
       - 0.0.0.0
       - --port
@@ -100,8 +127,8 @@ services:
     ports:
       - "${BIND_ADDRESS:-127.0.0.1}:${DASHBOARD_PORT:-8081}:8081"
     depends_on:
-      postgres:
-        condition: service_healthy
+      optuna-schema:
+        condition: service_completed_successfully
     restart: unless-stopped
 
   rerun:

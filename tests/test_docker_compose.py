@@ -58,6 +58,19 @@ def test_services_and_dependencies(compose):
     assert "mlartifacts" in compose["volumes"]
     init = [v for v in services["postgres"]["volumes"] if "docker-entrypoint-initdb.d" in v]
     assert init and (DOCKER / init[0].split(":")[0].removeprefix("./")).is_file()
+    # Optuna's tables are created once, before the workers and the dashboard start
+    for name in ("worker", "dashboard"):
+        dep = services[name]["depends_on"]["optuna-schema"]
+        assert dep["condition"] == "service_completed_successfully", name
+    assert "restart" not in services["optuna-schema"]  # a one-shot service
+
+
+def test_mlflow_answers_only_its_own_host_names(compose):
+    cmd = [str(c) for c in compose["services"]["mlflow"]["command"]]
+    hosts = cmd[cmd.index("--allowed-hosts") + 1].split(",")
+    assert "*" not in "".join(hosts)  # DNS-rebinding protection stays on
+    assert {h.split(":")[0] for h in hosts} == {"mlflow", "localhost", "127.0.0.1"}
+    assert "mlflow:5000" in hosts  # the URL the workers use (http://mlflow:5000)
 
 
 def test_ports_bound_to_localhost_by_default(compose):
@@ -77,19 +90,54 @@ def test_passwords_come_from_the_env_file(compose):
     raw = (DOCKER / "compose.yaml").read_text()
     env = env_example()
     assert "POSTGRES_PASSWORD" in env
-    # no literal password: every use is an interpolation that fails when the env file lacks it
+    # no password in compose.yaml at all: the URLs name only the user, libpq reads PGPASSWORD
     code = "\n".join(line.split("#", 1)[0] for line in raw.splitlines())
-    assert not re.search(r"PASSWORD\s*[:=]\s*[^\s$?]", code)  # no PASSWORD: literal
-    assert not re.search(r"://[^:/@\s]+:[^$@\s][^@\s]*@", code)  # no user:literal@host
-    assert "${POSTGRES_PASSWORD" in code
-    assert env["POSTGRES_PASSWORD"] not in raw
-    with pytest.raises(KeyError):
-        interpolate(raw, {})  # ${POSTGRES_PASSWORD:?...} demands it
-    for svc in compose["services"].values():
+    assert "PASSWORD" not in code
+    resolved = interpolate(code, {**env, "POSTGRES_PASSWORD": "sentinel-pw"})
+    assert "sentinel-pw" not in resolved
+    urls = re.findall(r"postgresql\S*://\S+", resolved)
+    assert len(urls) == 4 and not [u for u in urls if re.match(r"\S+://[^@/]+:[^@/]*@", u)]
+    assert env["POSTGRES_PASSWORD"] not in code
+    for name, svc in compose["services"].items():
         assert svc.get("env_file", compose["x-platform"]["env_file"]) == ".env"
         assert "POSTGRES_PASSWORD" not in (svc.get("environment") or {})
+        if name != "rerun":  # every service that reaches PostgreSQL runs behind the guard
+            entry = svc.get("entrypoint") or compose["x-platform"]["entrypoint"]
+            assert any(e.endswith("entrypoint.sh") for e in entry), name
+    mounts = [v.split(":")[:2] for v in compose["services"]["postgres"]["volumes"]]
+    assert ["./entrypoint.sh", compose["services"]["postgres"]["entrypoint"][1]] in mounts
     ignored = (REPO / ".gitignore").read_text() + (DOCKER / ".gitignore").read_text()
     assert ".env" in ignored
+
+
+def run_entrypoint(password: str | None) -> subprocess.CompletedProcess:
+    """docker/entrypoint.sh running a command that prints the PGPASSWORD it received."""
+    env = {"PATH": "/usr/bin:/bin"}
+    if password is not None:
+        env["POSTGRES_PASSWORD"] = password
+    return subprocess.run(
+        ["sh", str(DOCKER / "entrypoint.sh"), "sh", "-c", 'printf %s "$PGPASSWORD"'],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+
+
+@pytest.mark.parametrize("password", [None, "", env_example()["POSTGRES_PASSWORD"]])
+def test_entrypoint_refuses_a_missing_or_placeholder_password(password):
+    proc = run_entrypoint(password)
+    assert proc.returncode == 64 and proc.stdout == ""  # the command never ran
+    (line,) = proc.stderr.splitlines()
+    assert "POSTGRES_PASSWORD" in line and "docker/.env" in line
+    if password:
+        assert f"placeholder '{password}'" in line
+
+
+def test_entrypoint_passes_the_password_in_the_environment():
+    proc = run_entrypoint("s3cret-of-mine")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "s3cret-of-mine"  # as PGPASSWORD, which libpq reads
 
 
 def _commands(compose):
@@ -99,7 +147,7 @@ def _commands(compose):
             yield name, [str(c) for c in svc["command"]]
 
 
-def test_every_command_exists_in_the_platform(compose):
+def test_every_command_exists_in_the_platform(compose, tmp_path):
     seen = set()
     for name, cmd in _commands(compose):
         exe = BIN / cmd[0]
@@ -114,13 +162,33 @@ def test_every_command_exists_in_the_platform(compose):
             assert form == "run" and ns.workers == 1
             assert (REPO / ns.file.removeprefix("/app/")).is_file()  # the image copies sweeps/
             continue
+        if cmd[0] == "python":  # optuna-schema: its code creates the tables of a storage
+            url = f"sqlite:///{tmp_path / 'schema.db'}"
+            subprocess.run([str(exe), *cmd[1:-1], url], check=True, timeout=120)
+            assert (
+                "version_info"
+                in subprocess.run(
+                    [
+                        str(exe),
+                        "-c",
+                        "import sqlite3,sys; print(sqlite3.connect(sys.argv[1][10:])"
+                        ".execute('select name from sqlite_master').fetchall())",
+                        url,
+                    ],
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                    timeout=60,
+                ).stdout
+            )
+            continue
         sub = [cmd[1]] if cmd[0] == "mlflow" else []
         help_text = subprocess.run(
             [str(exe), *sub, "--help"], capture_output=True, text=True, timeout=120
         ).stdout
         for opt in (c for c in cmd if c.startswith("--")):
             assert opt in help_text, f"{name}: {cmd[0]} has no option {opt}"
-    assert {"vaedmp", "mlflow", "optuna-dashboard", "rerun"} <= seen
+    assert {"vaedmp", "mlflow", "optuna-dashboard", "rerun", "python"} <= seen
 
 
 def test_dockerfile_installs_the_platform():
@@ -131,3 +199,19 @@ def test_dockerfile_installs_the_platform():
     for src in re.findall(r"^COPY (\S+)", text, re.M):
         assert (REPO / src).exists(), src
     assert "USER " in text  # not root
+    # the entrypoint of compose.yaml is in the image, and the mount points of the platform's
+    # named volumes are created owned by the user the services run as (so they are writable)
+    compose = yaml.safe_load((DOCKER / "compose.yaml").read_text())
+    assert compose["x-platform"]["entrypoint"] == ["/app/docker/entrypoint.sh"]
+    assert re.search(r"^COPY docker/entrypoint\.sh \./docker/entrypoint\.sh$", text, re.M)
+    user = re.findall(r"^USER (\S+)", text, re.M)[-1]
+    chown = re.search(rf"chown {user} ([^\n]+)", text)
+    mounts = {
+        v.split(":")[1]
+        for svc in compose["services"].values()
+        if svc.get("image", "").startswith("vaedmp")
+        for v in svc.get("volumes", compose["x-platform"]["volumes"])
+        if v.split(":")[0] in compose["volumes"]
+    }
+    assert mounts == {"/data", "/mlartifacts"}
+    assert chown and mounts <= set(chown.group(1).split()), chown

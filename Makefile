@@ -1,7 +1,8 @@
 # The README's two commands: `make quickstart` and `make test`. Both create the venv first.
 PYTHON ?= python3
 VENV ?= .venv
-# CPU wheel by default (a file of it lies on this machine kind); GPU users: make TORCH_SPEC="torch==2.14.1" ...
+# CPU wheel by default (a file of it lies on this machine kind); GPU users, as in the README:
+#   make TORCH_SPEC="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128" quickstart
 TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
@@ -11,11 +12,11 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/pip install --quiet -e ".[dev]"
+	$(BIN)/pip install --quiet $(TORCH_SPEC)
+	$(BIN)/pip install --quiet -e ".[dev,postgres]"
 	touch $(STAMP)
 
-venv: $(STAMP) ## create .venv and install the package with its dev extra
+venv: $(STAMP) ## create .venv and install the package with its dev and postgres extras
 
 quickstart: $(STAMP) ## train the three quickstart models on the humanoid clips
 	$(BIN)/vaedmp quickstart

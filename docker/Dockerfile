@@ -19,7 +19,7 @@ WORKDIR /app
 RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 COPY pyproject.toml README.md ./
 COPY src ./src
-RUN pip install .
+RUN pip install ".[postgres]"
 COPY configs ./configs
 COPY sweeps ./sweeps
 # the stack's entrypoint (compose.yaml): refuses the placeholder password, passes it as PGPASSWORD

@@ -195,7 +195,8 @@ def test_dockerfile_installs_the_platform():
     text = (DOCKER / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.\d+", text, re.M)
     assert "download.pytorch.org/whl/cpu" in text  # the CPU wheel, not the CUDA build
-    assert re.search(r"pip install \.$", text, re.M)
+    # the platform with its PostgreSQL extra: the stack's workers and MLflow server need psycopg2
+    assert re.search(r'pip install "\.\[postgres\]"$', text, re.M)
     for src in re.findall(r"^COPY (\S+)", text, re.M):
         assert (REPO / src).exists(), src
     assert "USER " in text  # not root

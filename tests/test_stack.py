@@ -353,6 +353,8 @@ def check_mlflow(stack: Stack, uri: str) -> None:
         )
         config = yaml.safe_load(Path(path).read_text())
         assert config["data"]["l_sub"] == t.params["data.l_sub"]
-    stored = list((stack.tmp / "mlartifacts").rglob("model.pt"))
+    # one run artifact model.pt per complete trial; the copy inside each run's MLflow Model
+    # (mlartifacts/<exp>/models/m-<id>/artifacts/data/model.pt, train/mlflow_model.py) not counted
+    stored = [p for p in (stack.tmp / "mlartifacts").rglob("model.pt") if "models" not in p.parts]
     assert len(stored) == sum(t.state.name == "COMPLETE" for t in trials)
     assert client.get_run(parent).info.status == "FINISHED"  # ended once no trial ran

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import optuna
@@ -91,3 +92,49 @@ def test_killed_sweep_on_postgres_finishes_when_rerun(postgres_url, sweep_base, 
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     killed_sweep_finishes(tmp_path, sweep_base(max_epochs=6), postgres_url, uri, signal.SIGKILL)
+
+
+RACE_SCRIPT = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[3])
+import optuna
+from vaedmp.sweep.storage import make_storage
+print("READY", flush=True)
+go = Path(sys.argv[2])
+while not go.exists():
+    time.sleep(0.001)
+study = optuna.create_study(study_name="race", storage=make_storage(sys.argv[1]), load_if_exists=True)
+print("OK", study.study_name, flush=True)
+"""
+
+
+def test_two_processes_create_the_storage_of_a_new_database_together(postgres_url, tmp_path):
+    """Two bare workers on a new database create Optuna's schema at the same moment (a file
+    barrier): both succeed (one lost with `type "studydirection" already exists` before), in
+    each of 3 rounds on a fresh database."""
+    import psycopg2
+
+    server = postgres_url.rsplit("/", 1)[0]
+    admin = psycopg2.connect(f"{server}/postgres")
+    admin.autocommit = True
+    script = tmp_path / "race.py"
+    script.write_text(RACE_SCRIPT)
+    try:
+        for n in range(3):
+            with admin.cursor() as cur:
+                cur.execute(f"CREATE DATABASE race{n}")
+            go = tmp_path / f"go{n}"
+            cmd = [sys.executable, str(script), f"{server}/race{n}", str(go), str(REPO / "src")]
+            procs = [
+                subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                for _ in range(2)
+            ]
+            for p in procs:
+                assert p.stdout.readline().strip() == "READY", p.stderr.read()[-2000:]
+            go.touch()  # the barrier: both create the storage now
+            for p in procs:
+                out, err = p.communicate(timeout=120)
+                assert p.returncode == 0 and "OK race" in out, f"round {n}: {err[-2000:]}"
+    finally:
+        admin.close()

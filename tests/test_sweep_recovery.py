@@ -22,7 +22,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
-from vaedmp.sweep.runner import finished_count, prepare_study, run_sweep
+from vaedmp.sweep.runner import finished_count, prepare_study, run_sweep, run_worker
 from vaedmp.sweep.spec import from_dict
 from vaedmp.sweep.status import format_status, study_status
 from vaedmp.sweep.storage import make_storage, process_start, retried_number
@@ -118,6 +118,58 @@ def test_dead_worker_trial_is_failed_before_the_budget_and_retried(tmp_path):
     retry = [t for t in trials if retried_number(t) == dead.number]
     assert len(retry) == 1 and retry[0].params == dead.params
     assert retry[0].state == TrialState.COMPLETE and result.states == {"COMPLETE": 3, "FAIL": 1}
+
+
+class OtherWorker:
+    """This worker's objective. In its first trial another worker (the live process ``owner``)
+    starts a trial; in its second that worker is killed (kill -9) if ``kill``."""
+
+    def __init__(self, owner: subprocess.Popen, kill: bool) -> None:
+        self.owner, self.kill, self.n, self.other = owner, kill, 0, None
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        self.n += 1
+        if self.n == 1:
+            self.other = trial.study.ask()
+            self.other.set_user_attr("worker", f"{socket.gethostname()}:{self.owner.pid}")
+            self.other.set_user_attr("worker_start", process_start(self.owner.pid))
+        if self.n == 2 and self.kill:
+            self.owner.kill()
+            self.owner.wait()
+        return quadratic(trial)
+
+
+@pytest.mark.parametrize("kill", [False, True], ids=["other-runs", "other-killed"])
+def test_budget_counts_the_running_trials_of_other_workers(tmp_path, kill):
+    """n_trials 3; another worker starts a trial while this one runs its first. Still running,
+    that trial claims the last slot: this worker stops after 2 trials (it ran a 4th before).
+    Killed, it is failed and retried and this worker runs the retry (none left WAITING)."""
+    storage = f"sqlite:///{tmp_path / 'o.db'}"
+    spec = mech_spec(n_trials=3)
+    study = optuna.create_study(study_name="rec", storage=make_storage(storage))
+    owner = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    objective = OtherWorker(owner, kill)
+    try:
+        run_worker(spec, storage, objective=objective)
+        table = [(t.number, t.state.name, t.user_attrs.get("retry_of")) for t in study.get_trials()]
+        other = study.get_trials()[objective.other.number]
+        if not kill:
+            assert objective.n == 2 and len(table) == 3, table
+            assert other.state == TrialState.RUNNING, table
+            study.tell(other.number, 1.0)  # the other worker finishes its trial
+    finally:
+        owner.kill()
+        owner.wait()
+    trials = study.get_trials()
+    table = [(t.number, t.state.name, t.user_attrs.get("retry_of")) for t in trials]
+    assert finished_count(trials) == 3, table
+    assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING)], table
+    if kill:
+        other = trials[objective.other.number]
+        assert other.state == TrialState.FAIL and "died" in other.user_attrs["fail_reason"]
+        retry = [t for t in trials if retried_number(t) == other.number]
+        assert len(retry) == 1 and retry[0].state == TrialState.COMPLETE, table
+        assert objective.n == 3 and len(trials) == 4, table  # its 2 trials and the retry
 
 
 @pytest.mark.slow

@@ -247,3 +247,22 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def test_stale_trial_reason_names_the_grace_period(tmp_path):
+    """A worker on another host that stopped beating: failed with the grace period in seconds
+    (read from the RDB storage inside Optuna's cache wrapper; it read "? s")."""
+    from vaedmp.sweep.storage import fail_dead_trials
+
+    storage = make_storage(f"sqlite:///{tmp_path / 'o.db'}", heartbeat_interval=1, grace_period=2)
+    study = optuna.create_study(study_name="stale", storage=storage)
+    trial = study.ask()
+    trial.set_user_attr("worker", "otherhost:4242")
+    storage.record_heartbeat(trial._trial_id)
+    assert fail_dead_trials(study) == []  # beating within the grace period
+    time.sleep(2.5)
+    assert fail_dead_trials(study) == [trial.number]
+    failed = study.get_trials()[trial.number]
+    assert failed.state == TrialState.FAIL
+    assert failed.user_attrs["fail_reason"] == "worker otherhost:4242 sent no heartbeat for 2 s"
+    assert study.get_trials()[-1].state == TrialState.WAITING  # its retry

@@ -7,6 +7,8 @@
   workers are failed (and retried) and their MLflow child runs ended FAILED.
 * :func:`sigterm_raises` / :func:`sigterm_as_interrupt`: SIGTERM handlers for a worker and for
   the parent waiting on its workers.
+* :class:`StopAtBudget` stops a worker once the study's budget is finished or claimed by
+  running trials (see :func:`finished_count`), after it ran the WAITING retries.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from vaedmp.sweep.storage import (
     WorkerTerminated,
     fail_dead_trials,
     process_start,
+    retried_number,
     retry_trial,
     worker_id,
 )
@@ -61,6 +64,49 @@ class Recovering:
                 trial.set_user_attr(FAIL_REASON_ATTR, reason)
             retry_trial(study, study._storage.get_trial(trial._trial_id), self.max_retry)
             raise TrialInterrupted(reason) from exc
+
+
+def finished_count(trials: list[optuna.trial.FrozenTrial]) -> int:
+    """Trials that used up budget: COMPLETE + PRUNED + FAIL, a retried FAIL counted only once."""
+    from optuna.trial import TrialState
+
+    retried = {n for n in (retried_number(t) for t in trials) if n is not None}
+    done = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+    return sum(
+        1
+        for t in trials
+        if t.state in done and not (t.state == TrialState.FAIL and t.number in retried)
+    )
+
+
+class StopAtBudget:
+    """Optuna callback after each trial: stop the worker once the budget is finished or claimed.
+
+    Claimed: finished trials (:func:`finished_count`) plus RUNNING ones (of any worker) reach
+    ``n_trials``; the trials of dead workers are failed (and retried) first, so they do not
+    claim budget. A WAITING trial -- the retry of a failed trial, which no longer counts -- is
+    run before the worker stops. A RUNNING trial of another worker that fails after this worker
+    stopped is retried by the worker still running, or by the next run of the command.
+    ``quota``: this worker's own limit (Optuna's ``n_trials``), reached without a look.
+    """
+
+    def __init__(self, n_trials: int, max_retry: int = 1, *, quota: int | None = None) -> None:
+        self.n_trials, self.max_retry, self.quota, self.ran = n_trials, max_retry, quota, 0
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        """Stop the study unless budget is left or a WAITING trial is to be run."""
+        from optuna.trial import TrialState
+
+        self.ran += 1
+        if self.quota is not None and self.ran >= self.quota:
+            return  # Optuna stops on its own n_trials
+        fail_dead_trials(study, max_retry=self.max_retry)
+        trials = study.get_trials(deepcopy=False)
+        if any(t.state == TrialState.WAITING for t in trials):
+            return
+        running = sum(t.state == TrialState.RUNNING for t in trials)
+        if finished_count(trials) + running >= self.n_trials:
+            study.stop()
 
 
 def recover(study: optuna.Study, tracking_uri: str, max_retry: int) -> list[int]:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -130,13 +131,50 @@ def make_storage(
         engine_kwargs = {"connect_args": {"timeout": 60}}
     else:
         engine_kwargs = {"pool_pre_ping": True}
-    return RDBStorage(
-        parsed.url,
-        engine_kwargs=engine_kwargs,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
-        heartbeat_stale_trial_callback=RetryStaleTrial(max_retry),
+    return _with_schema_retry(
+        lambda: RDBStorage(
+            parsed.url,
+            engine_kwargs=engine_kwargs,
+            heartbeat_interval=heartbeat_interval,
+            grace_period=grace_period,
+            heartbeat_stale_trial_callback=RetryStaleTrial(max_retry),
+        )
     )
+
+
+SCHEMA_ATTEMPTS = 5
+
+
+def _with_schema_retry(create: Callable[[], Any], attempts: int = SCHEMA_ATTEMPTS) -> Any:
+    """``create()``, retried with a short randomised backoff while another process makes the schema.
+
+    Processes creating Optuna's tables on a new database at the same moment race: on PostgreSQL
+    the loser gets ``type "studydirection" already exists`` or a duplicate key in ``pg_type``
+    (``sqlalchemy.exc.IntegrityError`` / ``ProgrammingError``), or Optuna's
+    ``StorageInternalError`` around it; SQLite answers ``database is locked``
+    (``sqlalchemy.exc.OperationalError``). The next attempt finds the tables made. Any other
+    error, and the last attempt's, is raised as it is.
+    """
+    import random
+    import time
+
+    import optuna
+    import sqlalchemy.exc
+
+    racing = (
+        sqlalchemy.exc.IntegrityError,
+        sqlalchemy.exc.ProgrammingError,
+        optuna.exceptions.StorageInternalError,
+    )
+    for attempt in range(1, attempts + 1):
+        try:
+            return create()
+        except (*racing, sqlalchemy.exc.OperationalError) as exc:
+            lost_race = isinstance(exc, racing) or "locked" in str(exc)
+            if not lost_race or attempt == attempts:
+                raise
+            time.sleep(random.uniform(0.1, 0.5) * attempt)
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def worker_id() -> str:
@@ -178,6 +216,20 @@ def dead_worker_reason(
     return None
 
 
+def grace_seconds(storage: Any) -> int | None:
+    """The heartbeat grace period of ``storage`` in seconds (None: no heartbeat).
+
+    Optuna wraps an ``RDBStorage`` in a ``_CachedStorage`` (``_backend``) that lacks the
+    attribute; an unset grace period is Optuna's default, twice the heartbeat interval.
+    """
+    inner = getattr(storage, "_backend", storage)
+    interval = getattr(inner, "heartbeat_interval", None)
+    if interval is None:
+        return None
+    grace = getattr(inner, "grace_period", None)
+    return int(grace) if grace is not None else 2 * int(interval)
+
+
 def fail_dead_trials(study: optuna.Study, *, max_retry: int = 1) -> list[int]:
     """Mark FAIL the RUNNING trials whose worker is gone, with a ``fail_reason``; retry them.
 
@@ -196,7 +248,7 @@ def fail_dead_trials(study: optuna.Study, *, max_retry: int = 1) -> list[int]:
     grace = None
     if isinstance(storage, BaseHeartbeat) and is_heartbeat_enabled(storage):
         stale = set(storage._get_stale_trial_ids(study._study_id))
-        grace = getattr(storage, "grace_period", None)
+        grace = grace_seconds(storage)
     host = socket.gethostname()
     failed = []
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):

@@ -51,8 +51,8 @@ def test_data_show_user_arrays_in_process(tmp_path: Path, capsys: pytest.Capture
     np.savez(path, values=np.cumsum(rng.normal(size=(4, 30, 3)), 1), labels=np.array(list("abab")))
     out = tmp_path / "figs"
     code = main(
-        ["data", "show", str(path), "--out", str(out), "--cache-dir", str(tmp_path / "c"),
-         "--n-steps", "15", "--option", "dt=0.1"]
+        ["data", "show", str(path), "--out-dir", str(out), "--cache-dir", str(tmp_path / "c"),
+         "--n-steps", "15", "-s", "dt=0.1"]
     )  # fmt: skip
     assert code == 0
     text = capsys.readouterr().out
@@ -63,8 +63,36 @@ def test_data_show_user_arrays_in_process(tmp_path: Path, capsys: pytest.Capture
     assert not (out / "poses.png").exists()
 
 
+def test_old_flag_spellings_still_work_with_one_deprecation_line_each(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    path = tmp_path / "mine.npz"
+    np.savez(path, values=np.cumsum(np.random.default_rng(1).normal(size=(2, 20, 2)), 1))
+    out = tmp_path / "old"
+    code = main(
+        ["data", "show", str(path), "--out", str(out), "--cache-dir", str(tmp_path / "c"),
+         "-o", "dt=0.25", "--option", 'joint_names=["hip", "knee"]', "-o", "dt=0.5"]
+    )  # fmt: skip
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "dt         0.5 s" in captured.out  # the last -o wins, like --set
+    assert "hip" in captured.out and "knee" in captured.out  # --option appended, not replaced
+    _assert_image(out / "trajectories.png")  # --out is --out-dir
+    assert captured.err.splitlines() == [
+        "vaedmp data show: warning: --out is deprecated and goes in the next release; "
+        "use --out-dir",
+        "vaedmp data show: warning: -o is deprecated and goes in the next release; use --set",
+        "vaedmp data show: warning: --option is deprecated and goes in the next release; use --set",
+    ]
+    # the new spellings print nothing on stderr
+    assert main(["data", "show", str(path), "--out-dir", str(out), "--cache-dir",
+                 str(tmp_path / "c"), "--set", "dt=0.5"]) == 0  # fmt: skip
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.slow  # builds the KR5 set in a subprocess; the DeepMimic case is the quick check
 def test_data_show_kuka_console_script(tmp_path: Path) -> None:
-    res = _run(["data", "show", "kuka", "--option", "test_goals=false"], tmp_path)
+    res = _run(["data", "show", "kuka", "--set", "test_goals=false"], tmp_path)
     assert res.returncode == 0, res.stderr
     assert "data set   kuka" in res.stdout
     assert "N=5 demonstrations x T=76 steps x D=6 dims" in res.stdout
@@ -77,7 +105,7 @@ def test_data_show_kuka_console_script(tmp_path: Path) -> None:
 
 def test_data_show_deepmimic_console_script(tmp_path: Path) -> None:
     pytest.importorskip("vaedmp.data.deepmimic")
-    res = _run(["data", "show", "deepmimic", "--out", "figs", "--demo", "3"], tmp_path)
+    res = _run(["data", "show", "deepmimic", "--out-dir", "figs", "--demo", "3"], tmp_path)
     assert res.returncode == 0, res.stderr
     assert "data set   deepmimic" in res.stdout
     assert "x T=70 steps x D=28 dims" in res.stdout
@@ -86,6 +114,7 @@ def test_data_show_deepmimic_console_script(tmp_path: Path) -> None:
     _assert_image(tmp_path / "figs" / "poses.png")
 
 
+@pytest.mark.slow  # a second console-script run; the DeepMimic case is the quick check
 def test_data_show_cmu_bvh_console_script(tmp_path: Path) -> None:
     pytest.importorskip("vaedmp.data.mocap")
     res = _run(["data", "show", str(CMU_BVH), "--n-steps", "40"], tmp_path)
@@ -109,7 +138,7 @@ def test_data_show_cmu_bvh_console_script(tmp_path: Path) -> None:
 def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, capsys, make, needle: str) -> None:
     source = str(make(tmp_path))
     code = main(
-        ["data", "show", source, "--cache-dir", str(tmp_path / "c"), "--out", str(tmp_path)]
+        ["data", "show", source, "--cache-dir", str(tmp_path / "c"), "--out-dir", str(tmp_path)]
     )
     assert code == 2
     err = capsys.readouterr().err.strip()
@@ -124,16 +153,16 @@ def test_bad_input_through_the_console_script_has_no_traceback(tmp_path: Path) -
     assert "Traceback" not in res.stderr
     assert res.stderr.strip().splitlines() == [res.stderr.strip()]
     assert "bad.csv:3:" in res.stderr and "'x' is not a number" in res.stderr
-    res = _run(["data", "show", "kuka", "--option", "nope"], tmp_path)
+    res = _run(["data", "show", "kuka", "--set", "nope"], tmp_path)
     assert res.returncode == 2 and "Traceback" not in res.stderr and "KEY=VALUE" in res.stderr
 
 
 def test_unknown_option_and_bad_demo_index(tmp_path: Path, capsys) -> None:
     cache = str(tmp_path / "c")
-    assert main(["data", "show", "kuka", "-o", "speed=3", "--cache-dir", cache]) == 2
+    assert main(["data", "show", "kuka", "-s", "speed=3", "--cache-dir", cache]) == 2
     assert "'speed'" in capsys.readouterr().err
     code = main(
-        ["data", "show", "kuka", "--demo", "9", "--cache-dir", cache, "--out", str(tmp_path)]
+        ["data", "show", "kuka", "--demo", "9", "--cache-dir", cache, "--out-dir", str(tmp_path)]
     )
     assert code == 2
     assert "--demo" in capsys.readouterr().err
@@ -199,18 +228,18 @@ def cmu_server(tmp_path: Path):
 
 def test_fetch_cmu_then_show_the_folder(tmp_path: Path, cmu_server: str, capsys) -> None:
     dest = tmp_path / "cmu"
-    assert main(["data", "fetch-cmu", "7", "--dest", str(dest), "--base-url", cmu_server]) == 0
+    assert main(["data", "fetch-cmu", "7", "--out-dir", str(dest), "--base-url", cmu_server]) == 0
     out = capsys.readouterr().out
     assert f"wrote {dest / '07.asf'}" in out and f"wrote {dest / '07_02.amc'}" in out
     assert sorted(p.name for p in dest.iterdir()) == ["07.asf", "07_01.amc", "07_02.amc"]
     figs = tmp_path / "figs"
     code = main(["data", "show", str(dest), "--n-steps", "20", "--cache-dir", str(tmp_path / "c"),
-                 "--out", str(figs), "--demo", "1"])  # fmt: skip
+                 "--out-dir", str(figs), "--demo", "1"])  # fmt: skip
     assert code == 0
     assert "N=2 demonstrations x T=20 steps" in capsys.readouterr().out
     _assert_image(figs / "poses.png")
     # a trial the server does not have: exit 2, one line naming the URL
-    code = main(["data", "fetch-cmu", "7", "9", "--dest", str(dest), "--base-url", cmu_server])
+    code = main(["data", "fetch-cmu", "7", "9", "--out-dir", str(dest), "--base-url", cmu_server])
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "07_09.amc" in err and "404" in err

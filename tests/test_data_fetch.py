@@ -240,7 +240,9 @@ def test_bad_base_url_template(tmp_path, template, why):
 
 def test_cli_bad_base_url_is_one_line(tmp_path, capsys):
     dest = tmp_path / "out"
-    code = main(["data", "fetch-cmu", "7", "1", "--dest", str(dest), "--base-url", "http://h/x/"])
+    code = main(
+        ["data", "fetch-cmu", "7", "1", "--out-dir", str(dest), "--base-url", "http://h/x/"]
+    )
     captured = capsys.readouterr()
     assert code == 2 and captured.out == "" and not dest.exists()
     err = captured.err.strip().splitlines()
@@ -251,7 +253,7 @@ def test_cli_prints_wrote_failed_skipped_truthfully(server, tmp_path, capsys):
     base, _, _, faults = server
     faults["07_01.amc"] = "truncated"
     dest = tmp_path / "out"
-    argv = ["data", "fetch-cmu", "7", "1", "2", "--dest", str(dest), "--base-url", base]
+    argv = ["data", "fetch-cmu", "7", "1", "2", "--out-dir", str(dest), "--base-url", base]
     assert main(argv) == 2
     captured = capsys.readouterr()
     out = captured.out.splitlines()

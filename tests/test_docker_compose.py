@@ -147,6 +147,7 @@ def _commands(compose):
             yield name, [str(c) for c in svc["command"]]
 
 
+@pytest.mark.slow  # runs every service command's --help (about 15 s)
 def test_every_command_exists_in_the_platform(compose, tmp_path):
     seen = set()
     for name, cmd in _commands(compose):

@@ -151,11 +151,11 @@ def test_generate_unknown_run_and_bad_output(run, tmp_path, capsys):
 def test_experiment_unknown_name_and_mode(tmp_path):
     for argv in (["experiment", "dancing"], ["experiment", "latent", "--mode", "huge"]):
         with pytest.raises(SystemExit) as exc:
-            main(argv + ["--out", str(tmp_path)])
+            main(argv + ["--out-dir", str(tmp_path)])
         assert exc.value.code == 2
     assert list(tmp_path.iterdir()) == []
 
 
 def test_report_from_existing_without_results_fails(tmp_path, capsys):
-    assert main(["report", "--from-existing", "--out", str(tmp_path / "r")]) == 2
+    assert main(["report", "--from-existing", "--out-dir", str(tmp_path / "r")]) == 2
     assert "no result of experiment" in capsys.readouterr().err

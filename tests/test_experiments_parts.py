@@ -162,10 +162,10 @@ def test_joint_dmp_for_uses_the_config_basis_and_reconstructs():
 def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monkeypatch, caplog):
     """Two runs trained side by side in worker processes give the weights of the same runs
     trained in this process, and come back with their MLflow run ids and demonstrations; each
-    finished worker run is logged."""
+    finished worker run is a progress line (k of n, elapsed, remaining)."""
     import logging
 
-    caplog.set_level(logging.INFO, logger="vaedmp.experiments")
+    caplog.set_level(logging.INFO, logger="vaedmp.progress")
     monkeypatch.chdir(tmp_path)
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     jobs = []
@@ -180,10 +180,13 @@ def test_train_all_in_processes_equals_training_one_after_another(tmp_path, monk
         )
         jobs.append((cfg, f"vae_dmp_2d_s{seed}"))
     par = T.train_all(jobs, tracking_uri=uri, workers=2, out_dir=tmp_path / "p")
-    done = [r.getMessage().split() for r in caplog.records if r.name == "vaedmp.experiments"]
-    assert sorted(w[1] for w in done) == ["1/2", "2/2"] and {w[0] for w in done} == {"run"}
-    assert sorted(w[2] for w in done) == ["vae_dmp_2d_s0:", "vae_dmp_2d_s1:"]
-    assert all(w[4:7] == ["epochs,", "fixed", "epochs"] for w in done)
+    done = [r.getMessage() for r in caplog.records if r.name == "vaedmp.progress"]
+    words = [line.split() for line in done]
+    assert [w[2] for w in words] == ["1/2", "2/2"] and {w[0] for w in words} == {"training"}
+    assert sorted(w[4] for w in words) == ["vae_dmp_2d_s0:", "vae_dmp_2d_s1:"]
+    assert all(w[6:9] == ["epochs,", "fixed", "epochs"] for w in words)
+    assert "remaining ~" in done[0] and done[1].endswith("remaining 0s")
+    assert all("; elapsed " in line for line in done)
     seq = T.train_all(jobs, tracking_uri=uri, workers=1, out_dir=tmp_path / "s")
     assert set(par) == set(seq) == {"vae_dmp_2d_s0", "vae_dmp_2d_s1"}
     for role in par:

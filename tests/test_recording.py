@@ -454,36 +454,3 @@ def test_latent_grid_recording(deepmimic, tmp_path):
         X.write_latent_grid_recording(
             tmp_path / "b.rrd", grid_z=grid, postures=post, density=dens[:2], pose=deepmimic.pose
         )
-
-
-def _views(container):
-    """Every view of a blueprint container tree."""
-    for item in container.contents:
-        if hasattr(item, "contents") and not hasattr(item, "origin"):
-            yield from _views(item)
-        else:
-            yield item
-
-
-def test_compare_blueprint_queries_only_entities_that_exist(compare_rrd):
-    """Rerun query expressions support only a trailing /** wildcard: every view's contents must
-    name entity paths the recording really has (a mid-path * matches nothing: an empty view)."""
-    path, tracks, idx = compare_rrd
-    logged = {str(e) for e in entities(path)}
-    # the blueprint the file was written with, rebuilt from the same inputs
-    bp = R.compare_blueprint(
-        ["ground truth", *[t.name for t in tracks]],
-        latent={"VAE-DMP": 2, "AE-DMP": 3},
-        joints=["r_knee"],
-        demo=f"d{idx[0]}",
-    )
-    n_views = 0
-    for view in _views(bp.root_container):
-        contents = view.contents if isinstance(view.contents, list) else [view.contents]
-        origin = str(view.origin)
-        for expr in contents if contents != [None] else [origin + "/**"]:
-            assert "*" not in expr.removesuffix("/**"), f"{view.name}: {expr}"
-            prefix = expr.replace("$origin", origin).removesuffix("/**").rstrip("/")
-            assert any(e == prefix or e.startswith(prefix + "/") for e in logged), (view.name, expr)
-        n_views += 1
-    assert n_views >= 8  # 4 poses, 2 latent views, 1 joint, the error

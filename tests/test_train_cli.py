@@ -335,3 +335,68 @@ def test_print_config_checks_model_values(tmp_path, capsys, options, key, expect
     err = _error_line(captured.err)
     assert captured.out == "" and f"config key '{key}'" in err and expected in err
     assert _tree(tmp_path) == before and not (tmp_path / "mlflow.db").exists()
+
+
+# ---------------------------------------------------------------------------------- configs
+def test_repeated_config_files_merge_in_order(tmp_path, capsys):
+    # `fit -c tiny.yaml -c over.yaml --print_config` printed over.yaml's keys only
+    tiny = write_config(tmp_path, tmp_path / "missing.npz")  # never read: no data is built
+    over = tmp_path / "over.yaml"
+    over.write_text("model: {latent_dim: 4}\ntrainer: {max_epochs: 9}\n")
+    assert main(["fit", "-c", str(tiny), "-c", str(over), "--seed", "5", "--print_config"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    base = yaml.safe_load(tiny.read_text())
+    assert printed["name"] == "cli" and printed["seed"] == 5
+    assert printed["model"]["latent_dim"] == 4 and printed["trainer"]["max_epochs"] == 9
+    assert printed["model"]["hidden"] == base["model"]["hidden"]  # tiny.yaml's, kept
+    assert printed["data"]["source"] == str(tmp_path / "missing.npz")
+    assert printed["trainer"]["lr"] == base["trainer"]["lr"]
+    assert main(["fit", "-c", str(over), "-c", str(tiny), "--print_config"]) == 0
+    swapped = yaml.safe_load(capsys.readouterr().out)
+    assert swapped["name"] == "cli" and swapped["trainer"]["max_epochs"] == 2  # tiny.yaml wins
+    # a bad value in the later file still fails the check, naming the key
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model: {latent_dim: 0}\n")
+    assert main(["fit", "-c", str(tiny), "-c", str(bad), "--print_config"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "config key 'model.latent_dim'" in _error_line(captured.err)
+
+
+def test_print_config_lists_every_model_key_with_its_default(tmp_path, capsys):
+    cfg = tmp_path / "only_family.yaml"
+    cfg.write_text("model: {family: vae_dmp}\n")
+    assert main(["fit", "-c", str(cfg), "--model.h", "7", "--print_config"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    model = printed["model"]
+    assert model["family"] == "vae_dmp" and model["h"] == 7
+    assert (model["hidden"], model["n_basis"], model["alpha"], model["latent_dim"]) == (
+        200,
+        50,
+        25.0,
+        5,
+    )
+    assert len(model) == 25 and "n_dims" not in model and "n_steps" not in model
+    assert printed["trainer"]["max_epochs"] == 100 and printed["tracking"]["record"] is True
+    # what it prints is a config: it reads back to the same print
+    again = tmp_path / "printed.yaml"
+    again.write_text(yaml.safe_dump(printed))
+    assert main(["fit", "-c", str(again), "--print_config"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out) == {**printed, "name": "only_family"}
+
+
+def test_help_model_lists_every_family_and_key(capsys):
+    from vaedmp.models import factory
+
+    assert main(["fit", "--help-model"]) == 0  # no config needed
+    out = capsys.readouterr().out
+    for family in factory.FAMILIES:
+        assert f"model.family: {family} -- " in out
+        for key in factory.model_defaults(family):
+            assert f"\n  {key} " in out, key
+    assert main(["fit", "--help-model", "ae_dmp"]) == 0
+    one = capsys.readouterr().out
+    assert one.count("model.family:") == 1 and "hidden2" in one and "\n  h " not in one
+    row = next(ln for ln in one.splitlines() if ln.split()[:1] == ["corruption"])
+    assert row.split()[1:3] == ["float", "0.1"] and "corruption of the encoder input" in row
+    assert main(["fit", "--help-model", "transformer"]) == 2
+    assert "model.family" in _error_line(capsys.readouterr().err)

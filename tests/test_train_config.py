@@ -211,3 +211,111 @@ def test_yaml_errors_carry_the_file_and_the_line(tmp_path):
     assert yaml_io.line_of(text, "space.data.l_sub.type") == 2  # inside a flow mapping
     assert yaml_io.line_of(text, "sampler.name") == 6
     assert yaml_io.line_of(text, "pruner") is None
+
+
+# ---------------------------------------------------------------------------------- merging
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_repeated_configs_merge_in_order_the_later_winning(tmp_path):
+    # `fit -c tiny.yaml -c over.yaml` kept only over.yaml's keys
+    base = _write(
+        tmp_path / "base.yaml",
+        "seed: 3\nmodel: {family: vae_dmp, latent_dim: 3, hidden: 16}\n"
+        "data: {l_sub: 5, options: {classes: [walking], windows: 1}}\n"
+        "trainer: {max_epochs: 2, lr: 0.01}\n",
+    )
+    over = _write(
+        tmp_path / "over.yaml",
+        "model: {latent_dim: 4}\ndata: {options: {windows: 2}}\ntrainer: {max_epochs: 9}\n",
+    )
+    cfg = load_config([base, over], ["trainer.max_epochs=11"])
+    assert cfg.name == "base" and cfg.seed == 3  # the name: the first file's stem
+    assert cfg.model == {"family": "vae_dmp", "latent_dim": 4, "hidden": 16}
+    assert cfg.data.l_sub == 5 and cfg.data.options == {"classes": ["walking"], "windows": 2}
+    assert cfg.trainer.lr == 0.01 and cfg.trainer.max_epochs == 11  # the overrides come last
+    swapped = load_config([over, base])
+    assert swapped.model["latent_dim"] == 3 and swapped.trainer.max_epochs == 2
+    assert swapped.data.options == {"classes": ["walking"], "windows": 1}
+
+
+def test_a_later_family_or_source_replaces_what_belonged_to_the_earlier(tmp_path):
+    base = _write(
+        tmp_path / "base.yaml",
+        "model: {family: vae_dmp, h: 3, latent_dim: 3}\n"
+        "data: {source: deepmimic, options: {classes: [walking]}}\n",
+    )
+    other = _write(tmp_path / "other.yaml", "model: {family: joint_dmp, reg: 0.01}\n")
+    cfg = load_config([base, other])  # h is not a joint_dmp key: it must not survive
+    assert cfg.model == {"family": "joint_dmp", "reg": 0.01}
+    same = _write(tmp_path / "same.yaml", "model: {family: vae_dmp, hidden: 8}\n")
+    assert load_config([base, same]).model == {
+        "family": "vae_dmp",
+        "h": 3,
+        "latent_dim": 3,
+        "hidden": 8,
+    }
+    moved = _write(tmp_path / "moved.yaml", "data: {source: demos.npz}\ntrainer:\n")
+    cfg = load_config([base, moved])
+    assert cfg.data.source == "demos.npz" and cfg.data.options == {}
+    assert cfg.trainer.max_epochs == 100  # an empty section sets nothing
+
+
+# ---------------------------------------------------------------------------------- resolved
+def test_resolved_dict_holds_every_key_of_the_family_with_its_default(tmp_path):
+    import json
+
+    from vaedmp.models import factory
+    from vaedmp.train.config import resolved_dict
+
+    cfg = load_config({"model": {"family": "vae_dmp", "latent_dim": 3}, "data": {"n_steps": 40}})
+    out = resolved_dict(cfg)
+    model = out["model"]
+    # the count: 26 settings, of which n_dims and n_steps come from the data
+    assert len(factory.config_keys("vae_dmp")) == 26
+    assert list(model) == ["family"] + [
+        k for k in factory.config_keys("vae_dmp") if k not in ("n_dims", "n_steps")
+    ]
+    assert model["latent_dim"] == 3  # set: its value
+    assert (model["hidden"], model["h"], model["n_basis"], model["alpha"]) == (200, 10, 50, 25.0)
+    assert model["beta"] is None and model["learn_dec_sigma"] is True
+    assert out["data"]["n_steps"] == 40 and out["trainer"]["lr"] == 1e-3
+    assert set(out) == {"name", "seed", "model", "data", "trainer", "tracking"}
+    assert json.loads(json.dumps(out)) == out
+    again = load_config(yaml.safe_load(yaml.safe_dump(out)))
+    assert resolved_dict(again) == out  # the resolved config reads back to itself
+    single = resolved_dict(load_config({"model": {"family": "vae_dmp_single"}}))["model"]
+    assert single["hidden"] == single["noise_hidden"] == factory.SINGLE_HIDDEN
+    for family in factory.FAMILIES:
+        keys = set(resolved_dict(load_config({"model": {"family": family}}))["model"])
+        assert keys == {"family"} | set(factory.model_defaults(family))
+
+
+def test_model_help_lists_every_family_and_key_with_type_default_and_meaning():
+    from vaedmp.cli.train import MODEL_FAMILIES
+    from vaedmp.models import factory
+    from vaedmp.train.config import model_help
+
+    assert MODEL_FAMILIES == factory.FAMILIES  # the light `fit --help` names them all
+    text = model_help()
+    blocks = text.split("model.family: ")[1:]
+    assert [b.split(" ", 1)[0] for b in blocks] == list(factory.FAMILIES)
+    for family, block in zip(factory.FAMILIES, blocks, strict=True):
+        rows = {line.split()[0]: line for line in block.splitlines()[1:] if line.strip()}
+        for info in factory.family_fields(family):
+            if info.linked:
+                assert info.name not in rows
+                continue
+            assert info.meaning, f"{family}.{info.name} has no line in an Attributes: section"
+            row = rows[info.name]
+            assert info.type in row and info.meaning in row, row
+    lines = {ln.split()[0]: ln for ln in model_help("vae_dmp").splitlines()[1:] if ln.strip()}
+    assert lines["hidden"].split()[1:3] == ["int", "200"]
+    assert "float | None" in lines["beta"] and " null " in lines["beta"]
+    assert "'time' | 'phase'" in lines["basis"]
+    assert "K basis functions" in lines["n_basis"]
+    assert model_help("joint_dmp").count("model.family:") == 1
+    with pytest.raises(ConfigError, match="model.family"):
+        model_help("transformer")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from vaedmp.errors import VaedmpError
 
-REGENERATE = "vaedmp report --mode {mode} --out {out}"
+REGENERATE = "vaedmp report --mode {mode} --out-dir {out}"
 #: experiments that reuse another experiment's models in a report run:
 #: {name: [(source experiment, its role, the role here)]}. The configs of each pair are the same
 #: by construction (tests/test_experiments_parts.py checks it): the latent experiment's 2D and 3D
@@ -107,11 +107,16 @@ def _shared_runs(name: str, mode: str, out: Path, results: dict) -> dict[str, st
 
 
 def _results(names: Sequence[str], out: Path, mode: str, from_existing: bool, tracking_uri):
-    """{name: ExperimentResult}: run (or read back) the experiments ``names``."""
+    """{name: ExperimentResult}: run (or read back) the experiments ``names``.
+
+    Each experiment run is a step of a :class:`vaedmp.progress.Progress` (``report k/n``).
+    """
     from vaedmp.experiments import run_experiment
     from vaedmp.experiments.common import ExperimentResult
+    from vaedmp.progress import Progress
 
     results = {}
+    progress = Progress(len(names), "report")  # steps only for experiments run here
     for name in names:
         if from_existing:
             if not (out / name / "result.json").is_file():
@@ -132,6 +137,7 @@ def _results(names: Sequence[str], out: Path, mode: str, from_existing: bool, tr
                 "their training time is counted there."
             )
             results[name].save(out / name)
+        progress.step(f"experiment {name} done ({results[name].elapsed_s:.0f} s)")
     return results
 
 

@@ -5,7 +5,10 @@ heavy imports (torch, lightning, mlflow, rerun) happen inside the command functi
 ``vaedmp --help`` and ``vaedmp <cmd> --help`` answer fast. A command function parses, calls the
 plain functions of the layers below and prints; it returns an exit code.
 :class:`vaedmp.errors.VaedmpError` is printed as one line, exit code 2, no traceback. Progress
-lines of the library go to the ``vaedmp`` logger, which :func:`main` shows on stderr.
+lines of the library go to the ``vaedmp`` logger, which :func:`main` shows on stderr. While a
+command runs, :func:`vaedmp.progress.quiet_output` keeps Lightning's banners, MLflow's database
+set-up lines, artifact download bars and known-harmless warnings off stderr (other log records
+and warnings still show).
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ def show_progress_lines() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the ``vaedmp`` command on ``argv`` (default ``sys.argv[1:]``); the exit code."""
     from vaedmp.errors import VaedmpError
+    from vaedmp.progress import quiet_output
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -76,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args.command is None else 2
     show_progress_lines()
     try:
-        code = args.func(args)
+        with quiet_output():
+            code = args.func(args)
     except VaedmpError as exc:
         print(f"vaedmp {args.command}: error: {exc}", file=sys.stderr)
         return 2

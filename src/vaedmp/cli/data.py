@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from vaedmp.cli.flags import add_deprecated, add_out_dir
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``data`` command group to the ``vaedmp`` parser."""
@@ -29,16 +31,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("source", metavar="SOURCE", help="'deepmimic', 'kuka' or a file path")
     p.add_argument("--n-steps", type=int, default=None, help="resample to N steps")
-    p.add_argument("--out", default=None, help="output folder (default ./outputs/data/<name>/)")
+    add_out_dir(p, None, "folder of the PNGs (default ./outputs/data/<name>/)", old=("--out",))
     p.add_argument(
-        "--option",
-        "-o",
+        "-s",
+        "--set",
+        dest="options",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="reader option (value parsed as JSON if it can be, e.g. windows=2, "
+        help="set a reader option (value parsed as JSON if it can be, e.g. windows=2, "
         "clips='[\"humanoid3d_walk\"]'); repeatable",
     )
+    add_deprecated(p, "--option", "-o", new="--set", dest="options", append=True)
     p.add_argument("--demo", type=int, default=0, help="demonstration index for the pose strip")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the data cache")
     p.add_argument("--cache-dir", default=None, help="cache folder (default $VAEDMP_CACHE_DIR)")
@@ -47,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "fetch-cmu",
         help="download CMU motion capture files (needs internet)",
-        description="Download a CMU subject's ASF skeleton and AMC trials into DEST.",
+        description="Download a CMU subject's ASF skeleton and AMC trials into --out-dir.",
     )
     p.add_argument("subject", type=int, metavar="SUBJECT", help="CMU subject number, e.g. 35")
     p.add_argument(
@@ -57,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="TRIAL",
         help="trial numbers, e.g. 1 2 (default: all)",
     )
-    p.add_argument("--dest", default="data/cmu", help="destination folder (default data/cmu)")
+    add_out_dir(p, "data/cmu", "folder the files go to (default data/cmu)", old=("--dest",))
     p.add_argument(
         "--base-url",
         default=None,
@@ -86,7 +90,7 @@ def parse_options(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         key = key.strip().replace("-", "_")
         if not sep or not key.isidentifier():
-            raise ConfigError("--option", item, "KEY=VALUE with KEY a name")
+            raise ConfigError("--set", item, "KEY=VALUE with KEY a name")
         try:
             out[key] = json.loads(value)
         except ValueError:
@@ -135,7 +139,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     from vaedmp.data.sources import load_demonstrations, resolve_source
     from vaedmp.errors import ConfigError
 
-    options = parse_options(args.option)
+    options = parse_options(args.options)
     demos = load_demonstrations(
         args.source,
         n_steps=args.n_steps,
@@ -147,8 +151,8 @@ def cmd_show(args: argparse.Namespace) -> int:
         raise ConfigError("--demo", args.demo, f"an index in [0, {demos.n_demos - 1}]")
     print(demos.summary())
     out = (
-        Path(args.out)
-        if args.out
+        Path(args.out_dir)
+        if args.out_dir
         else Path("outputs") / "data" / _out_name(resolve_source(args.source).name)
     )
     from vaedmp.viz.data_plots import plot_poses, plot_trajectories
@@ -174,5 +178,5 @@ def cmd_fetch(args: argparse.Namespace) -> int:
     kwargs = {"timeout": args.timeout, "report": lambda r: print(r.line, flush=True)}
     if args.base_url is not None:
         kwargs["base_url"] = check_base_url(args.base_url, key="--base-url")
-    fetch_cmu(args.subject, list(args.trials) or None, args.dest, **kwargs)
+    fetch_cmu(args.subject, list(args.trials) or None, args.out_dir, **kwargs)
     return 0

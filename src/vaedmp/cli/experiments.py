@@ -10,6 +10,8 @@ import argparse
 import re
 import sys
 
+from vaedmp.cli.flags import add_out_dir, add_run
+
 EXPERIMENT_NAMES = (
     "learning",
     "latent",
@@ -19,6 +21,11 @@ EXPERIMENT_NAMES = (
     "goal_changing",
     "ablations",
 )
+MODE_HELP = (
+    "reduced: tiny models, 2 epochs, 3 movement types (seconds: a smoke check, not results); "
+    "full: the paper's settings, trained to convergence (default full)"
+)
+TRACKING_HELP = "MLflow tracking URI (default $MLFLOW_TRACKING_URI, else sqlite:///./mlflow.db)"
 SWITCH_RE = re.compile(r"^(?P<a>[^:@]+):(?P<b>[^:@]+)@(?P<s>-?\d+)-(?P<e>-?\d+)$")
 
 
@@ -36,7 +43,12 @@ def _add_experiment(sub) -> None:
         description="Train (or reuse runs), evaluate, write figures and a table "
         "into the report folder and log them to MLflow.",
     )
-    p.add_argument("name", choices=EXPERIMENT_NAMES)
+    p.add_argument(
+        "name",
+        choices=EXPERIMENT_NAMES,
+        metavar="NAME",
+        help=f"one of {', '.join(EXPERIMENT_NAMES)}",
+    )
     p.add_argument(
         "-c",
         "--config",
@@ -54,9 +66,9 @@ def _add_experiment(sub) -> None:
         help="reuse an MLflow run instead of training (ROLE=ID, or one ID for every "
         "role); repeatable",
     )
-    p.add_argument("--mode", choices=("reduced", "full"), default="full")
-    p.add_argument("--out", default="reports", help="report folder (default reports/)")
-    p.add_argument("--tracking-uri", default=None)
+    p.add_argument("--mode", choices=("reduced", "full"), default="full", help=MODE_HELP)
+    add_out_dir(p, "reports", "report folder (default reports/)", old=("--out",))
+    p.add_argument("--tracking-uri", default=None, help=TRACKING_HELP)
     p.set_defaults(func=cmd_experiment)
 
 
@@ -67,7 +79,7 @@ def _add_generate(sub) -> None:
         description="New goal, movement switch or latent samples -> joint "
         "trajectories with time stamps (radians), .npz or .csv.",
     )
-    g.add_argument("--run", required=True, metavar="RUN_ID")
+    add_run(g, "of the trained model")
     what = g.add_mutually_exclusive_group(required=True)
     what.add_argument(
         "--goal",
@@ -94,10 +106,16 @@ def _add_generate(sub) -> None:
     )
     g.add_argument("--goal-only", action="store_true", help="--switch: blend the goals only")
     g.add_argument("--sigma", type=float, default=0.1, help="--sample: goal perturbation")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("-o", "--output", required=True, help="out.npz or out.csv")
-    g.add_argument("--rrd", help="also write a Rerun recording")
-    g.add_argument("--tracking-uri", default=None)
+    g.add_argument("--seed", type=int, default=0, help="--sample: random seed (default 0)")
+    g.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="FILE",
+        help="the trajectories to write: FILE.npz or FILE.csv",
+    )
+    g.add_argument("--rrd", metavar="FILE.rrd", help="also write a Rerun recording")
+    g.add_argument("--tracking-uri", default=None, help=TRACKING_HELP)
     g.set_defaults(func=cmd_generate)
 
 
@@ -108,20 +126,21 @@ def _add_report(sub) -> None:
         description="Run every experiment (or reuse their results) and write "
         "reports/index.md and one page per experiment.",
     )
-    r.add_argument("--mode", choices=("reduced", "full"), default="full")
-    r.add_argument("--out", default="reports")
+    r.add_argument("--mode", choices=("reduced", "full"), default="full", help=MODE_HELP)
+    add_out_dir(r, "reports", "report folder (default reports/)", old=("--out",))
     r.add_argument(
         "--from-existing",
         action="store_true",
-        help="only rebuild the pages from the results already in --out",
+        help="only rebuild the pages from the results already in --out-dir",
     )
     r.add_argument(
         "--only",
         action="append",
         choices=EXPERIMENT_NAMES,
-        help="run only these experiments (repeatable)",
+        metavar="NAME",
+        help="run only this experiment (repeatable; default all seven)",
     )
-    r.add_argument("--tracking-uri", default=None)
+    r.add_argument("--tracking-uri", default=None, help=TRACKING_HELP)
     r.set_defaults(func=cmd_report)
 
 
@@ -145,12 +164,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         args.name,
         mode=args.mode,
         runs=parse_runs(args.run),
-        out_dir=args.out,
+        out_dir=args.out_dir,
         tracking_uri=args.tracking_uri,
         config=args.config,
     )
     print(f"{res.name} ({res.mode}, {res.elapsed_s:.0f} s): {res.measured}")
-    print(f"written: {args.out}/{res.name}/")
+    print(f"written: {args.out_dir}/{res.name}/")
     return 0
 
 
@@ -285,7 +304,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from vaedmp.report import build_report
 
     index = build_report(
-        out_dir=args.out,
+        out_dir=args.out_dir,
         mode=args.mode,
         from_existing=args.from_existing,
         only=args.only,

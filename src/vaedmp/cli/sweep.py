@@ -22,31 +22,52 @@ STORAGE_HELP = (
 )
 DESCRIPTION = """Hyperparameter sweeps with Optuna, tracked as nested MLflow runs.
 
-  vaedmp sweep FILE [--n-trials N] [--storage URL] [--workers K] [--timeout S]
-  vaedmp sweep status STUDY [--storage URL] [--json]
-  vaedmp sweep dashboard [--storage URL] [--port PORT]
-
 Running the same FILE command again continues the same study up to its trial budget; a worker
 on another machine joins with the same command and --storage URL."""
+FORM_TITLES = {
+    "run": "run or continue a sweep file (vaedmp sweep FILE, or vaedmp sweep run FILE)",
+    "status": "a study's trials, states, best params and value (vaedmp sweep status STUDY)",
+    "dashboard": "optuna-dashboard on the storage (vaedmp sweep dashboard)",
+}
 
 
 def _run_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Run (or continue) a sweep file.")
-    p.add_argument("file", help="a sweep file, e.g. sweeps/humanoid.yaml")
-    p.add_argument("--n-trials", type=int, default=None, help="total trial budget of the study")
-    p.add_argument("--storage", default=None, help=STORAGE_HELP)
+    p.add_argument("file", metavar="FILE", help="a sweep file, e.g. sweeps/humanoid.yaml")
     p.add_argument(
-        "--workers", type=int, default=None, help="local worker processes (1 thread each)"
+        "--n-trials", type=int, default=None, metavar="N", help="total trial budget of the study"
+    )
+    p.add_argument("--storage", default=None, metavar="URL", help=STORAGE_HELP)
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="K",
+        help="local worker processes (1 thread each)",
     )
     p.add_argument(
-        "--timeout", type=float, default=None, help="seconds; no trial starts after that"
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds; no trial starts after that",
     )
-    p.add_argument("--tracking-uri", default=None, help="MLflow tracking URI (default ./mlflow.db)")
-    p.add_argument("--out-dir", default="outputs", help="checkpoint directory of the trials")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per worker (default 1)")
+    p.add_argument(
+        "--tracking-uri",
+        default=None,
+        metavar="URI",
+        help="MLflow tracking URI (default ./mlflow.db)",
+    )
+    p.add_argument(
+        "--out-dir", default="outputs", metavar="DIR", help="checkpoint folder of the trials"
+    )
+    p.add_argument(
+        "--threads", type=int, default=1, metavar="N", help="torch threads per worker (default 1)"
+    )
     p.add_argument(
         "--seed-offset",
         default="0",
+        metavar="N|auto",
         help="added to the sampler seed of this command's workers; 'auto': from host and pid "
         "(for workers joining from other machines or containers)",
     )
@@ -55,18 +76,51 @@ def _run_parser(prog: str) -> argparse.ArgumentParser:
 
 def _status_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Trials, states, best params and value.")
-    p.add_argument("study", help="the study name (the sweep file's `study:`)")
-    p.add_argument("--storage", default=None, help=STORAGE_HELP)
+    p.add_argument("study", metavar="STUDY", help="the study name (the sweep file's `study:`)")
+    p.add_argument("--storage", default=None, metavar="URL", help=STORAGE_HELP)
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     return p
 
 
 def _dashboard_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Start optuna-dashboard on the storage.")
-    p.add_argument("--storage", default=None, help=STORAGE_HELP)
-    p.add_argument("--port", type=int, default=8081)
-    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    p.add_argument("--storage", default=None, metavar="URL", help=STORAGE_HELP)
+    p.add_argument("--port", type=int, default=8081, help="HTTP port (default 8081)")
+    p.add_argument(
+        "--host", default="127.0.0.1", metavar="ADDR", help="bind address (default 127.0.0.1)"
+    )
     return p
+
+
+def form_parsers() -> dict[str, argparse.ArgumentParser]:
+    """The parser of each form (``run``, ``status``, ``dashboard``), with its ``prog``."""
+    return {
+        "run": _run_parser("vaedmp sweep"),
+        "status": _status_parser("vaedmp sweep status"),
+        "dashboard": _dashboard_parser("vaedmp sweep dashboard"),
+    }
+
+
+def sweep_help(forms: dict[str, argparse.ArgumentParser]) -> str:
+    """The help of ``vaedmp sweep``: every form's usage, then each form's arguments."""
+    usages = [f.format_usage().strip().removeprefix("usage: ") for f in forms.values()]
+    lines = ["usage: " + usages[0], *("       " + u for u in usages[1:]), "", DESCRIPTION]
+    for form, parser in forms.items():
+        fmt = parser._get_formatter()  # argparse's own formatter: the same layout as --help
+        fmt.start_section(FORM_TITLES[form])
+        fmt.add_arguments([a for a in parser._actions if not isinstance(a, argparse._HelpAction)])
+        fmt.end_section()
+        lines += ["", fmt.format_help().rstrip()]
+    lines += ["", "vaedmp sweep FORM --help shows one form's help."]
+    return "\n".join(lines) + "\n"
+
+
+class SweepParser(argparse.ArgumentParser):
+    """The ``sweep`` entry: its help lists the forms and the options of each."""
+
+    def format_help(self) -> str:
+        """The forms' usage and arguments (see :func:`sweep_help`)."""
+        return sweep_help(self._defaults["_forms"])
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -80,8 +134,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-h", "--help", action="store_true", help="show this help (or a form's help)")
     p.add_argument("target", nargs="?", help="a sweep FILE, or 'status' / 'dashboard'")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
-    p.set_defaults(func=main, _parser=p)
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="the form's arguments")
+    p.__class__ = SweepParser  # its --help lists every form's options (see sweep_help)
+    p.set_defaults(func=main, _parser=p, _forms=form_parsers())
 
 
 def parse(args: argparse.Namespace) -> tuple[str, argparse.Namespace]:
@@ -98,9 +153,7 @@ def parse(args: argparse.Namespace) -> tuple[str, argparse.Namespace]:
         form, argv = "run", [target, *rest]
     if args.help:
         argv = [*argv, "--help"]
-    parser = {"run": _run_parser, "status": _status_parser, "dashboard": _dashboard_parser}[form]
-    prog = "vaedmp sweep" + ("" if form == "run" else f" {form}")
-    return form, parser(prog).parse_args(argv)
+    return form, args._forms[form].parse_args(argv)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -154,7 +207,10 @@ def cmd_status(ns: argparse.Namespace) -> int:
 def cmd_dashboard(ns: argparse.Namespace) -> int:
     """Start optuna-dashboard on the storage and wait for it (Ctrl-C stops it)."""
     from vaedmp.sweep.status import start_dashboard
+    from vaedmp.sweep.storage import make_storage, parse_storage
 
+    if parse_storage(ns.storage).kind == "postgresql":  # optuna-dashboard needs Optuna's tables:
+        make_storage(ns.storage)  # made here, retried while workers starting now make them too
     proc = start_dashboard(ns.storage, port=ns.port, host=ns.host)
     print(f"optuna-dashboard on http://{ns.host}:{ns.port}/ (Ctrl-C stops it)", flush=True)
     try:

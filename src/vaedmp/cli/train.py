@@ -12,7 +12,11 @@ import argparse
 import sys
 from typing import Any
 
+from vaedmp.cli.flags import add_out_dir, add_run
+
 SECTIONS = ("model", "data", "trainer", "tracking", "name", "seed")
+#: vaedmp.models.factory.FAMILIES, repeated so that `fit --help` imports no torch (a test compares)
+MODEL_FAMILIES = ("vae_dmp", "vae_dmp_single", "ae_dmp", "ae_dmp_twin", "vae", "joint_dmp")
 
 DOTTED_HELP = """\
 config overrides:
@@ -21,6 +25,15 @@ config overrides:
                          --data.options.classes "[walking, kicking]"; sections: model, data,
                          trainer, tracking (and --name NAME, --seed N)
 """
+
+FIT_EPILOG = (
+    DOTTED_HELP
+    + """
+model keys:
+  --help-model [FAMILY]  every key of each family (type, default, meaning);
+                         --print_config shows a config with all of them resolved
+"""
+)
 
 
 class DottedArgumentParser(argparse.ArgumentParser):
@@ -73,16 +86,32 @@ def _add(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
     return p
 
 
-def register(subparsers) -> None:
-    """Add fit, validate, test, predict and quickstart to the ``vaedmp`` command."""
+def _register_fit(subparsers) -> None:
+    """Add ``vaedmp fit``."""
     p = _add(
         subparsers,
         "fit",
         help="train a model from a YAML config (tracked in MLflow)",
         description="Train a model from a YAML config; every run is tracked in MLflow.",
-        epilog=DOTTED_HELP,
+        epilog=FIT_EPILOG,
     )
-    p.add_argument("-c", "--config", help="YAML config (configs/*.yaml); not needed with --resume")
+    p.add_argument(
+        "-c",
+        "--config",
+        action="append",
+        metavar="FILE.yaml",
+        help="YAML config (configs/*.yaml); repeat it to merge several in order, the later "
+        "winning key by key; not needed with --resume",
+    )
+    p.add_argument(
+        "--help-model",
+        nargs="?",
+        const="all",
+        metavar="FAMILY",
+        help="list the model keys of every family (or of FAMILY: "
+        + ", ".join(MODEL_FAMILIES)
+        + ") with type, default and meaning, and exit",
+    )
     p.add_argument("--tracking-uri", help="MLflow tracking URI (default: sqlite:///./mlflow.db)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from last.ckpt")
     p.add_argument(
@@ -98,14 +127,25 @@ def register(subparsers) -> None:
         "--print_config",
         "--print-config",
         action="store_true",
-        help="print the resolved config as YAML and exit",
+        help="check the config and print it as YAML with every key (the family's model keys"
+        " with their defaults), then exit",
     )
     p.add_argument("--no-record", action="store_true", help="do not log a Rerun recording")
     p.add_argument("--out-dir", default="outputs", help="checkpoints go to OUT/checkpoints/RUN_ID")
     p.add_argument("--run-name", help="MLflow run name")
+    p.add_argument(
+        "--register",
+        metavar="NAME",
+        help="register the run's MLflow Model as a new version of NAME (then --run "
+        "models:/NAME/VERSION loads it)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_fit)
 
+
+def register(subparsers) -> None:
+    """Add fit, validate, test, predict and quickstart to the ``vaedmp`` command."""
+    _register_fit(subparsers)
     for name, what in (("validate", "the validation split"), ("test", "all demonstrations")):
         q = _add(
             subparsers,
@@ -115,7 +155,7 @@ def register(subparsers) -> None:
             " ...); prints the table and logs the metrics to that run.",
             epilog=DOTTED_HELP,
         )
-        q.add_argument("--run", required=True, metavar="RUN_ID", help="MLflow run id")
+        add_run(q)
         q.add_argument("--tracking-uri", help="MLflow tracking URI")
         q.add_argument("--no-log", action="store_true", help="print only, log nothing to MLflow")
         q.set_defaults(func=cmd_evaluate, stage=name)
@@ -128,11 +168,24 @@ def register(subparsers) -> None:
         "and write the trajectories in original units (radians) with time stamps.",
         epilog=DOTTED_HELP,
     )
-    q.add_argument("--run", required=True, metavar="RUN_ID", help="MLflow run id")
-    q.add_argument("-o", "--output", required=True, help="output .npz file")
+    add_run(q)
+    q.add_argument(
+        "-o", "--output", required=True, metavar="FILE.npz", help="the trajectories to write"
+    )
     q.add_argument("--tracking-uri", help="MLflow tracking URI")
-    q.add_argument("--mode", choices=("generate", "reconstruct"), default="generate")
-    q.add_argument("--split", choices=("all", "train", "val"), default="all")
+    q.add_argument(
+        "--mode",
+        choices=("generate", "reconstruct"),
+        default="generate",
+        help="generate: the whole movement rolled out from each encoded start (eps = 0); "
+        "reconstruct: each demonstration encoded and decoded (default generate)",
+    )
+    q.add_argument(
+        "--split",
+        choices=("all", "train", "val"),
+        default="all",
+        help="which demonstrations of the run's data split (default all)",
+    )
     q.set_defaults(func=cmd_predict)
 
     q = subparsers.add_parser(
@@ -143,8 +196,15 @@ def register(subparsers) -> None:
         "(experiment 'quickstart') and write a Rerun recording.",
     )
     q.add_argument("--epochs", type=int, default=None, help="training epochs of the two networks")
-    q.add_argument("--tracking-uri", help="MLflow tracking URI (default: sqlite:///OUT/mlflow.db)")
-    q.add_argument("--out", default="quickstart_out", help="output folder (recording, checkpoints)")
+    q.add_argument(
+        "--tracking-uri", help="MLflow tracking URI (default: sqlite:///OUT_DIR/mlflow.db)"
+    )
+    add_out_dir(
+        q,
+        "quickstart_out",
+        "output folder: MLflow store, checkpoints, recording (default quickstart_out)",
+        old=("--out",),
+    )
     q.add_argument("--quiet", action="store_true", help="no per-epoch lines")
     q.set_defaults(func=cmd_quickstart)
 
@@ -155,6 +215,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from vaedmp.errors import VaedmpError
     from vaedmp.train.config import load_config
 
+    if args.help_model:
+        from vaedmp.train.config import model_help
+
+        print(model_help(args.help_model), end="")
+        return 0
     overrides = list(args.overrides)
     if args.no_record:
         overrides.append("tracking.record=false")
@@ -177,11 +242,15 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
     check_model_values(cfg)  # the model's own checks, before anything is built or written
     if args.print_config:
-        print(cfg.to_yaml(), end="")
+        from vaedmp.train.config import resolved_yaml
+
+        print(resolved_yaml(cfg), end="")
         return 0
     from vaedmp.train.api import train
     from vaedmp.train.evaluate import results_table
 
+    if args.register and not cfg.tracking.enabled:
+        raise VaedmpError("--register needs MLflow tracking (tracking.enabled is false)")
     res = train(
         cfg,
         tracking_uri=args.tracking_uri,
@@ -197,6 +266,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
         f"run {res.run_id} (experiment {cfg.tracking.experiment or cfg.name}) in {res.tracking_uri}"
     )
     print(f"checkpoint {res.checkpoint_path}")
+    if args.register:
+        from vaedmp.train.mlflow_model import register
+
+        version = register(res.tracking_uri, res.model_id, args.register)
+        name = args.register
+        print(f"registered model {name} version {version} (models:/{name}/{version})")
     return 0
 
 
@@ -313,7 +388,10 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     from vaedmp.train.quickstart import quickstart
 
     result = quickstart(
-        epochs=args.epochs, tracking_uri=args.tracking_uri, out=args.out, progress=not args.quiet
+        epochs=args.epochs,
+        tracking_uri=args.tracking_uri,
+        out=args.out_dir,
+        progress=not args.quiet,
     )
     print(result.report)
     return 0

@@ -38,14 +38,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--run",
         required=True,
         metavar="RUN_ID",
-        help="MLflow run id (its data is the ground truth)",
+        help="MLflow run id or models:/NAME/VERSION (its data is the ground truth)",
     )
     p.add_argument(
         "--compare",
         nargs="*",
         default=[],
-        metavar="RUN_ID",
-        help="more runs to compare with the first",
+        metavar="RUN",
+        help="more runs (ids or models:/NAME/VERSION) to compare with the first",
     )
     p.add_argument(
         "--tracking-uri", default=None, help="MLflow tracking URI (default: the project's)"

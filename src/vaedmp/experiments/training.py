@@ -19,6 +19,7 @@ from typing import Any
 
 from vaedmp.errors import ConfigError, VaedmpError
 from vaedmp.experiments.common import check_mode
+from vaedmp.progress import Progress
 
 logger = logging.getLogger("vaedmp.experiments")
 
@@ -224,15 +225,20 @@ def train_or_load(
     runs: Mapping[str, str] | None = None,
     tracking_uri: str | None = None,
     out_dir: str | Path = "outputs",
+    progress: Progress | None = None,
 ) -> Trained:
     """Train the model of ``role``, or load the run that ``runs`` gives for it instead.
 
-    The run is named ``role`` and tagged ``vaedmp.role`` in MLflow.
+    The run is named ``role`` and tagged ``vaedmp.role`` in MLflow. A trained run is counted
+    on ``progress`` (default: a reporter of its own, ``training runs 1/1``).
     """
     run_id = pick_run(runs, role)
     if run_id:
         return load_trained(run_id, tracking_uri)
+    progress = progress or Progress(1, "training runs")
+    t0 = time.perf_counter()
     res = _train(config, role, tracking_uri, out_dir)
+    progress.step(_done_text(role, res.convergence, time.perf_counter() - t0))
     res.model.eval()
     return Trained(res.model, res.demos, res.run_id, res.config, res.convergence)
 
@@ -290,16 +296,28 @@ def _worker_init(parent_pid: int) -> None:
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1: PDEATHSIG
     if os.getppid() != parent_pid:
         os._exit(1)
+    import warnings
+
+    from vaedmp.progress import ignore_harmless_warnings, install_quiet_filters
+
+    install_quiet_filters()  # the worker's whole life is one call of train_all
+    warnings.simplefilter("default")
+    ignore_harmless_warnings()
 
 
-def _done_line(k: int, n: int, role: str, convergence: dict[str, Any], wall: float) -> str:
+def _done_text(role: str, convergence: dict[str, Any], wall: float) -> str:
+    """What a finished run reports: ``<role>: 12 epochs, converged (30 s)``."""
     word = {True: "converged", False: "not converged (epoch cap)", None: "fixed epochs"}
     state = word[convergence.get("converged")]
-    return f"  run {k}/{n} {role}: {convergence.get('epochs', 0)} epochs, {state} ({wall:.0f} s)"
+    return f"{role}: {convergence.get('epochs', 0)} epochs, {state} ({wall:.0f} s)"
 
 
 def _train_in_processes(
-    todo: Sequence[tuple[dict[str, Any], str]], n: int, uri: str, out_dir: str | Path
+    todo: Sequence[tuple[dict[str, Any], str]],
+    n: int,
+    uri: str,
+    out_dir: str | Path,
+    progress: Progress,
 ) -> dict[str, str]:
     """{role: run id} of the ``todo`` jobs trained in ``n`` worker processes, logged as they end."""
     import multiprocessing as mp
@@ -315,10 +333,10 @@ def _train_in_processes(
         futures = {
             pool.submit(_train_job, cfg, role, uri, str(out_dir)): role for cfg, role in todo
         }
-        for k, fut in enumerate(as_completed(futures), start=1):
+        for fut in as_completed(futures):
             run_id, convergence, wall = fut.result()
             ids[futures[fut]] = run_id
-            logger.info(_done_line(k, len(todo), futures[fut], convergence, wall))
+            progress.step(_done_text(futures[fut], convergence, wall))
     return ids
 
 
@@ -336,7 +354,9 @@ def train_all(
     (:func:`default_workers`), in the order given (put the longest first), each one an
     ordinary :func:`vaedmp.train.api.train` run, then read back from MLflow. The tracking store
     and the experiments are created here first, so that the workers never race to create them.
-    Each finished run logs a line ``run k/n <role>: ...`` to the ``vaedmp.experiments`` logger.
+    Each finished run is a step of a :class:`vaedmp.progress.Progress` (``training runs k/n
+    <role>: ...; elapsed ..., remaining ...``: a bar on a terminal, else a line on the
+    ``vaedmp.progress`` logger).
     """
     from vaedmp.train import tracking
 
@@ -345,16 +365,19 @@ def train_all(
         raise VaedmpError("train_all: every job needs its own role")
     todo = [(dict(cfg), role) for cfg, role in jobs if not pick_run(runs, role)]
     n = default_workers() if workers is None else int(workers)
+    progress = Progress(len(todo), "training runs")
     if n <= 1 or len(todo) <= 1:
         return {
-            role: train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir)
+            role: train_or_load(
+                cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir, progress=progress
+            )
             for cfg, role in jobs
         }
     uri = tracking.resolve_uri(tracking_uri)
     cl = tracking.client(uri)
     for name in {str(cfg["tracking"].get("experiment") or cfg["name"]) for cfg, _ in todo}:
         tracking.experiment_id(cl, name)
-    ids = _train_in_processes(todo, n, uri, out_dir)
+    ids = _train_in_processes(todo, n, uri, out_dir, progress)
     out: dict[str, Trained] = {}
     for _, role in jobs:
         rid = ids.get(role) or pick_run(runs, role)

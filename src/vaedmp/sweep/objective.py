@@ -146,3 +146,55 @@ def _is_number(v: Any) -> bool:
     except (TypeError, ValueError):
         return False
     return True
+
+
+class TrialProgress:
+    """The sweep's progress: one step per trial finished by this command, with the best value.
+
+    :meth:`poll` reads the study (in this process or while worker processes run) and counts
+    the trials that finished since the last call (complete, pruned or failed) on a
+    :class:`vaedmp.progress.Progress` labelled ``sweep '<study>'``; the best value is that of the
+    first objective over every completed trial of the study, earlier ones included. An instance
+    is also an Optuna callback (``study.optimize(callbacks=[...])``).
+
+    Args:
+        study: the study.
+        total: the trials this command runs.
+        direction: ``minimize`` or ``maximize`` (the first objective's).
+    """
+
+    def __init__(self, study: optuna.Study, total: int, direction: str = "minimize") -> None:
+        from vaedmp.progress import Progress
+
+        self.study = study
+        label = f"sweep {study.study_name!r}"
+        self.progress = Progress(total, label, minimize=direction != "maximize")
+        self.seen: set[int] = set()
+        for t in self._finished(study):
+            self.seen.add(t.number)
+            self._offer(t)
+
+    @staticmethod
+    def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+        from optuna.trial import TrialState
+
+        done = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+        return sorted(study.get_trials(deepcopy=False, states=done), key=lambda t: t.number)
+
+    def _offer(self, trial: optuna.trial.FrozenTrial) -> None:
+        if trial.values:
+            self.progress.offer(float(trial.values[0]))
+
+    def poll(self, study: optuna.Study) -> int:
+        """Count the trials finished since the last poll; returns how many were new."""
+        new = [t for t in self._finished(study) if t.number not in self.seen]
+        for t in new:
+            self.seen.add(t.number)
+            self._offer(t)
+            value = f" value {t.values[0]:.6g}" if t.values else ""
+            self.progress.step(f"trial {t.number} {t.state.name.lower()}{value}")
+        return len(new)
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        """Optuna callback: poll after each trial of this process."""
+        self.poll(study)

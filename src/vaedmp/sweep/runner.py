@@ -8,7 +8,9 @@ on another machine joins by running the same command with the same ``--storage``
 
 The trial budget ``n_trials`` is the study's total: finished trials (COMPLETE, PRUNED, FAIL; a
 failed trial that was retried counts once, through its retry) are counted, so running the same
-command again continues the same study up to its budget.
+command again continues the same study up to its budget. A worker starts no trial while finished
+plus RUNNING trials (of any worker) reach it, and runs WAITING retries first
+(:class:`~vaedmp.sweep.recovery.StopAtBudget`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 from vaedmp.errors import ConfigError
 from vaedmp.sweep import tracking
-from vaedmp.sweep.recovery import Recovering, recover, sigterm_as_interrupt, sigterm_raises
+from vaedmp.sweep.recovery import (
+    Recovering,
+    StopAtBudget,
+    finished_count,
+    recover,
+    sigterm_as_interrupt,
+    sigterm_raises,
+)
 from vaedmp.sweep.spec import SweepSpec, from_dict
 from vaedmp.sweep.storage import (
     StorageURL,
@@ -32,13 +41,14 @@ from vaedmp.sweep.storage import (
     fail_dead_trials,
     make_storage,
     parse_storage,
-    retried_number,
     worker_id,
 )
 from vaedmp.train import tracking as run_tracking
 
 if TYPE_CHECKING:  # pragma: no cover
     import optuna
+
+    from vaedmp.sweep.objective import TrialProgress
 
 ObjectiveFn = Callable[["optuna.Trial"], Any]
 log = logging.getLogger("vaedmp.sweep")
@@ -63,31 +73,6 @@ class SweepResult:
 
 
 # ---------------------------------------------------------------------------------- budget
-def finished_count(trials: list[optuna.trial.FrozenTrial]) -> int:
-    """Trials that used up budget: COMPLETE + PRUNED + FAIL, a retried FAIL counted only once."""
-    from optuna.trial import TrialState
-
-    retried = {n for n in (retried_number(t) for t in trials) if n is not None}
-    done = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
-    return sum(
-        1
-        for t in trials
-        if t.state in done and not (t.state == TrialState.FAIL and t.number in retried)
-    )
-
-
-class StopAtBudget:
-    """Optuna callback: stop this worker once the study has ``n_trials`` finished trials."""
-
-    def __init__(self, n_trials: int) -> None:
-        self.n_trials = n_trials
-
-    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-        """Stop the study once the budget is used up (called after each trial)."""
-        if finished_count(study.get_trials(deepcopy=False)) >= self.n_trials:
-            study.stop()
-
-
 def remaining_trials(study: optuna.Study, n_trials: int) -> int:
     """Budget left: ``n_trials`` minus finished and running trials (never negative)."""
     from optuna.trial import TrialState
@@ -182,6 +167,7 @@ def run_worker(
     worker_index: int = 0,
     objective: ObjectiveFn | None = None,
     out_dir: str = "outputs",
+    progress: Callable[..., None] | None = None,
 ) -> int:
     """Run trials of an existing study until its budget is used up.
 
@@ -191,13 +177,15 @@ def run_worker(
         spec: the sweep (a dict from ``SweepSpec.to_dict`` in a spawned process).
         storage: the storage URL (default: the sweep file's, else ``sqlite:///optuna.db``).
         tracking_uri: the MLflow URI of the parent run.
-        n_trials: at most this many trials in this worker (None: the remaining budget).
+        n_trials: at most this many trials in this worker (None: until the study's budget is
+            finished or claimed, retries of other workers' failed trials included).
         timeout: seconds; no new trial starts after that.
         threads: torch CPU threads of this worker (None: leave torch's setting).
         worker_index: offsets the sampler seed so that workers do not sample alike.
         objective: a different objective (a picklable callable for spawned workers); default
             :class:`~vaedmp.sweep.objective.TrialObjective`, which calls ``train``.
         out_dir: where ``train`` writes checkpoints.
+        progress: an Optuna callback after each trial (the sweep's progress lines).
 
     Returns:
         the number of trials this worker ran.
@@ -211,12 +199,13 @@ def run_worker(
     parsed = _storage_for(spec, storage)
     study = _load_worker_study(spec, parsed, worker_index)
     budget = remaining_trials(study, spec.n_trials)
-    quota = budget if n_trials is None else min(n_trials, budget)
-    if quota <= 0:
+    quota = None if n_trials is None else min(n_trials, budget)
+    if budget <= 0 or quota == 0:
         return 0
     if objective is None:
         objective = _train_objective(spec, study, tracking_uri, threads, out_dir)
     before = len(study.get_trials(deepcopy=False))
+    stop = StopAtBudget(spec.n_trials, spec.heartbeat["max_retry"], quota=quota)
     restore = sigterm_raises()  # SIGTERM fails the running trial (TrialInterrupted) and stops
     try:
         study.optimize(
@@ -224,7 +213,7 @@ def run_worker(
             n_trials=quota,
             timeout=timeout if timeout is not None else spec.timeout,
             catch=(Exception,),
-            callbacks=[StopAtBudget(spec.n_trials)],
+            callbacks=[*([progress] if progress else []), stop],
             gc_after_trial=True,
             show_progress_bar=False,
         )
@@ -389,12 +378,16 @@ def _run_workers(
     On Ctrl-C or SIGTERM the trials the workers left RUNNING are failed, the parent run ends
     KILLED unless trials of other commands still run, and KeyboardInterrupt is raised.
     """
+    from vaedmp.sweep.objective import TrialProgress
+
     exitcodes: list[int] = []
+    tracker = TrialProgress(study, remaining, spec.objective.direction)
     try:
         if k == 1:
-            run_worker(spec, n_trials=remaining, worker_index=seed_offset, **common)
+            run_worker(spec, n_trials=None, worker_index=seed_offset, progress=tracker, **common)
         elif k > 1:
-            exitcodes = _spawn_workers(spec, k, remaining, seed_offset, common)
+            exitcodes = _spawn_workers(spec, k, remaining, seed_offset, common, tracker)
+            tracker.poll(study)
     except (KeyboardInterrupt, WorkerTerminated):
         recover(study, uri, spec.heartbeat["max_retry"])
         tracking.finalize_parent_run(study, uri, status="KILLED")
@@ -403,9 +396,16 @@ def _run_workers(
 
 
 def _spawn_workers(
-    spec: SweepSpec, k: int, remaining: int, seed_offset: int, common: dict[str, Any]
+    spec: SweepSpec,
+    k: int,
+    remaining: int,
+    seed_offset: int,
+    common: dict[str, Any],
+    tracker: TrialProgress,
 ) -> list[int]:
     """Run ``k`` spawned worker processes sharing ``remaining`` trials; their exit codes.
+
+    While they run, ``tracker`` polls the study every 2 s (one progress line a finished trial).
 
     Ctrl-C or SIGTERM while waiting stops every worker (none is orphaned) and re-raises.
     """
@@ -422,7 +422,9 @@ def _spawn_workers(
     restore = sigterm_as_interrupt()
     try:
         for p in procs:
-            p.join()
+            while p.is_alive():
+                p.join(2.0)
+                tracker.poll(tracker.study)
     except KeyboardInterrupt:
         for p in procs:
             p.terminate()

@@ -4,14 +4,17 @@
 quickstart all call. One run: seed everything, build the data module and the model (n_dims / n_steps linked from the
 data), train with Lightning (annealing of eq. 21, NaN/inf guard, ``last.ckpt`` every epoch under
 ``<out_dir>/checkpoints/<run_id>/``), evaluate on whole demonstrations in radians, and log to
-MLflow: params (the flattened config), per-epoch metrics, the resolved ``config.yaml``, the
-weights as ``model.pt`` (:mod:`vaedmp.train.artifact`), a figure of reconstructions and the Rerun
+MLflow: params (the flattened resolved config: every key with its default), per-epoch metrics,
+the same resolved ``config.yaml``, the data set as a dataset input, provenance tags (user, git
+commit), the weights as ``model.pt`` (:mod:`vaedmp.train.artifact`) and as the MLflow Model
+``model`` (:mod:`vaedmp.train.mlflow_model`), a figure of reconstructions and the Rerun
 recording. Reading a run back is :mod:`vaedmp.train.runs`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 import tempfile
 import uuid
@@ -28,7 +31,7 @@ from vaedmp.errors import VaedmpError
 from vaedmp.models.base import MovementModel
 from vaedmp.train import tracking
 from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, check_checkpoint, save_model
-from vaedmp.train.config import RunConfig, flatten_config, load_config
+from vaedmp.train.config import RunConfig, flatten_config, load_config, resolved_dict
 from vaedmp.train.evaluate import evaluate
 from vaedmp.train.runs import TAG_CONVERGED, TAG_CRITERION, converged_word
 
@@ -48,6 +51,7 @@ class TrainResult:
         config: the resolved RunConfig.
         checkpoint_path: ``last.ckpt`` of the run.
         tracking_uri: the MLflow tracking URI used (None when tracking is off).
+        model_id: the run's MLflow Model (``models:/<model_id>``; None when tracking is off).
         convergence: {"converged": True/False/None (not checked), "epochs": epochs trained,
             "criterion": the plateau criterion in words (or None), "change": the last
             relative change (or None)}.
@@ -63,6 +67,7 @@ class TrainResult:
     checkpoint_path: Path | None
     tracking_uri: str | None = None
     convergence: dict[str, Any] = field(default_factory=dict)
+    model_id: str | None = None
 
 
 @dataclass(frozen=True)
@@ -234,7 +239,7 @@ def train(
             ``sqlite:///<cwd>/mlflow.db``).
         callbacks: extra Lightning callbacks (e.g. an Optuna pruning callback).
         parent_run_id: the sweep's parent run (tag ``mlflow.parentRunId``).
-        run_name: the MLflow run name.
+        run_name: the MLflow run name (default: :func:`~vaedmp.train.tracking.default_run_name`).
         tags: extra MLflow tags.
         resume: an MLflow run id to continue: the same run and ``last.ckpt``, annealing included.
         progress: Lightning's progress bar on a TTY, else one line per epoch; False: quiet.
@@ -315,10 +320,12 @@ def _open_run(
     else:
         if cl is not None:
             exp_id = tracking.experiment_id(cl, cfg.tracking.experiment or cfg.name)
-            run_tags = {tracking.TAG_FAMILY: cfg.family, **(tags or {})}
+            run_tags = {**tracking.provenance_tags(), tracking.TAG_FAMILY: cfg.family}
+            run_tags.update(tags or {})
             if parent_run_id:
                 run_tags[tracking.PARENT_TAG] = parent_run_id
-            run_id = cl.create_run(exp_id, run_name=run_name, tags=run_tags).info.run_id
+            name = run_name or tracking.default_run_name(cfg)
+            run_id = cl.create_run(exp_id, run_name=name, tags=run_tags).info.run_id
         else:
             run_id = uuid.uuid4().hex
         ckpt_dir = (out_dir / "checkpoints" / run_id).resolve()
@@ -335,10 +342,12 @@ def _open_run(
 
 
 def _train_run(ctx: RunContext) -> TrainResult:
+    seed_all(ctx.cfg)
+    dm = build_datamodule(ctx.cfg, ctx.demos)
+    model = build_model_for(ctx.cfg, dm)
+    # the model is built, so its config is valid: from here on the config with every default
+    ctx = dataclasses.replace(ctx, cfg=load_config(resolved_dict(ctx.cfg)))
     cfg, cl = ctx.cfg, ctx.client
-    seed_all(cfg)
-    dm = build_datamodule(cfg, ctx.demos)
-    model = build_model_for(cfg, dm)
     logger: Any = False
     if cl is not None:
         from vaedmp.train.callbacks import RunOwnedMLFlowLogger
@@ -350,17 +359,18 @@ def _train_run(ctx: RunContext) -> TrainResult:
     from vaedmp.train.callbacks import convergence_record, lightning_output, plateau_callback
 
     plateau = plateau_callback(cfg, dm, model)
-    trainer, _ = build_trainer(
-        cfg,
-        logger=logger,
-        checkpoint_dir=ctx.checkpoint_dir,
-        callbacks=[*ctx.callbacks, *([plateau] if plateau is not None else [])],
-        progress=ctx.progress,
-        label=cfg.family,
-        trainable=model.trainable,
-    )
     module = build_module(cfg, model, dm)
+    # the Trainer prints its device banners when it is built: quiet from there on
     with lightning_output(ctx.progress):
+        trainer, _ = build_trainer(
+            cfg,
+            logger=logger,
+            checkpoint_dir=ctx.checkpoint_dir,
+            callbacks=[*ctx.callbacks, *([plateau] if plateau is not None else [])],
+            progress=ctx.progress,
+            label=cfg.family,
+            trainable=model.trainable,
+        )
         trainer.fit(
             module,
             train_dataloaders=dm.train_dataloader(),
@@ -373,9 +383,10 @@ def _train_run(ctx: RunContext) -> TrainResult:
     metrics.update(evaluate(model, dm.demos_train, prefix="train"))
     if dm.demos_val is not None:
         metrics.update(evaluate(model, dm.demos_val, prefix="val"))
+    model_id = None
     if cl is not None:
         _log_run_end(ctx, metrics, convergence, trainer.global_step)
-        _log_artifacts(ctx, model, dm)
+        model_id = _log_artifacts(ctx, model, dm)
     return TrainResult(
         run_id=ctx.run_id,
         experiment_id=ctx.experiment_id,
@@ -387,13 +398,15 @@ def _train_run(ctx: RunContext) -> TrainResult:
         checkpoint_path=ctx.checkpoint_dir / "last.ckpt",
         tracking_uri=ctx.tracking_uri,
         convergence=convergence,
+        model_id=model_id,
     )
 
 
 def _log_run_start(ctx: RunContext, dm: MotionDataModule) -> None:
-    """Params, data tags and the resolved config of a new run."""
+    """Params, data tags, the dataset input and the resolved config of a new run."""
     cl, run_id = ctx.client, ctx.run_id
     data_hash = dm.demos.content_hash()
+    tracking.log_dataset(cl, run_id, dm.demos.values, dm.demos.name, data_hash, ctx.cfg.data.source)
     params = flatten_config(ctx.cfg)
     params["data.name"] = dm.demos.name
     params["data.hash"] = data_hash
@@ -404,7 +417,7 @@ def _log_run_start(ctx: RunContext, dm: MotionDataModule) -> None:
     cl.set_tag(run_id, tracking.TAG_DATA_NAME, dm.demos.name)
     cl.set_tag(run_id, tracking.TAG_DATA_HASH, data_hash)
     cl.set_tag(run_id, tracking.TAG_CHECKPOINT_DIR, str(ctx.checkpoint_dir))
-    tracking.log_text(cl, run_id, ctx.cfg.to_yaml(), CONFIG_ARTIFACT)
+    tracking.log_text(cl, run_id, ctx.cfg.to_yaml(), CONFIG_ARTIFACT)  # resolved: see _train_run
 
 
 def _log_run_end(
@@ -429,12 +442,17 @@ def _log_run_end(
 
 
 # ---------------------------------------------------------------------------------- artifacts
-def _log_artifacts(ctx: RunContext, model: MovementModel, dm: MotionDataModule) -> None:
-    """``model.pt``, the checkpoint, the reconstruction figure and the recording of a run."""
+def _log_artifacts(ctx: RunContext, model: MovementModel, dm: MotionDataModule) -> str:
+    """``model.pt``, the MLflow Model (its id returned), checkpoint, figure and recording."""
+    from vaedmp.train.mlflow_model import log_pyfunc
+
     cl, run_id, cfg = ctx.client, ctx.run_id, ctx.cfg
+    data_hash = dm.demos.content_hash()
     with tempfile.TemporaryDirectory(prefix="vaedmp-artifacts-") as tmp:
         tmp_path = Path(tmp)
-        tracking.log_file(cl, run_id, save_model(tmp_path / MODEL_ARTIFACT, cfg, model, dm))
+        model_pt = save_model(tmp_path / MODEL_ARTIFACT, cfg, model, dm)
+        tracking.log_file(cl, run_id, model_pt)  # the plain file, as runs before models had it
+        model_id = log_pyfunc(cl, run_id, model_pt, dm.demos_train.values[:1], replace=ctx.resumed)
         last = ctx.checkpoint_dir / "last.ckpt"
         if cfg.tracking.log_checkpoint and last.is_file():
             tracking.log_file(cl, run_id, last, "checkpoints")
@@ -456,10 +474,12 @@ def _log_artifacts(ctx: RunContext, model: MovementModel, dm: MotionDataModule) 
                 tmp_path / "recording.rrd",
                 demos,
                 {cfg.family: model},
-                metadata={"run_id": run_id, "config": cfg.to_dict()},
+                # data_hash: the run's (all its data), not that of the recorded subset
+                metadata={"run_id": run_id, "config": cfg.to_dict(), "data_hash": data_hash},
                 indices=idx,
             )
             tracking.log_file(cl, run_id, rrd)
+    return model_id
 
 
 __all__ = [

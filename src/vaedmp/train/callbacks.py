@@ -11,7 +11,6 @@ import logging
 import math
 import sys
 import time
-import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
@@ -20,6 +19,7 @@ import lightning.pytorch as pl
 from lightning.pytorch.loggers import MLFlowLogger
 
 from vaedmp.errors import ConfigError, VaedmpError
+from vaedmp.progress import quiet_output, timing
 
 if TYPE_CHECKING:
     from vaedmp.data.datamodule import MotionDataModule
@@ -29,8 +29,6 @@ if TYPE_CHECKING:
 
 #: Lightning's logger of start-up notices (GPU available, ...), quiet when progress is off
 _RANK_ZERO_LOGGER = "lightning.pytorch.utilities.rank_zero"
-#: Lightning warnings that say nothing about these models
-_HARMLESS_WARNINGS = (".*LeafSpec.*", ".*does not have many workers.*")
 
 
 @contextmanager
@@ -48,17 +46,15 @@ def logger_level(name: str, level: int | None) -> Iterator[None]:
 
 @contextmanager
 def lightning_output(progress: bool = True) -> Iterator[None]:
-    """Lightning's harmless warnings filtered (and its info notices off without ``progress``).
+    """Lightning's harmless warnings and banners filtered (its info notices off without ``progress``).
 
-    Wrap ``trainer.fit`` / ``validate`` / ``test`` in it: the warning filters and the logger
-    level are restored on exit, so nothing changes for the rest of the process.
+    Wrap ``trainer.fit`` / ``validate`` / ``test`` in it: the filters of
+    :func:`vaedmp.progress.quiet_output` (Lightning's device banners and tips, MLflow's database
+    set-up lines, the known-harmless warnings such as a ``validation_step`` without a
+    validation loader) and the logger level are restored on exit, so nothing changes for the
+    rest of the process; other warnings still show.
     """
-    with (
-        warnings.catch_warnings(),
-        logger_level(_RANK_ZERO_LOGGER, None if progress else logging.WARNING),
-    ):
-        for message in _HARMLESS_WARNINGS:
-            warnings.filterwarnings("ignore", message=message)
+    with quiet_output(), logger_level(_RANK_ZERO_LOGGER, None if progress else logging.WARNING):
         yield
 
 
@@ -281,7 +277,12 @@ def convergence_record(
 
 
 class EpochLine(pl.Callback):
-    """Prints one line per epoch (when Lightning's progress bar is off)."""
+    """Prints one line every ``every`` epochs (when Lightning's progress bar is off).
+
+    The line: epoch k of n, the epoch's metrics, its seconds, the run's elapsed time and the
+    remaining time at the mean pace so far (``epoch 3/10  train/loss 1.2  (0.10 s; elapsed 1s,
+    remaining ~2s)``).
+    """
 
     def __init__(
         self,
@@ -295,6 +296,13 @@ class EpochLine(pl.Callback):
         self.stream = stream or sys.stderr
         self.label = label
         self._t0 = time.perf_counter()
+        self._start: float | None = None
+        self._first_epoch = 0
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Start the run's clock (a resumed run counts from its first new epoch)."""
+        self._start = time.perf_counter()
+        self._first_epoch = trainer.current_epoch
 
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         """Start the epoch's clock."""
@@ -311,9 +319,14 @@ class EpochLine(pl.Callback):
             m.update(means("train"))
         parts = [f"{k} {m[k]:.5g}" for k in self.keys if k in m]
         head = f"{self.label} " if self.label else ""
-        dt = time.perf_counter() - self._t0
+        now = time.perf_counter()
+        dt = now - self._t0
+        done, total = epoch - self._first_epoch, trainer.max_epochs - self._first_epoch
+        pace = timing(now - (self._start if self._start is not None else self._t0), done, total)
         print(
-            f"{head}epoch {epoch}/{trainer.max_epochs}  " + "  ".join(parts) + f"  ({dt:.2f} s)",
+            f"{head}epoch {epoch}/{trainer.max_epochs}  "
+            + "  ".join(parts)
+            + f"  ({dt:.2f} s; {pace})",
             file=self.stream,
             flush=True,
         )

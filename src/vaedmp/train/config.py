@@ -23,21 +23,53 @@ check imports the model factory).
 from __future__ import annotations
 
 import copy
-import functools
 import json
-import re
-import types
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal
 
 import yaml
 
 from vaedmp.errors import ConfigError
 from vaedmp.train import yaml_io
+from vaedmp.train.config_check import (
+    LINKED_MODEL_KEYS,
+    check_fields,
+    check_model_config,
+    check_model_values,
+    convert,
+    model_help,
+    require,
+    require_at_least,
+    resolved_model,
+)
+
+__all__ = [
+    "LINKED_MODEL_KEYS",
+    "SECTIONS",
+    "DataConfig",
+    "RunConfig",
+    "TrackingConfig",
+    "TrainerConfig",
+    "check_fields",
+    "check_model_config",
+    "check_model_values",
+    "convert",
+    "flatten_config",
+    "from_dict",
+    "load_config",
+    "merge_configs",
+    "model_help",
+    "parse_override",
+    "require",
+    "require_at_least",
+    "resolved_dict",
+    "resolved_model",
+    "resolved_yaml",
+]
 
 SECTIONS = ("name", "seed", "model", "data", "trainer", "tracking")
-LINKED_MODEL_KEYS = ("n_dims", "n_steps")
 
 #: the values of :data:`vaedmp.data.datamodule.Split` (that module imports torch)
 Split = Literal["demo", "time", "leave_one_out"]
@@ -220,114 +252,20 @@ class RunConfig:
         return path
 
 
-# ---------------------------------------------------------------------------------- validation
-_INT = re.compile(r"^[-+]?[0-9]+$")
-_FLOAT = re.compile(r"^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$")
-
-
-def require(ok: bool, key: str, value: Any, expected: str) -> None:
-    """Raise ``ConfigError(key, value, expected)`` unless ``ok``."""
-    if not ok:
-        raise ConfigError(key, value, expected)
-
-
-def require_at_least(obj: Any, prefix: str = "", **minimums: int) -> None:
-    """Check integer fields of ``obj`` against their minimum (a field that is None passes)."""
-    for name, minimum in minimums.items():
-        value = getattr(obj, name)
-        require(value is None or value >= minimum, prefix + name, value, f"an integer >= {minimum}")
-
-
-def check_fields(obj: Any, prefix: str = "") -> None:
-    """Check every field of the dataclass instance ``obj`` against its declared type.
-
-    A string given for a number field (``"1e-3"`` from a dict, a quoted YAML value) is converted
-    to that number; any other mismatch raises ConfigError with the dotted key
-    (``prefix + name``) and the expected type. See :func:`convert`.
-    """
-    hints = _type_hints(type(obj))
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        converted = convert(prefix + f.name, value, hints[f.name])
-        if converted is not value:
-            setattr(obj, f.name, converted)
-
-
-@functools.cache
-def _type_hints(cls: type) -> dict[str, Any]:
-    return get_type_hints(cls)
-
-
-def convert(key: str, value: Any, hint: Any) -> Any:
-    """``value`` as the declared type ``hint``, or ConfigError naming ``key`` and the type.
-
-    Handles ``Any``, ``bool``, ``int`` (bools are not ints), ``float`` (ints are kept), ``str``,
-    ``Literal[...]``, unions with None, ``list[...]``, ``dict[...]`` (the container only) and
-    classes (an instance). Only number fields convert: a string that reads as an int for
-    ``int``, as a number for ``float``.
-    """
-    origin = get_origin(hint)
-    if hint is Any:
-        return value
-    if origin is Literal:
-        choices = get_args(hint)
-        require(value in choices, key, value, "one of " + ", ".join(repr(c) for c in choices))
-        return value
-    if origin in (Union, types.UnionType):
-        return _convert_union(key, value, get_args(hint))
-    if origin in (list, dict):
-        require(isinstance(value, origin), key, value, "a list" if origin is list else "a mapping")
-        return value
-    if hint is bool:
-        require(isinstance(value, bool), key, value, "true or false")
-    elif hint in (int, float):
-        return _convert_number(key, value, hint)
-    elif hint is str:
-        require(isinstance(value, str), key, value, "a string")
-    elif isinstance(hint, type):
-        require(isinstance(value, hint), key, value, f"a {hint.__name__}")
-    return value
-
-
-def _convert_union(key: str, value: Any, arms: tuple[Any, ...]) -> Any:
-    if value is None and type(None) in arms:
-        return None
-    expected = []
-    for arm in arms:
-        if arm is type(None):
-            expected.append("null")
-            continue
-        try:
-            return convert(key, value, arm)
-        except ConfigError as exc:
-            expected.append(exc.expected)
-    raise ConfigError(key, value, " or ".join(expected))
-
-
-def _convert_number(key: str, value: Any, hint: type) -> int | float:
-    expected = "an integer" if hint is int else "a number"
-    if isinstance(value, str):
-        text = value.strip()
-        if hint is int and _INT.match(text):
-            return int(text)
-        if hint is float and _FLOAT.match(text):
-            return float(text)
-    ok = isinstance(value, (int, float) if hint is float else int) and not isinstance(value, bool)
-    require(ok, key, value, expected)
-    return value
-
-
 # ---------------------------------------------------------------------------------- loading
 def load_config(
-    config: str | Path | dict[str, Any] | RunConfig,
+    config: str | Path | dict[str, Any] | RunConfig | Sequence[str | Path | dict[str, Any]],
     overrides: list[str] | tuple[str, ...] = (),
     *,
     check_model_keys: bool = True,
 ) -> RunConfig:
-    """A validated :class:`RunConfig` from a YAML file, a dict or a RunConfig, plus overrides.
+    """A validated :class:`RunConfig` from YAML files, dicts or a RunConfig, plus overrides.
+
+    Several configs (``vaedmp fit -c base.yaml -c over.yaml``) merge in order, the later
+    winning key by key (:func:`merge_configs`); the overrides apply last.
 
     Args:
-        config: path of a YAML file, a nested dict, or a RunConfig.
+        config: path of a YAML file, a nested dict, a RunConfig, or a list of them.
         overrides: ``"section.key=value"`` strings (value parsed as YAML).
         check_model_keys: check the model keys against ``models.factory.config_keys(family)``
             (imports the model factory, hence torch).
@@ -336,14 +274,16 @@ def load_config(
         DataError: an unreadable file or invalid YAML (with the line).
         ConfigError: an unknown section or key (the dotted key), a bad value.
     """
+    sources = list(config) if isinstance(config, (list, tuple)) else [config]
+    if not sources:
+        raise ConfigError("config", None, "at least one config file")
+    raw: dict[str, Any] = {}
     where: str | None = None
-    if isinstance(config, RunConfig):
-        raw = config.to_dict()
-    elif isinstance(config, dict):
-        raw = copy.deepcopy(config)
-    else:
-        where = str(config)
-        raw, _ = yaml_io.read_yaml(config, "config file")
+    for source in sources:
+        one = _read_source(source)
+        if where is None and isinstance(source, (str, Path)):
+            where = str(source)  # the name defaults to the first file's stem
+        raw = merge_configs(raw, one) if raw else one
     _drop_options_of_another_source(raw, overrides)
     for item in overrides:
         _apply_override(raw, item)
@@ -351,6 +291,71 @@ def load_config(
     if check_model_keys:
         check_model_config(cfg.model)
     return cfg
+
+
+def _read_source(source: str | Path | dict[str, Any] | RunConfig) -> dict[str, Any]:
+    if isinstance(source, RunConfig):
+        return source.to_dict()
+    if isinstance(source, dict):
+        return copy.deepcopy(source)
+    raw, _ = yaml_io.read_yaml(source, "config file")
+    return raw
+
+
+def merge_configs(base: dict[str, Any], later: dict[str, Any]) -> dict[str, Any]:
+    """``later`` merged into ``base`` (new dicts): sections merge key by key, ``later`` wins.
+
+    Nested mappings (``data.options``) merge the same way; lists and scalars are replaced; an
+    empty section (``trainer:``) sets nothing. Two rules follow LightningCLI's: a later
+    ``model.family`` other than the earlier one replaces the whole ``model`` section (the
+    earlier keys belong to another family), and a later ``data.source`` other than the earlier
+    one drops the earlier ``data.options`` (they belong to the other source's reader).
+    """
+    out = copy.deepcopy(base)
+    for key, value in later.items():
+        value = copy.deepcopy(value)
+        old = out.get(key)
+        if key in SECTIONS and key not in ("name", "seed") and value is None:
+            continue
+        if not (isinstance(old, dict) and isinstance(value, dict)):
+            out[key] = value
+            continue
+        if key == "model" and "family" in value and value["family"] != old.get("family"):
+            out[key] = value
+            continue
+        if key == "data" and "source" in value and value["source"] != old.get("source"):
+            old.pop("options", None)
+        out[key] = _deep_merge(old, value)
+    return out
+
+
+def _deep_merge(base: dict[str, Any], later: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in later.items():
+        old = out.get(key)
+        out[key] = (
+            _deep_merge(old, value) if isinstance(old, dict) and isinstance(value, dict) else value
+        )
+    return out
+
+
+def resolved_dict(cfg: RunConfig) -> dict[str, Any]:
+    """The config with every key of every section: its value or its default.
+
+    ``model`` holds every key of the chosen family with the family's default where the config
+    sets none (:func:`~vaedmp.train.config_check.resolved_model`); the data-linked ``n_dims``
+    and ``n_steps`` are left out (``data.n_steps`` holds the length, the data the joints). The
+    result is plain JSON/YAML data and :func:`load_config` reads it back to an equal config,
+    whatever later versions change in the defaults. Imports the model factory (torch).
+    """
+    out = cfg.to_dict()
+    out["model"] = resolved_model(out["model"])
+    return out
+
+
+def resolved_yaml(cfg: RunConfig) -> str:
+    """:func:`resolved_dict` as YAML text (``--print_config``, the run's ``config.yaml``)."""
+    return yaml.safe_dump(resolved_dict(cfg), sort_keys=False, default_flow_style=False)
 
 
 def _drop_options_of_another_source(
@@ -434,54 +439,6 @@ def from_dict(raw: dict[str, Any], *, where: str | None = None) -> RunConfig:
             )
         kwargs[section] = cls(**value)
     return RunConfig(**kwargs)
-
-
-def check_model_config(model: dict[str, Any]) -> None:
-    """Check the model keys against the family's config fields (imports the model factory)."""
-    from vaedmp.models import factory
-
-    family = model.get("family")
-    try:
-        valid = list(factory.config_keys(family))
-    except ConfigError as exc:
-        raise ConfigError("model.family", family, exc.expected) from exc
-    valid_set = set(valid) - set(LINKED_MODEL_KEYS)
-    for key in model:
-        if key != "family" and key not in valid_set:
-            raise ConfigError(
-                f"model.{key}", model[key], f"a key of {family}: {', '.join(sorted(valid_set))}"
-            )
-
-
-#: n_dims stand-in of :func:`check_model_values` (no model check depends on the joint count)
-_PLACEHOLDER_DIMS = 1
-#: n_steps stand-in of :func:`check_model_values` when ``data.n_steps`` is None (the file's own):
-#: enough steps for every step-dependent check to pass, so that only the model's own keys fail
-_PLACEHOLDER_STEPS = 10_000
-
-
-def check_model_values(cfg: RunConfig) -> None:
-    """Check the model's keys and values without the data: the family's config is built.
-
-    ``models.factory.build_config`` runs the family's own checks; ``n_dims`` and ``n_steps``,
-    linked from the data, get ``data.n_steps`` where it is set and stand-ins otherwise.
-
-    Raises:
-        ConfigError: an unknown key or a bad value, naming the dotted key (``model.latent_dim``;
-            ``data.n_steps`` when the data's length is what fails).
-    """
-    from vaedmp.models import factory
-
-    check_model_config(cfg.model)
-    n_steps = cfg.data.n_steps if cfg.data.n_steps is not None else _PLACEHOLDER_STEPS
-    try:
-        factory.build_config(
-            cfg.family, n_dims=_PLACEHOLDER_DIMS, n_steps=n_steps, **cfg.model_kwargs
-        )
-    except ConfigError as exc:
-        key = "data.n_steps" if exc.key == "n_steps" else f"model.{exc.key}"
-        value = cfg.model.get(exc.key, exc.value)
-        raise ConfigError(key, value, exc.expected) from exc
 
 
 def flatten_config(config: RunConfig | dict[str, Any], prefix: str = "") -> dict[str, str]:

@@ -1,13 +1,15 @@
 """Trained runs read back from MLflow.
 
 ``load_run(run_id) -> LoadedRun`` (the model, its data and config), a run's logged config and
-its convergence record.
+its convergence record. ``load_run`` (hence every ``--run`` option) takes a run id or a model URI:
+``models:/NAME/VERSION``, ``models:/NAME/latest``, ``models:/NAME@ALIAS`` or ``models:/m-...``.
 """
 
 from __future__ import annotations
 
 import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -71,21 +73,35 @@ def run_convergence(run: Any) -> dict[str, Any]:
 def load_run(
     run_id: str, tracking_uri: str | None = None, *, demos: Demonstrations | None = None
 ) -> LoadedRun:
-    """Rebuild a trained model and its data from an MLflow run.
+    """Rebuild a trained model and its data from an MLflow run or a registered model.
 
     Args:
-        run_id: the MLflow run id.
+        run_id: the MLflow run id, or a model URI (``models:/NAME/VERSION``,
+            ``models:/NAME/latest``, ``models:/NAME@ALIAS``, ``models:/m-...``): that model's
+            ``model.pt``, with the config and data of the run that logged it.
         tracking_uri: the MLflow tracking URI (default: see ``tracking.resolve_uri``).
         demos: the data to attach instead of the run's own source (given the run's statistics).
 
     Raises:
-        VaedmpError: an unknown run id (named), a run without ``model.pt`` or with a bad one.
+        VaedmpError: an unknown run id or model (named), a run without ``model.pt`` or with a
+            bad one.
     """
     uri = tracking.resolve_uri(tracking_uri)
     cl = tracking.client(uri)
+    model_id = None
+    if run_id.startswith("models:/"):
+        from vaedmp.train.mlflow_model import resolve_model_uri
+
+        run_id, model_id = resolve_model_uri(cl, run_id)
     run = tracking.get_run(cl, run_id)
     with tempfile.TemporaryDirectory(prefix="vaedmp-load-") as tmp:
-        artifact = load_model(tracking.download(run_id, MODEL_ARTIFACT, uri, tmp))
+        if model_id is not None:
+            from vaedmp.train.mlflow_model import download_model_pt
+
+            model_pt = download_model_pt(cl, model_id, Path(tmp) / "model")
+        else:  # the run's own model.pt: every run has one, those from before MLflow Models too
+            model_pt = tracking.download(run_id, MODEL_ARTIFACT, uri, tmp)
+        artifact = load_model(model_pt)
         cfg_path = tracking.download(run_id, CONFIG_ARTIFACT, uri, tmp)
         cfg = load_config(cfg_path, check_model_keys=False)
     if demos is None:

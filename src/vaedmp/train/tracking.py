@@ -21,6 +21,10 @@ TAG_DATA_NAME = "vaedmp.data.name"
 TAG_DATA_HASH = "vaedmp.data.hash"
 TAG_FAMILY = "vaedmp.model.family"
 PARENT_TAG = "mlflow.parentRunId"
+TAG_GIT_COMMIT = "mlflow.source.git.commit"
+TAG_USER = "mlflow.user"
+TAG_SOURCE_NAME = "mlflow.source.name"
+TAG_SOURCE_TYPE = "mlflow.source.type"
 
 
 def resolve_uri(uri: str | None = None) -> str:
@@ -182,6 +186,107 @@ def failure_status(exc: BaseException) -> str:
     if "TrialPruned" in names or isinstance(exc, (KeyboardInterrupt, SystemExit)):
         return "KILLED"
     return "FAILED"
+
+
+def git_commit(cwd: str | Path | None = None) -> str | None:
+    """``git rev-parse HEAD`` of the checkout holding ``cwd`` (default: the current folder).
+
+    None outside a git checkout, without a ``git`` program, or when git takes over 5 s.
+    """
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if out.returncode == 0 and len(commit) >= 40 else None
+
+
+def user() -> str:
+    """The user name (``getpass.getuser()``; ``"unknown"`` where the system has none)."""
+    import getpass
+
+    try:
+        return getpass.getuser()
+    except (OSError, KeyError, ImportError):
+        return "unknown"
+
+
+def provenance_tags() -> dict[str, str]:
+    """MLflow's own provenance tags of a new run: user, source and git commit (in a checkout).
+
+    ``MlflowClient.create_run`` sets none of them (only the fluent ``mlflow.start_run`` does).
+    """
+    import sys
+
+    tags = {
+        TAG_USER: user(),
+        TAG_SOURCE_TYPE: "LOCAL",
+        TAG_SOURCE_NAME: Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python",
+    }
+    commit = git_commit()
+    if commit is not None:
+        tags[TAG_GIT_COMMIT] = commit
+    return tags
+
+
+def log_dataset(
+    cl, run_id: str, values: Any, name: str, digest: str, source: str, context: str = "train"
+) -> None:
+    """Log a data set as the run's MLflow dataset input (``mlflow.data.from_numpy``).
+
+    Args:
+        cl: the MLflow client.
+        run_id: the run.
+        values: the (N, T, D) array: its schema and profile (shape) are recorded.
+        name: the data set's name.
+        digest: its content hash.
+        source: a file or folder (recorded as a local source) or a built-in source's name
+            (recorded as a code source with the tag ``vaedmp.data.source``).
+        context: the ``mlflow.data.context`` input tag.
+    """
+    import warnings
+
+    import mlflow.data
+    from mlflow.data.code_dataset_source import CodeDatasetSource
+    from mlflow.entities import DatasetInput, InputTag
+
+    path = Path(source).expanduser()
+    src: Any = (
+        str(path.resolve())
+        if path.exists()
+        else CodeDatasetSource(tags={"vaedmp.data.source": source})
+    )
+    with warnings.catch_warnings():  # MLflow registers its local source class twice
+        warnings.filterwarnings("ignore", message="The specified dataset source can be")
+        ds = mlflow.data.from_numpy(values, source=src, name=name, digest=digest)
+    tag = InputTag(key="mlflow.data.context", value=context)
+    cl.log_inputs(run_id, datasets=[DatasetInput(ds._to_mlflow_entity(), tags=[tag])])
+
+
+def default_run_name(cfg: Any) -> str:
+    """A run name made of the config's name and key settings.
+
+    ``<name>-<family>[-d<latent_dim>]-lsub<l_sub>-s<seed>``, e.g.
+    ``humanoid_5d-vae_dmp-d5-lsub10-s0`` (latent_dim with the family's default where unset).
+    """
+    from vaedmp.train.config import resolved_dict
+
+    try:
+        model = resolved_dict(cfg)["model"]
+    except VaedmpError:  # a bad model config: the run still gets a name, and fails later
+        model = cfg.model
+    dim = model.get("latent_dim")
+    parts = [cfg.name, cfg.family, *([f"d{dim}"] if dim is not None else [])]
+    return "-".join([*parts, f"lsub{cfg.data.l_sub}", f"s{cfg.seed}"])
 
 
 def run_tags(run: Any) -> dict[str, str]:

@@ -8,22 +8,26 @@ Entity paths of :func:`write_recording` (``<m>`` a method's slug, ``ground_truth
 ``<d>`` a demonstration ``d<index>``, ``<j>`` a joint name's slug):
 
 ==================================  ==========================================================
-``/pose/<m>/<d>``                   static Transform3D: the demonstration's place in its view
-``/pose/<m>/<d>/points``            Points3D per step: the J points of the pose (FK of x)
+``/pose/<m>/<d>``                   static Transform3D: the demonstration's place in its view,
+                                    AnyValues: method, demonstration, movement type, source
+``/pose/<m>/<d>/points``            Points3D per step: the J points of the pose (FK of x),
+                                    labelled "<method> <d> <movement type>"
 ``/pose/<m>/<d>/bones``             LineStrips3D per step: one 2-point strip per bone
 ``/pose/<m>/<d>/ee_path``           static LineStrips3D: the tool path (KR5 only)
 ``/optimal/<d>``                    static LineStrips3D: the straight start-goal line (KR5 only)
 ``/latent/<m>/<d>/trajectory``      static LineStrips2D/3D: the generated z (first 2 or 3 dims)
 ``/latent/<m>/<d>/demo``            static LineStrips2D/3D: the encoded demonstration (if given)
 ``/latent/<m>/<d>/now``             Points2D/3D per step: the current z
-``/joints/<j>/<d>/<m>``             Scalars per step: the joint angle (radians)
+``/joints/<j>/<d>/<m>``             Scalars per step: the joint angle (radians), every joint
+                                    of every logged demonstration
 ``/error/<m>/<d>``                  Scalars per step: squared error against the ground truth,
                                     averaged over joints (radians^2)
 ``/error/<m>/mean``                 Scalars per step: the same averaged over the logged demos
 ``/meta``                           static TextDocument (markdown) + AnyValues (run id, hash...)
 ==================================  ==========================================================
 
-Colours come from :mod:`vaedmp.viz.style`: one per method, one per movement class.
+Colours come from :mod:`vaedmp.viz.style`: one per method, one per movement class. The
+default blueprint is :func:`vaedmp.viz.compare_layout.compare_blueprint`.
 
 Shapes: N demonstrations, T steps, D joints, Z latent dims, J pose points, M methods.
 """
@@ -41,6 +45,7 @@ import numpy as np
 from vaedmp.data.demos import most_moving_joints
 from vaedmp.errors import ConfigError, DataError
 from vaedmp.viz import rerun_io as rio
+from vaedmp.viz.compare_layout import compare_blueprint, pose_bounds, pose_layout
 from vaedmp.viz.style import (
     FAMILY_NAMES,
     GROUND_TRUTH,
@@ -56,9 +61,7 @@ if TYPE_CHECKING:
     from vaedmp.models.base import MovementModel
 
 BLUEPRINTS = ("compare", "none")
-#: poses of several demonstrations in one view are spread sideways along this axis (per up-axis),
-#: so that the default camera sees them in a row rather than receding into the distance
-_SPREAD_AXIS = {"y": np.array([1.0, 0.0, 0.0]), "z": np.array([0.0, 1.0, 0.0])}
+__all__ = ["MethodTrack", "compare_blueprint", "record_models", "record_runs", "write_recording"]
 
 
 @dataclass
@@ -180,7 +183,7 @@ def _compare_meta(demos, tracks, idx, dnames) -> dict[str, Any]:
 
 
 def _log_poses(rec, demos, tracks, colors, idx, dnames, spacing, times) -> None:
-    """Every track's pose per demonstration, spread sideways; the KR5's tool and optimal paths."""
+    """Every track's labelled pose per demonstration, spread sideways; the KR5's paths."""
     from vaedmp.data import pose as pose_mod
 
     r = rio.rr()
@@ -188,24 +191,23 @@ def _log_poses(rec, demos, tracks, colors, idx, dnames, spacing, times) -> None:
     kr5 = pose.get("kind") == "kr5"
     rio.view_coordinates(rec, pose)
     bones = pose_mod.bones(pose)
-    gt_pts = {i: pose_mod.joint_positions(pose, demos.values[i]) for i in idx}  # (T, J, 3)
-    if spacing is None:
-        ext = np.ptp(np.concatenate(list(gt_pts.values())).reshape(-1, 3), axis=0).max()
-        spacing = 0.0 if kr5 else 1.5 * float(ext)
-    axis = _SPREAD_AXIS[rio.up_axis(pose)]
+    gt_pts, offsets = pose_layout(demos, idx, spacing)
     for n_track, (tr, c) in enumerate(zip(tracks, colors)):
-        for k, (i, dn) in enumerate(zip(idx, dnames)):
+        for i, dn, off in zip(idx, dnames, offsets):
             base = f"/pose/{slug(tr.name)}/{dn}"
             pts = gt_pts[i] if n_track == 0 else pose_mod.joint_positions(pose, tr.x[i])
-            rec.log(base, r.Transform3D(translation=axis * spacing * k), static=True)
-            rio.log_skeleton(rec, base, pts, bones, c, times)
+            rec.log(base, r.Transform3D(translation=off), static=True)
+            about = {"method": tr.name, "demonstration": dn, "movement": demos.labels[i]}
+            rec.log(base, r.AnyValues(**about, source=demos.sources[i]), static=True)
+            label = f"{tr.name} {dn} {demos.labels[i]}"
+            rio.log_skeleton(rec, base, pts, bones, c, times, label=label)
             if kr5:
                 line = r.LineStrips3D([pts[:, -1]], colors=[c], radii=[0.006])
                 rec.log(f"{base}/ee_path", line, static=True)
     if kr5:
-        for k, (i, dn) in enumerate(zip(idx, dnames)):
+        for i, dn, off in zip(idx, dnames, offsets):
             ee = gt_pts[i][:, -1]  # (T, 3)
-            rec.log(f"/optimal/{dn}", r.Transform3D(translation=axis * spacing * k), static=True)
+            rec.log(f"/optimal/{dn}", r.Transform3D(translation=off), static=True)
             line = r.LineStrips3D([ee[[0, -1]]], colors=[METHOD_COLORS["optimal"]], radii=[0.004])
             rec.log(f"/optimal/{dn}/line", line, static=True)
 
@@ -260,8 +262,9 @@ def write_recording(
             logged); default the 4 with the largest variance.
         metadata: static metadata (config, MLflow run id, ...); the data set's name and
             ``content_hash()`` are added.
-        blueprint: ``"compare"`` (pose views in a row, latent views, joints and error) or
-            ``"none"`` (rerun's automatic layout).
+        blueprint: ``"compare"`` (pose views side by side and overlaid on the ground truth,
+            cameras framing the skeletons, latent views, joints per demonstration, error,
+            metadata) or ``"none"`` (rerun's automatic layout).
         application_id: rerun application id.
         demo_ids: the numbers used in the entity names ``d<id>`` of the N demonstrations
             (default 0..N-1; pass the original indices when ``demos`` is a subset).
@@ -288,15 +291,20 @@ def write_recording(
     dnames = [f"d{ids[i]}" for i in idx]
     bp = None
     if blueprint == "compare":
+        eye = None
+        if pose is not None:
+            lo, hi = pose_bounds(*pose_layout(demos, idx, spacing), idx)
+            eye = rio.eye_controls(lo, hi, rio.up_axis(pose))
         bp = compare_blueprint(
             [tr.name for tr in all_tracks],
             latent={
                 tr.name: rio.latent_coords(tr.z[0]).shape[1] for tr in tracks if tr.z is not None
             },
             joints=[demos.joint_names[j] for j in jsel],
-            demo=dnames[0],
+            demos={dn: f"{demos.labels[i]} ({demos.sources[i]})" for dn, i in zip(dnames, idx)},
             with_pose=pose is not None,
             with_optimal=pose is not None and pose.get("kind") == "kr5",
+            eye=eye,
         )
     rec, path = rio.open_recording(path, application_id, bp)
     try:
@@ -309,65 +317,6 @@ def write_recording(
     finally:
         rio.close_recording(rec)
     return path
-
-
-def compare_blueprint(
-    methods: Sequence[str],
-    *,
-    latent: Mapping[str, int] | None = None,
-    joints: Sequence[str] = (),
-    demo: str = "d0",
-    with_pose: bool = True,
-    with_optimal: bool = False,
-):
-    """The default blueprint of :func:`write_recording`, collapsed panels, ready to compare.
-
-    The methods' pose views are in a row (ground truth first); below them the latent views
-    (``latent``: method name -> 2 or 3 dims shown), the time series of the chosen joints (for
-    demonstration ``demo``) and the mean per-step error.
-    """
-    import rerun.blueprint as rrb
-
-    rows = []
-    if with_pose:
-        views = []
-        for m in methods:
-            contents = [f"/pose/{slug(m)}/**"] + (["/optimal/**"] if with_optimal else [])
-            views.append(rrb.Spatial3DView(name=m, origin="/", contents=contents))
-        rows.append(rrb.Horizontal(*views))
-    bottom = []
-    for m, dims in (latent or {}).items():
-        view = rrb.Spatial2DView if dims == 2 else rrb.Spatial3DView
-        bottom.append(view(name=f"latent {m}", origin=f"/latent/{slug(m)}"))
-    if joints:
-        # no legends in the small joint plots: the error plot's legend names the colours
-        series = [
-            rrb.TimeSeriesView(
-                name=f"{j} ({demo})",
-                origin=f"/joints/{slug(j)}/{demo}",
-                plot_legend=rrb.PlotLegend(visible=False),
-            )
-            for j in joints
-        ]
-        bottom.append(rrb.Grid(*series) if len(series) > 1 else series[0])
-    if len(methods) > 1:
-        # query expressions only support a trailing /**: name each method's entity
-        bottom.append(
-            rrb.TimeSeriesView(
-                name="error (rad^2)",
-                origin="/error",
-                contents=[f"/error/{slug(m)}/mean" for m in methods[1:]],
-            )
-        )
-    if bottom:
-        rows.append(rrb.Horizontal(*bottom))
-    root = rrb.Vertical(*rows, row_shares=[3, 2][: len(rows)]) if len(rows) > 1 else rows[0]
-    return rrb.Blueprint(
-        root,
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline="time"),
-    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -489,7 +438,9 @@ def record_runs(
                 "config": _config_dict(run.config),
             }
         )
+    # data_hash: the first run's (all its data, as its MLflow run records), not the subset's
     metadata: dict[str, Any] = {"run_id": runs[0].run_id, "runs": meta_runs}
+    metadata["data_hash"] = gt.content_hash()
     if tracking_uri:
         metadata["tracking_uri"] = tracking_uri
     return write_recording(

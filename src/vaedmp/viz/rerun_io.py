@@ -98,6 +98,7 @@ def log_skeleton(
     color: Color,
     times: list,
     radii: tuple[float, float] = (0.02, 0.012),
+    label: str | None = None,
 ) -> None:
     """A pose per step: ``<base>/points`` and ``<base>/bones`` in one colour.
 
@@ -109,10 +110,14 @@ def log_skeleton(
         color: RGB of the points and bones.
         times: the columns of :func:`timelines`.
         radii: radius of the points and of the bones, metres.
+        label: a text shown in the 3D view (one label for the whole pose, which rerun draws
+            at the centre of the points), or None.
     """
     r = rr()
     point_r, bone_r = radii
-    rec.log(f"{base}/points", r.Points3D.from_fields(colors=[color], radii=[point_r]), static=True)
+    labels = {} if label is None else {"labels": [label], "show_labels": True}
+    style = r.Points3D.from_fields(colors=[color], radii=[point_r], **labels)
+    rec.log(f"{base}/points", style, static=True)
     rec.log(
         f"{base}/bones", r.LineStrips3D.from_fields(colors=[color], radii=[bone_r]), static=True
     )
@@ -173,6 +178,44 @@ def log_meta(rec, metadata: Mapping[str, Any]) -> None:
     rec.log("/meta", rr().TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
     if flat:
         rec.log("/meta", rr().AnyValues(**flat), static=True)
+
+
+def eye_controls(lo: np.ndarray, hi: np.ndarray, up: str, margin: float = 1.15):
+    """A 3D view's camera framing the box ``lo``..``hi`` (metres) seen from the front.
+
+    The camera orbits the box's centre; it looks along the horizontal axis normal to the
+    direction in which demonstrations are spread (:data:`SPREAD_AXIS`), from slightly above,
+    far enough that the box's widest side fills the view with ``margin`` to spare (for a
+    vertical field of view of about 45 degrees).
+
+    Args:
+        lo: (3,) the box's lower corner.
+        hi: (3,) the box's upper corner.
+        up: the up axis, ``"y"`` or ``"z"``.
+        margin: how much wider than the box the framed region is.
+
+    Returns:
+        A ``rerun.blueprint.EyeControls3D``.
+    """
+    import rerun.blueprint as rrb
+
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    centre, size = (lo + hi) / 2.0, np.maximum(hi - lo, 1e-3)
+    up_v = np.array([0.0, 1.0, 0.0]) if up == "y" else np.array([0.0, 0.0, 1.0])
+    front = np.cross(SPREAD_AXIS[up], up_v)  # horizontal, normal to the spread
+    extent = max(float(size @ SPREAD_AXIS[up]), float(size @ up_v))
+    depth = float(abs(size @ front))
+    dist = margin * extent / (2.0 * np.tan(np.radians(22.5))) + depth / 2.0
+    direction = front + 0.3 * up_v
+    position = centre + dist * direction / np.linalg.norm(direction)
+    return rrb.EyeControls3D(
+        position=position.tolist(), look_target=centre.tolist(), eye_up=up_v.tolist()
+    )
+
+
+#: poses of several demonstrations in one view are spread sideways along this axis (per up
+#: axis), so that the camera sees them in a row rather than receding into the distance
+SPREAD_AXIS = {"y": np.array([1.0, 0.0, 0.0]), "z": np.array([0.0, 1.0, 0.0])}
 
 
 def up_axis(pose: dict | None) -> str:

@@ -16,7 +16,7 @@ Color = tuple[int, int, int]
 GROUND_TRUTH = "ground truth"
 #: fixed colours of the methods the platform knows (slug -> RGB)
 METHOD_COLORS: dict[str, Color] = {
-    "ground_truth": (200, 200, 200),  # light grey: visible on the dark background
+    "ground_truth": (128, 128, 128),  # mid grey: seen on the light and the dark viewer theme
     "vae-dmp": (31, 119, 180),
     "ae-dmp": (255, 127, 14),
     "ae-dmp_twin": (255, 187, 120),  # light orange: the AE-DMP twin (VAE-DMP without noise)

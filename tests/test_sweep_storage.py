@@ -254,15 +254,22 @@ def test_stale_trial_reason_names_the_grace_period(tmp_path):
     (read from the RDB storage inside Optuna's cache wrapper; it read "? s")."""
     from vaedmp.sweep.storage import fail_dead_trials
 
-    storage = make_storage(f"sqlite:///{tmp_path / 'o.db'}", heartbeat_interval=1, grace_period=2)
+    grace = 6  # long enough that the first check falls inside it on a loaded machine
+    storage = make_storage(
+        f"sqlite:///{tmp_path / 'o.db'}", heartbeat_interval=1, grace_period=grace
+    )
     study = optuna.create_study(study_name="stale", storage=storage)
     trial = study.ask()
     trial.set_user_attr("worker", "otherhost:4242")
+    beat = time.monotonic()
     storage.record_heartbeat(trial._trial_id)
     assert fail_dead_trials(study) == []  # beating within the grace period
-    time.sleep(2.5)
+    # the storage keeps heartbeats to the second: wait more than one second past the grace
+    time.sleep(max(0.0, grace + 1.5 - (time.monotonic() - beat)))
     assert fail_dead_trials(study) == [trial.number]
     failed = study.get_trials()[trial.number]
     assert failed.state == TrialState.FAIL
-    assert failed.user_attrs["fail_reason"] == "worker otherhost:4242 sent no heartbeat for 2 s"
+    assert (
+        failed.user_attrs["fail_reason"] == f"worker otherhost:4242 sent no heartbeat for {grace} s"
+    )
     assert study.get_trials()[-1].state == TrialState.WAITING  # its retry

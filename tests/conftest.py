@@ -235,3 +235,21 @@ def tiny_model_config(family: str = "vae_dmp", **keys):
 def tiny_config():
     """``tiny_config(family="vae_dmp", **keys)``: see :func:`tiny_model_config`."""
     return tiny_model_config
+
+
+def mechanics_spec(n_trials=6, **changes):
+    """A sweep spec of the cheap mechanics tests (a quadratic in model.alpha, random sampler, no
+    pruner, short heartbeats); ``changes`` replace its top-level keys."""
+    from vaedmp.sweep.spec import from_dict
+
+    d = {
+        "study": "mech",
+        "base": {"name": "b", "model": {"family": "vae_dmp"}},
+        "space": {"model.alpha": {"type": "float", "low": 5.0, "high": 50.0}},
+        "n_trials": n_trials,
+        "sampler": {"name": "random", "seed": 0},
+        "pruner": "none",
+        "heartbeat": {"interval": 1, "grace": 3, "max_retry": 1},
+    }
+    d.update(changes)
+    return from_dict(d)

@@ -22,8 +22,8 @@ import yaml
 from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
+from conftest import mechanics_spec
 from vaedmp.sweep.runner import finished_count, prepare_study, run_sweep, run_worker
-from vaedmp.sweep.spec import from_dict
 from vaedmp.sweep.status import format_status, study_status
 from vaedmp.sweep.storage import make_storage, process_start, retried_number
 
@@ -38,16 +38,8 @@ def quadratic(trial: optuna.Trial) -> float:
 
 
 def mech_spec(n_trials: int):
-    return from_dict(
-        {
-            "study": "rec",
-            "base": {"name": "b", "model": {"family": "vae_dmp"}},
-            "space": {"model.alpha": {"type": "float", "low": 5.0, "high": 50.0}},
-            "n_trials": n_trials,
-            "sampler": {"name": "random", "seed": 0},
-            "pruner": "none",
-            "heartbeat": {"interval": 10, "grace": 600, "max_retry": 1},
-        }
+    return mechanics_spec(
+        n_trials, study="rec", heartbeat={"interval": 10, "grace": 600, "max_retry": 1}
     )
 
 

@@ -15,8 +15,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
+from conftest import mechanics_spec
 from vaedmp.sweep.runner import finished_count, run_sweep, run_worker
-from vaedmp.sweep.spec import from_dict
 from vaedmp.sweep.storage import make_storage, parse_storage
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -31,20 +31,6 @@ def quadratic(trial: optuna.Trial) -> float:
     return (x - 20.0) ** 2
 
 
-def make_spec(n_trials=6, **changes):
-    d = {
-        "study": "mech",
-        "base": {"name": "b", "model": {"family": "vae_dmp"}},
-        "space": {"model.alpha": {"type": "float", "low": 5.0, "high": 50.0}},
-        "n_trials": n_trials,
-        "sampler": {"name": "random", "seed": 0},
-        "pruner": "none",
-        "heartbeat": {"interval": 1, "grace": 3, "max_retry": 1},
-    }
-    d.update(changes)
-    return from_dict(d)
-
-
 @pytest.mark.slow  # two worker processes training real trials
 @pytest.mark.parametrize("kind", ["sqlite", "journal"])
 # the parallel RDB case also runs against PostgreSQL in test_sweep_postgres.py
@@ -52,7 +38,7 @@ def test_two_workers_share_one_study_and_the_budget(tmp_path, kind):
     storage = (
         f"sqlite:///{tmp_path / 'o.db'}" if kind == "sqlite" else f"journal:///{tmp_path}/o.log"
     )
-    spec = make_spec(n_trials=8)
+    spec = mechanics_spec(n_trials=8)
     result = run_sweep(
         spec,
         storage=storage,
@@ -95,7 +81,7 @@ def test_failing_trials_are_recorded_and_do_not_stop_the_sweep(tmp_path):
             raise ValueError(f"l_sub {x} > n_steps")
         return float(x)
 
-    spec = make_spec(n_trials=8, space={"data.l_sub": {"type": "int", "low": 0, "high": 3}})
+    spec = mechanics_spec(n_trials=8, space={"data.l_sub": {"type": "int", "low": 0, "high": 3}})
     storage = f"sqlite:///{tmp_path / 'o.db'}"
     run_sweep(
         spec,
@@ -147,7 +133,7 @@ def test_killed_worker_trial_is_failed_and_retried(tmp_path, kind):
     storage = (
         f"sqlite:///{tmp_path / 'o.db'}" if kind == "sqlite" else f"journal:///{tmp_path}/o.log"
     )
-    spec = make_spec(n_trials=3)
+    spec = mechanics_spec(n_trials=3)
     from vaedmp.sweep.runner import prepare_study
 
     prepare_study(spec, storage, f"sqlite:///{tmp_path / 'm.db'}")

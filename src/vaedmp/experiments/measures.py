@@ -12,13 +12,11 @@ import numpy as np
 def encoded(model, demos) -> np.ndarray:
     """(N, T, Z) latent means of every frame of the demonstrations (after the transition g).
 
-    By :func:`vaedmp.models.base.predict`: the encoding of the demonstrations for models with
-    dynamics, the frame-wise encoding for the plain VAE.
+    By :func:`vaedmp.models.base.encode_demos` (None for a joint-space model).
     """
-    from vaedmp.models.base import predict
+    from vaedmp.models.base import encode_demos
 
-    pred = predict(model, demos)
-    return pred.z if pred.z_demo is None else pred.z_demo
+    return encode_demos(model, demos)
 
 
 def silhouette(z: np.ndarray, labels: list[str]) -> float:

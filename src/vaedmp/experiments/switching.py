@@ -144,7 +144,7 @@ def run(
 ) -> C.ExperimentResult:
     """Switch ``movement_a`` to ``movement_b`` with VAE-DMP and the joint-space DMP (Fig. 10)."""
     from vaedmp import generalize as G
-    from vaedmp.models.base import predict
+    from vaedmp.models.base import encode_demos
     from vaedmp.viz.experiment_recordings import write_switching_recording
 
     cfg = T.run_config(
@@ -176,7 +176,7 @@ def run(
         ],
         rows,
     )
-    z_demo = predict(tr.model, d.subset([ka, kb])).z_demo  # (2, T, Z)
+    z_demo = encode_demos(tr.model, d.subset([ka, kb]))  # (2, T, Z)
     names, window = (movement_a, movement_b), (start, end)
     f1, f2, j = _figures(frame.folder, d, out, z_demo, (ka, kb), names, window)
     vz = out[("VAE-DMP", "blend")]

@@ -240,6 +240,23 @@ def _numpy(t: Tensor) -> np.ndarray:
 
 
 @torch.no_grad()
+def encode_demos(model: MovementModel, demos: Demonstrations) -> np.ndarray | None:
+    """(N, T, Z) latent means of the demonstrations, frame by frame; None for joint-space models.
+
+    What :func:`predict` gives as ``z_demo`` (and as ``z`` for models without dynamics), without
+    running the reconstruction and generation paths; the model's mode is kept.
+    """
+    if model.joint_space:
+        return None
+    was_training = model.training
+    model.eval()
+    try:
+        return _numpy(model.encode(model_input(model, demos.normalised())))
+    finally:
+        model.train(was_training)
+
+
+@torch.no_grad()
 def predict(model: MovementModel, demos: Demonstrations) -> Prediction:
     """Run ``model`` on ``demos``: normalised in, original units out; the model's mode is kept.
 

@@ -3,8 +3,10 @@
 open_loop, its defaults: RK4 with int_dt = 0.001), on the same smooth rest-to-rest trajectories.
 
 Both use K = 50 basis functions per joint, alpha = 25, beta = 6.25 and the same ridge coefficient;
-the reproduction MSE is taken against the demonstrations over the 70 steps.
-Target: >= 20x faster at equal or lower error.
+the reproduction MSE is taken against the demonstrations over the 70 steps. vaedmp is timed
+with 1 and with 2 torch threads (torch.set_num_threads before each), movement_primitives before
+and after those (the faster of its two medians), all in the same run. Target, for each thread
+count: >= 20x faster at equal or lower error.
 
     .venv/bin/python benchmarks/bench_joint_dmp.py [--n 200] [--repeats 5]
 """
@@ -21,12 +23,13 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_it, write_results
+from common import print_table, time_it, verdict, write_results
 
 from vaedmp.dmp.core import DMPConfig
 from vaedmp.dmp.joint import fit_weights, rollout_joint
 
 T, D, K = 70, 50, 50
+THREADS = (1, 2)
 REG = 1e-6
 
 
@@ -72,16 +75,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
     y = torch.from_numpy(y_np)
 
     y_theirs, n_out = theirs(y_np[:1])  # warm-up (imports, cython)
-    t_theirs = time_it(lambda: theirs(y_np), repeats=max(1, args.repeats // 2), warmup=0)
+    repeats_theirs = max(1, args.repeats // 2)
+    t_before = time_it(lambda: theirs(y_np), repeats=repeats_theirs, warmup=0)
     y_theirs, n_out = theirs(y_np)
     mse_theirs = float(((y_theirs - y_np) ** 2).mean())
 
-    rows = []
-    all_threads = os.cpu_count() or 1
-    for threads in sorted({all_threads, 1}, reverse=True):
+    ours_by_threads = {}
+    for threads in THREADS:
         torch.set_num_threads(threads)
         t_ours = time_it(lambda: ours(y), repeats=args.repeats * 4, warmup=2)
-        mse_ours = float(((ours(y) - y) ** 2).mean())
+        ours_by_threads[threads] = (t_ours, float(((ours(y) - y) ** 2).mean()))
+    # timed before and after ours; the faster of the two (the ratio errs on their side)
+    t_theirs = min(t_before, time_it(lambda: theirs(y_np), repeats=repeats_theirs, warmup=0))
+    rows = []
+    for threads, (t_ours, mse_ours) in ours_by_threads.items():
         rows.append(
             {
                 "torch threads": threads,
@@ -94,9 +101,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 "met (>=20x, <= MSE)": t_theirs / t_ours >= 20 and mse_ours <= mse_theirs,
             }
         )
-    print_table(rows, "joint-space DMP fit + rollout (median wall time)")
+    print_table(rows, f"joint-space DMP fit + rollout (median wall time; {os.cpu_count()} CPUs)")
     print(f"movement_primitives open_loop returned {n_out} samples for {T} time stamps")
     write_results("bench_joint_dmp", rows)
+    for row in rows:
+        n = row["torch threads"]
+        verdict(
+            f"joint_dmp_{n}thread{'s' if n > 1 else ''}",
+            f"{row['speed-up']:.3g}x movement_primitives, MSE {row['vaedmp MSE']:.2e} vs "
+            f"{row['movement_primitives MSE']:.2e}",
+            ">= 20x at equal or lower MSE",
+            bool(row["met (>=20x, <= MSE)"]),
+        )
     return rows
 
 

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_it, write_results
+from common import print_table, time_it, verdict, write_results
 
 
 def main() -> None:
@@ -80,6 +80,8 @@ def main() -> None:
     )
     print_table(rows, title)
     write_results("recording", rows)
+    share = 100 * rec_s / wall
+    verdict("recording_share", f"{share:.1f} % of the quickstart", "<= 5 %", share <= 5.0)
 
 
 if __name__ == "__main__":

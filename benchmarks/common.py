@@ -12,6 +12,11 @@ Use from a benchmark script in this folder::
     rows = [{"case": "closed form", "ms": 1e3 * t}]
     print_table(rows, "my benchmark")
     write_results("my_benchmark", rows)
+    verdict("my_benchmark", f"{1e3 * t:.3g} ms", "<= 5 ms", 1e3 * t <= 5)
+
+Every benchmark ends with one :func:`verdict` line per target,
+``bench NAME: FIGURE (target TARGET) met`` or ``... NOT met``; ``run_all.py`` (``make bench``)
+collects those lines and prints them together at the end.
 
 Printing is the main output; ``write_results`` appends the same figures to
 ``benchmarks/results/<name>.json`` (a JSON list, one entry a run, with the machine and time).
@@ -78,6 +83,16 @@ def print_table(rows: Sequence[dict[str, Any]], title: str) -> None:
     print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
     for c in cells:
         print("| " + " | ".join(v.rjust(w) for v, w in zip(c, widths)) + " |")
+
+
+VERDICT_PREFIX = "bench "
+
+
+def verdict(name: str, figure: str, target: str, met: bool) -> str:
+    """Print and return the one-line verdict ``bench NAME: FIGURE (target TARGET) met|NOT met``."""
+    line = f"{VERDICT_PREFIX}{name}: {figure} (target {target}) {'met' if met else 'NOT met'}"
+    print(line, flush=True)
+    return line
 
 
 def machine() -> dict[str, Any]:

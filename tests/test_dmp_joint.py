@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from vaedmp.dmp.core import DMPConfig, rollout
+from vaedmp.dmp.core import DMPConfig, basis_matrix, canonical_time, goal_scale, rollout
 from vaedmp.dmp.joint import fit_weights, forcing_target, rollout_joint
 from vaedmp.errors import ConfigError, DataError
 
@@ -189,3 +189,47 @@ def test_bad_input():
         rollout_joint(fit, cfg, goal=torch.zeros(2, 7))
     with pytest.raises(ConfigError):
         rollout_joint(fit, cfg, tau=-1.0)
+
+
+@pytest.mark.parametrize("goal_scaling", ["none", "delta", "normalised"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_cached_linear_fit_equals_direct_ridge_solve(goal_scaling, dtype):
+    """The cached composition of target and solve = the ridge normal equations of eq. (5)."""
+    y = reaching_demos(n=3, d=4, seed=6, dtype=dtype)
+    cfg = DMPConfig(n_basis=30, goal_scaling=goal_scaling)
+    reg, dt = 1e-5, 1.0 / 69
+    fit = fit_weights(y, cfg, reg=reg)
+    y64 = y.to(torch.float64)
+    f = forcing_target(y64, cfg, dt)  # (N, T-1, D)
+    phi = basis_matrix(canonical_time(69, 70, dtype=torch.float64), cfg)  # (T-1, K)
+    scale = goal_scale(cfg, y64[:, -1], y64[:, 0])  # (N, D)
+    tol = 1e-8 if dtype == torch.float64 else 1e-4
+    for n in range(3):
+        for d in range(4):
+            a = scale[n, d] * phi  # the design matrix of column (n, d)
+            lhs = a.T @ a + reg * torch.eye(30, dtype=torch.float64)
+            w = torch.linalg.solve(lhs, a.T @ f[n, :, d])
+            err = (fit.w[n, :, d].to(torch.float64) - w).abs().max() / w.abs().max()
+            assert float(err) < tol
+    assert fit.w.dtype == dtype
+
+
+def test_fit_operators_are_keyed_purely():
+    y = smooth_demos(n=2, d=3, seed=8)
+    cfg = DMPConfig(n_basis=20)
+    first = fit_weights(y, cfg).w
+    fit_weights(y, DMPConfig(n_basis=20, alpha=10.0), dt=0.02, reg=1e-3)  # other keys between
+    fit_weights(smooth_demos(n=2, t=50, d=3), cfg)
+    with torch.inference_mode():
+        fit_weights(y, DMPConfig(n_basis=20, basis="phase"))
+    assert torch.equal(fit_weights(y, cfg).w, first)
+    assert not torch.equal(fit_weights(y, cfg, reg=1e-2).w, first)  # reg is part of the key
+
+
+def test_huge_finite_values_are_not_called_nan():
+    y = smooth_demos(n=2, d=2) * 1e307  # the sum overflows, the values are finite
+    fit = fit_weights(y, DMPConfig())  # no DataError
+    assert fit.w.shape == (2, 50, 2)
+    y[1, 5, 1] = float("inf")
+    with pytest.raises(DataError, match="NaN/inf"):
+        fit_weights(y, DMPConfig())

@@ -9,7 +9,14 @@ import pytest
 import torch
 
 from vaedmp.data.batch import Batch
-from vaedmp.dmp.core import DMPConfig
+from vaedmp.dmp.core import (
+    DMPConfig,
+    basis_matrix,
+    canonical_time,
+    rollout,
+    rollout_method,
+    scaled_forcing,
+)
 from vaedmp.dmp.joint import fit_weights, rollout_joint
 from vaedmp.errors import ConfigError, DataError
 from vaedmp.models.base import Rollout
@@ -162,3 +169,20 @@ def test_bad_demos_shape():
         m.fit_closed_form(torch.zeros(2, T, D + 1))
     with pytest.raises(DataError):
         m.generate(torch.zeros(2, T + 1, D))
+
+
+@pytest.mark.parametrize("n_steps", [70, 1200])  # dense, and chunked (a 1 kHz recording)
+def test_generate_equals_the_step_loop(n_steps):
+    """The model's closed-form rollout is the plain loop of eq. (8) driven by its fit."""
+    s = torch.linspace(0.0, 1.0, n_steps, dtype=torch.float64)[None, :, None]
+    y = torch.sin(2.0 * s + torch.arange(3, dtype=torch.float64)) + s**2  # (1, T, 3)
+    m = JointDMP(JointDMPConfig(n_dims=3, n_steps=n_steps, goal_scaling="delta"))
+    m.fit_closed_form(y)
+    assert rollout_method(n_steps)[0] == ("dense" if n_steps <= 100 else "chunked")
+    z0, zd0 = m.initial_state(y)
+    phi = basis_matrix(canonical_time(n_steps - 1, n_steps, dtype=torch.float64), m.dmp)
+    f = scaled_forcing(m.dmp, phi, m.forcing_weights(y), y[:, -1], z0)
+    z_ref, _ = rollout(m.dmp, m.dt, z0, zd0, y[:, -1], f, method="steps")
+    z = m.generate(y).x
+    assert float((z - z_ref).abs().max()) < 1e-9
+    assert float(((z - y) ** 2).mean()) < 1e-4

@@ -132,19 +132,6 @@ def sub_batch(demos: torch.Tensor, l_sub: int = 5) -> Batch:
     return Batch(x=x, t=t, x_start=d[:, 0], x_goal=d[:, -1], demo=d, demo_index=idx, label=idx)
 
 
-class FixedNormal:
-    """A stand-in for torch.randn_like: draws from a seeded generator and keeps every draw."""
-
-    def __init__(self, seed: int):
-        self.gen = torch.Generator().manual_seed(seed)
-        self.draws: list[torch.Tensor] = []
-
-    def __call__(self, t: torch.Tensor, **_) -> torch.Tensor:
-        out = torch.randn(t.shape, generator=self.gen, dtype=t.dtype)
-        self.draws.append(out)
-        return out
-
-
 def record_noise_net(m: VAEDMP, monkeypatch) -> tuple[list[torch.Tensor], object]:
     """Replace m.noise_net.forward by a recorder of its inputs; returns (inputs, original)."""
     original = m.noise_net.forward
@@ -207,37 +194,74 @@ def hand_loss(m: VAEDMP, batch: Batch, noise_net, z_noise, eps_noise, c: float):
     return loss, terms, inputs
 
 
-def loss_with_draws(m: VAEDMP, batch: Batch, c: float, monkeypatch, seed: int = 7):
-    """m.loss(batch, c) with torch.randn_like drawing from a fixed seed; returns the draws too."""
-    normal = FixedNormal(seed)
-    with monkeypatch.context() as patch:
-        patch.setattr(torch, "randn_like", normal)
-        loss, terms = m.loss(batch, c=c)
-    return loss, terms, normal.draws
+def loss_with_draws(m: VAEDMP, batch: Batch, c: float, monkeypatch=None, seed: int = 7):
+    """m.loss(batch, c) with its standard-normal draws from a fixed seed; returns the draws too.
+
+    The draws come in the order the loss uses them: the encoder samples (B, L, Z), then one
+    (B, Z) noise sample per transition.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    shapes = {k: v.shape for k, v in m.draw_noise(batch).items()}
+    noise = {
+        k: torch.randn(shape, generator=gen, dtype=batch.x.dtype) for k, shape in shapes.items()
+    }
+    loss, terms = m.loss(batch, c=c, noise=noise)
+    return loss, terms, [noise["z"], *noise["eps"].unbind(1)]
+
+
+class RecordingNoiseSteps:
+    """Wraps the loss's NoiseSteps: keeps the frames it was built with and each step's state."""
+
+    def __init__(self, real):
+        self.real, self.frames, self.states = real, [], []
+
+    def __call__(self, net, x_next):
+        self.frames.append(x_next.detach().clone())
+        recorder = self
+
+        class Steps(self.real):
+            def __call__(self, j, z):
+                recorder.states.append((j, z.detach().clone()))
+                return super().__call__(j, z)
+
+        return Steps(net, x_next)
 
 
 # ---------------------------------------------------------------------------- the loss
 def test_loss_noise_net_reads_next_frame_and_current_state_eq13(monkeypatch):
+    import vaedmp.models.vae_dmp as vae_dmp_module
+
     m = vae_dmp(goal_scaling="delta", encoder_kl=0.7)
     batch = sub_batch(random_demos())
     b, l_sub = batch.x.shape[:2]
-    inputs, original = record_noise_net(m, monkeypatch)
+    recorder = RecordingNoiseSteps(vae_dmp_module.NoiseSteps)
+    monkeypatch.setattr(vae_dmp_module, "NoiseSteps", recorder)
     with torch.no_grad():
-        loss, terms, draws = loss_with_draws(m, batch, 0.6, monkeypatch)
-        z_noise = [d for d in draws if d.shape == (b, l_sub, Z)]
-        eps_noise = [d for d in draws if d.shape == (b, Z)]
-        assert len(z_noise) == 1 and len(eps_noise) == l_sub - 1
-        ref_loss, ref_terms, ref_inputs = hand_loss(m, batch, original, z_noise[0], eps_noise, 0.6)
-    assert len(inputs) == l_sub - 1
-    for j, (got, want) in enumerate(zip(inputs, ref_inputs)):
-        assert torch.equal(got[:, :D], batch.x[:, j + 1]), f"call {j} does not read x_(t+1)"
-        torch.testing.assert_close(got[:, D:], want[:, D:], rtol=1e-10, atol=1e-12)
+        loss, terms, draws = loss_with_draws(m, batch, 0.6)
+        assert draws[0].shape == (b, l_sub, Z) and len(draws) == l_sub
+        ref_loss, ref_terms, ref_inputs = hand_loss(
+            m, batch, m.noise_net.forward, draws[0], draws[1:], 0.6
+        )
+    # the network's frame part: x_(t+1) of every transition, in order
+    assert len(recorder.frames) == 1 and torch.equal(recorder.frames[0], batch.x[:, 1:])
+    # its state part: z_t of the transition chain, one call per transition in order
+    assert [j for j, _ in recorder.states] == list(range(l_sub - 1))
+    for (_, got), want in zip(recorder.states, ref_inputs):
+        torch.testing.assert_close(got, want[:, D:], rtol=1e-10, atol=1e-12)
     # the j-th state is the transition state, not the encoded one (they agree only at j = 0)
-    z_fed = inputs[1][:, D:]
+    z_fed = recorder.states[1][1]
     assert (z_fed - m.g(m.encoder(batch.x[:, 1])[0])).abs().max() > 1e-3
     for key, value in ref_terms.items():
         torch.testing.assert_close(terms[key], value, rtol=1e-10, atol=1e-12, msg=key)
     torch.testing.assert_close(loss, ref_loss, rtol=1e-10, atol=1e-12)
+    # the split first layer gives what the network gives on concat(x_(t+1), z_t)
+    steps = recorder.real(m.noise_net, batch.x[:, 1:])
+    for j, want in enumerate(ref_inputs):
+        mean, raw = steps(j, want[:, D:])
+        want_mean, want_log_sigma = m.noise_net(want)
+        torch.testing.assert_close(mean, want_mean, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(steps.log_sigma(raw), want_log_sigma, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(steps.sigma(raw), want_log_sigma.exp(), rtol=1e-10, atol=1e-12)
 
 
 def test_loss_depends_on_which_end_is_start_and_which_is_goal(monkeypatch):

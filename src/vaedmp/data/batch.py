@@ -26,6 +26,11 @@ class Batch:
         demo: (B, T, D) the whole demonstration x_1 .. x_n (MLP_w reads it, eq. 22).
         demo_index: (B,) int64 index of the demonstration in the data set.
         label: (B,) int64 index of the movement type in ``Demonstrations.classes``.
+        table: optional (N, T, D) every demonstration of the data set, indexed by
+            ``demo_index``; where it is given, the models compute per-demonstration quantities
+            (MLP_w) on the table and index them, instead of deduplicating ``demo`` with
+            ``torch.unique`` (a data-dependent shape: the batched ensembles of ``torch.func.vmap``
+            need this path).
     """
 
     x: Tensor
@@ -35,13 +40,14 @@ class Batch:
     demo: Tensor
     demo_index: Tensor
     label: Tensor
+    table: Tensor | None = None
 
     def __len__(self) -> int:
         return self.x.shape[0]
 
     def to(self, device: torch.device | str) -> Batch:
         """The batch with every tensor on ``device``."""
-        return Batch(**{k: v.to(device) for k, v in self.__dict__.items()})
+        return Batch(**{k: None if v is None else v.to(device) for k, v in self.__dict__.items()})
 
     @property
     def l_sub(self) -> int:

@@ -19,10 +19,12 @@ the forcing and noise tensors therefore have ``T - 1`` steps (step ``t`` drives 
 Basis functions are indexed by absolute step (eq. 3) through the canonical time
 ``s_t = t / ((n_ref - 1) tau)`` in [0, 1] at ``tau = 1``.
 
-The closed-form rollout multiplies the controls by a fixed linear operator (powers of A arranged
-as a lower-triangular Toeplitz matrix, eq. 9). The operator depends only on the values
-(alpha, beta, tau, dt, T, dtype, device); it is computed once per such key in float64 and cached
-(a pure function of its key: the result never depends on earlier calls).
+The closed-form rollouts multiply the controls by fixed linear operators (powers of A arranged
+as lower-triangular Toeplitz matrices, eq. 9): one (T+2, 2T) product for short rollouts, chunks
+of C steps with the chunk starts carried exactly for long ones (linear in T; see
+:func:`rollout` and :mod:`vaedmp.dmp.closed_form`). The operators depend only on the values
+(alpha, beta, tau, dt, sizes, dtype, device); each is computed once per such key in float64 and
+cached (a pure function of its key: the result never depends on earlier calls).
 
 Stability: the semi-implicit Euler transition is stable only for dt alpha / tau below about 1.66
 (critical damping); :func:`spectral_radius` tells, e.g. alpha = 25 needs at least 17 steps over
@@ -33,7 +35,6 @@ Shapes: B batch, T steps, Z dims (latent or joint), K basis functions.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Literal, get_args
@@ -41,7 +42,9 @@ from typing import Literal, get_args
 import torch
 from torch import Tensor
 
+from vaedmp.dmp import closed_form
 from vaedmp.dmp.checks import check_choice, check_int, check_optional_positive, check_positive
+from vaedmp.dmp.closed_form import free_forced, matrix_powers, transition_values
 from vaedmp.errors import ConfigError
 
 BasisKind = Literal["time", "phase"]
@@ -214,6 +217,8 @@ def scaled_forcing(
         (B, T, Z) forcing term for the transitions t -> t+1.
     """
     f = forcing(phi, w)  # (B, T, Z)
+    if cfg.goal_scaling == "none":  # the factor is 1
+        return f
     if z_goal.dim() == 2:
         return f * goal_scale(cfg, z_goal, z0, z_goal_fit, z0_fit)[:, None]  # (B, 1, Z)
     per_step_fit = z_goal_fit is not None and z_goal_fit.dim() == 3
@@ -225,15 +230,8 @@ def scaled_forcing(
 # ---------------------------------------------------------------------------- transition (eq. 8-11)
 def transition_matrix(cfg: DMPConfig, dt: float, *, device=None, dtype=None) -> Tensor:
     """A of eq. (10) for the state (z, z_dot) of one dimension, shape (2, 2)."""
-    a, b, tau = cfg.alpha, cfg.beta_, cfg.tau
-    return torch.tensor(
-        [
-            [1.0 - dt * dt * a * b / tau**2, dt - dt * dt * a / tau],
-            [-dt * a * b / tau**2, 1.0 - dt * a / tau],
-        ],
-        device=device,
-        dtype=dtype or torch.get_default_dtype(),
-    )
+    a = transition_values(float(cfg.alpha), cfg.beta_, float(cfg.tau), float(dt))
+    return a.to(device=device, dtype=dtype or torch.get_default_dtype())
 
 
 def _drive(cfg: DMPConfig, z_goal: Tensor, f: Tensor, eps: Tensor | None) -> Tensor:
@@ -260,15 +258,6 @@ def control_input(
     """
     u = _drive(cfg, z_goal, f, eps) * (dt / cfg.tau**2)  # (B, T, Z)
     return torch.stack([u * dt, u], dim=-1)  # (B, T, Z, 2)
-
-
-def matrix_powers(a: Tensor, n: int) -> Tensor:
-    """(n, 2, 2) powers A^0 .. A^{n-1}, by doubling (log2(n) batched products, no step loop)."""
-    p = torch.eye(a.shape[-1], device=a.device, dtype=a.dtype)[None]  # (1, 2, 2)
-    while p.shape[0] < n:
-        a_m = p[-1] @ a  # A^m for m = len(p)
-        p = torch.cat([p, a_m[None] @ p], dim=0)  # A^0 .. A^{2m-1}
-    return p[:n]
 
 
 def rollout_linear(a: Tensor, s0: Tensor, b: Tensor) -> Tensor:
@@ -303,50 +292,6 @@ def spectral_radius(cfg: DMPConfig, dt: float) -> float:
     return float(torch.linalg.eigvals(a).abs().max())
 
 
-@functools.lru_cache(maxsize=256)
-def _operator(
-    alpha: float, beta: float, tau: float, dt: float, n_steps: int, dtype: torch.dtype, device
-) -> tuple[Tensor, Tensor]:
-    """The cached (free, forced) operators of :func:`rollout_operator` (read-only tensors)."""
-    cfg = DMPConfig(alpha=alpha, beta=beta, tau=tau, n_basis=1)
-    # built outside inference mode and without a graph: the cache may outlive either context
-    with torch.inference_mode(False), torch.no_grad():
-        a = transition_matrix(cfg, dt, dtype=torch.float64)
-        powers = matrix_powers(a, n_steps)  # (T, 2, 2) A^0 .. A^{T-1}
-        h = dt / tau**2
-        c = torch.tensor([dt * h, h], dtype=torch.float64)  # b_t = c u_t (eq. 11)
-        pc = powers @ c  # (T, 2) A^j c
-        t = torch.arange(n_steps)[:, None]  # target step 0 .. T-1
-        k = torch.arange(n_steps - 1)[None, :]  # source step 0 .. T-2
-        lag = t - 1 - k  # (T, T-1)
-        forced = pc[lag.clamp(min=0)] * (lag >= 0)[..., None]  # (T, T-1, 2)
-        forced = forced.permute(2, 0, 1).contiguous()  # (2, T, T-1)
-        free = powers.permute(1, 2, 0).contiguous()  # (2, 2, T): free[i, j, t] = A^t_ij
-        return free.to(device=device, dtype=dtype), forced.to(device=device, dtype=dtype)
-
-
-@functools.lru_cache(maxsize=256)
-def _combined(
-    alpha: float, beta: float, tau: float, dt: float, n_steps: int, dtype: torch.dtype, device
-) -> Tensor:
-    """The (T+2, 2T) read-only operator of :func:`rollout`, cached.
-
-    It maps the inputs [z0, z_dot0, z_goal, u_0 .. u_{T-2}] (with u_k = f_k + eps_k) to the
-    outputs [z_0 .. z_{T-1}, z_dot_0 .. z_dot_{T-1}].
-    """
-    free, forced = _operator(alpha, beta, tau, dt, n_steps, torch.float64, torch.device("cpu"))
-    with torch.inference_mode(False), torch.no_grad():
-        n = n_steps
-        cols = [
-            free[:, 0].reshape(2 * n, 1),  # z0 -> (z_t, z_dot_t)
-            free[:, 1].reshape(2 * n, 1),  # z_dot0
-            alpha * beta * forced.sum(-1).reshape(2 * n, 1),  # a constant goal
-            forced.reshape(2 * n, n - 1),  # u_k
-        ]
-        m = torch.cat(cols, dim=1)  # (2T, T+2)
-        return m.T.contiguous().to(device=device, dtype=dtype)  # (T+2, 2T)
-
-
 def rollout_operator(
     cfg: DMPConfig, dt: float, n_steps: int, *, device=None, dtype=None
 ) -> tuple[Tensor, Tensor]:
@@ -367,7 +312,7 @@ def rollout_operator(
     """
     if int(n_steps) != n_steps or n_steps < 1:
         raise ConfigError("n_steps", n_steps, "a positive integer")
-    free, forced = _operator(
+    free, forced = free_forced(
         float(cfg.alpha),
         float(cfg.beta_),
         float(cfg.tau),
@@ -388,12 +333,37 @@ def transition_step(
     f: Tensor,
     eps: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """One step of eq. (8); every tensor (B, Z). Returns (z_{t+1}, z_dot_{t+1})."""
-    acc = cfg.alpha * (cfg.beta_ * (z_goal - z) - cfg.tau * z_dot) + f
+    """One step of eq. (8); every tensor (B, Z). Returns (z_{t+1}, z_dot_{t+1}).
+
+    tau^2 z_ddot = alpha beta (z_goal - z) - alpha tau z_dot + f + eps, written as fused
+    multiply-adds: six tensor operations instead of twelve (the training loops of VAE-DMP run it
+    once per subsequence step, forwards and backwards; per-operation overhead dominates there).
+    """
+    a, tau = cfg.alpha, cfg.tau
+    acc = torch.add(f, z_goal - z, alpha=a * cfg.beta_)  # f + alpha beta (g - z)
+    acc = torch.add(acc, z_dot, alpha=-a * tau)  # - alpha tau z_dot
     if eps is not None:
         acc = acc + eps
-    z_dot = z_dot + dt * acc / cfg.tau**2
-    return z + dt * z_dot, z_dot
+    z_dot = torch.add(z_dot, acc, alpha=dt / tau**2)
+    return torch.add(z, z_dot, alpha=dt), z_dot
+
+
+RolloutMethod = Literal["auto", "dense", "chunked", "steps"]
+
+# the automatic choice of :func:`rollout` (measured with benchmarks/bench_rollout.py, 1 thread)
+DENSE_MAX_STEPS = 100
+CHUNK_BY_STEPS = ((300, 16), (None, 32))
+
+
+def rollout_method(n_steps: int) -> tuple[str, int | None]:
+    """The automatic choice of :func:`rollout` for T = ``n_steps``: (method, chunk length C).
+
+    ``("dense", None)`` for T <= DENSE_MAX_STEPS, else ``("chunked", C)`` with C the first entry
+    of CHUNK_BY_STEPS whose bound is >= T (C = 16 up to 300 steps, 32 beyond).
+    """
+    if n_steps <= DENSE_MAX_STEPS:
+        return "dense", None
+    return "chunked", next(c for bound, c in CHUNK_BY_STEPS if bound is None or n_steps <= bound)
 
 
 def rollout(
@@ -406,12 +376,27 @@ def rollout(
     eps: Tensor | None = None,
     *,
     reference: bool = False,
+    method: RolloutMethod = "auto",
+    chunk: int | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """Roll the DMP out when the controls do not depend on the state.
+    """Roll the DMP out when the controls do not depend on the state (eq. 9).
 
-    One matrix product with the cached operator of :func:`rollout_operator` (eq. 9),
-    differentiable in every tensor argument; ``reference=True`` runs the plain step-by-step loop
-    of eq. (8) instead (the same result up to rounding: the check of the closed form).
+    Three ways to the same result (equal up to rounding), differentiable in every tensor
+    argument (see :mod:`vaedmp.dmp.closed_form`):
+
+    * ``"dense"`` -- one product with the cached (T+2, 2T) operator: O(T^2), the fastest for
+      short rollouts;
+    * ``"chunked"`` -- chunks of C states, one product with the cached (C, C+2) chunk operator
+      (and one (C, C) for z_dot), the chunk starts carried exactly by a closed form over the
+      chunks: O(T C), linear in T;
+    * ``"steps"`` -- the plain loop of eq. (8) (:func:`transition_step`), the reference.
+
+    ``"auto"`` takes :func:`rollout_method`: dense up to T = 100, chunked above (C = 16 up to
+    T = 300, 32 beyond), the crossover measured fwd+bwd at B = 64, Z = 5 on one thread
+    (``benchmarks/bench_rollout.py --chunks``: at T = 70 the dense product is about twice as
+    fast as any chunking, the two meet near T = 100, at T = 300 the chunked one is 2-4x faster
+    and at T = 1000 about 10x; C = 16 or 32 beat 8, 64 and 128 from T = 150 to 10000).
+    ``reference=True`` is ``method="steps"``.
 
     Args:
         cfg: alpha, beta and tau are used.
@@ -422,23 +407,56 @@ def rollout(
         f: (B, T-1, Z) goal-scaled forcing term for the transitions t -> t+1.
         eps: (B, T-1, Z) noise, or None.
         reference: use the step loop of :func:`transition_step`.
+        method: ``"auto"``, ``"dense"``, ``"chunked"`` or ``"steps"``.
+        chunk: C for ``"chunked"`` (default the automatic choice for T, at least C = 16).
 
     Returns:
         z, z_dot: (B, T, Z) each, with z[:, 0] = z0.
     """
-    if reference:
+    z, z_dot = _dispatch(cfg, dt, z0, z_dot0, z_goal, f, eps, method, chunk, True, reference)
+    assert z_dot is not None
+    return z, z_dot
+
+
+def rollout_positions(
+    cfg: DMPConfig,
+    dt: float,
+    z0: Tensor,
+    z_dot0: Tensor,
+    z_goal: Tensor,
+    f: Tensor,
+    eps: Tensor | None = None,
+    *,
+    method: RolloutMethod = "auto",
+    chunk: int | None = None,
+) -> Tensor:
+    """Positions z (B, T, Z) of :func:`rollout` (same arguments), without computing z_dot.
+
+    The closed forms then use only the position columns of their operators (half the work of
+    the dense product).
+    """
+    return _dispatch(cfg, dt, z0, z_dot0, z_goal, f, eps, method, chunk, False, False)[0]
+
+
+def _dispatch(cfg, dt, z0, z_dot0, z_goal, f, eps, method, chunk, velocity, reference):
+    """The method choice of :func:`rollout` and :func:`rollout_positions`."""
+    check_choice("method", method, get_args(RolloutMethod))
+    if chunk is not None and (not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1):
+        raise ConfigError("chunk", chunk, "a positive integer (the chunk length C)")
+    if reference or method == "steps":
         return _rollout_steps(cfg, dt, z0, z_dot0, z_goal, f, eps)
-    n = f.shape[1] + 1
-    op = _combined(
-        float(cfg.alpha), float(cfg.beta_), float(cfg.tau), float(dt), n, z0.dtype, z0.device
-    )  # (T+2, 2T)
+    if method == "auto":
+        method, auto_chunk = rollout_method(f.shape[1] + 1)
+        chunk = chunk or auto_chunk
+    key = (float(cfg.alpha), float(cfg.beta_), float(cfg.tau), float(dt))
     u = f if eps is None else f + eps  # (B, T-1, Z)
-    if z_goal.dim() == 3:  # a goal per step enters through the drive, not the goal column
-        u = u + cfg.alpha * cfg.beta_ * z_goal
-        z_goal = torch.zeros_like(z0)
-    inputs = torch.cat([z0[:, None], z_dot0[:, None], z_goal[:, None], u], dim=1)  # (B, T+2, Z)
-    out = inputs.transpose(1, 2) @ op  # (B, Z, 2T): one folded matrix product
-    return out[..., :n].transpose(1, 2), out[..., n:].transpose(1, 2)  # (B, T, Z) each
+    if method == "dense" and z_goal.dim() == 2:
+        return closed_form.rollout_dense(*key, z0, z_dot0, z_goal, u, velocity)
+    u = u + cfg.alpha * cfg.beta_ * (z_goal[:, None] if z_goal.dim() == 2 else z_goal)
+    if method == "dense":  # a goal per step enters through the drive, not the goal column
+        return closed_form.rollout_dense(*key, z0, z_dot0, torch.zeros_like(z0), u, velocity)
+    chunk = int(chunk or rollout_method(max(f.shape[1] + 1, DENSE_MAX_STEPS + 1))[1])
+    return closed_form.rollout_chunked(*key, z0, z_dot0, u, chunk, velocity)
 
 
 def _rollout_steps(cfg, dt, z0, z_dot0, z_goal, f, eps) -> tuple[Tensor, Tensor]:

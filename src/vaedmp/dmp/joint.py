@@ -5,7 +5,8 @@ Everything is batched over demonstrations and joints (no Python loop over either
 * :func:`fit_weights` computes the forcing target of eq. (4) consistently with the discrete
   transition of :mod:`vaedmp.dmp.core` (eq. 8), so that a rollout with the exact target reproduces
   the demonstration exactly, and solves the regularised least squares of eq. (5) for all N x D
-  columns with one eigendecomposition of Phi^T Phi.
+  columns with one eigendecomposition of Phi^T Phi. Target and solve are linear in y, so their
+  composition is cached per shape (one matrix product a fit for ``goal_scaling="none"``).
 * :func:`rollout_joint` rolls the fitted DMPs out in closed form, optionally towards a new goal
   (goal scaling of sec. II-G), from a new start, or stretched in time by tau.
 
@@ -20,6 +21,7 @@ Shapes: N demonstrations, T steps, D joints, K basis functions.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import torch
@@ -32,7 +34,7 @@ from vaedmp.dmp.core import (
     canonical_time,
     goal_scale,
     n_steps_for_tau,
-    rollout,
+    rollout_positions,
     scaled_forcing,
 )
 from vaedmp.errors import ConfigError, DataError
@@ -102,8 +104,41 @@ def _check_demos(y: Tensor, what: str = "y") -> None:
         )
     if not y.is_floating_point():
         raise DataError(f"{what} must be floating point, got {y.dtype}")
-    if not torch.isfinite(y).all():
+    # one reduction pass; only a non-finite sum (NaN/inf, or an overflow) needs the full check
+    if not torch.isfinite(y.sum()) and not torch.isfinite(y).all():
         raise DataError(f"{what} contains NaN/inf values; expected finite numbers")
+
+
+@functools.lru_cache(maxsize=32)
+def _fit_operators(cfg: DMPConfig, n_steps: int, dt: float, reg: float, device) -> tuple:
+    """The linear maps of :func:`fit_weights` for demonstrations of T steps, float64, cached.
+
+    The forcing target is linear in y (eq. 4, the goal being y's last frame): f = M y with
+    M (T-1, T). With Phi (T-1, K) and Phi^T Phi = V diag(lambda) V^T:
+
+    * ridge (K, T) = (Phi^T Phi + reg I)^{-1} Phi^T M, so that w = ridge @ y for
+      ``goal_scaling="none"``;
+    * proj (K, T) = V^T Phi^T M, lambda (K,) and V (K, K), for the per-column gain otherwise.
+
+    X^T M is formed as the adjoint of :func:`forcing_target` applied to X (a vector-Jacobian
+    product, O(T K): M is never built). Read-only; a pure function of its key (the config with
+    tau = 1, T, dt, reg, device).
+    """
+    with torch.inference_mode(False), torch.no_grad():
+        s_t = canonical_time(n_steps - 1, n_steps, 1.0, device=device, dtype=torch.float64)
+        phi = basis_matrix(s_t, cfg)  # (T-1, K)
+        lam, vec = torch.linalg.eigh(phi.T @ phi)  # (K,), (K, K)
+        pv = phi @ vec  # (T-1, K): proj = (Phi V)^T M
+        left = torch.cat([pv / (lam + reg), pv], dim=1)  # (T-1, 2K)
+    with torch.inference_mode(False), torch.enable_grad():
+        probe = torch.zeros(1, n_steps, left.shape[1], dtype=torch.float64, device=device)
+        probe.requires_grad_(True)
+        target = forcing_target(probe, cfg, dt)  # (1, T-1, 2K), linear in the probe
+        (adjoint,) = torch.autograd.grad(target, probe, grad_outputs=left[None])  # M^T left
+    with torch.no_grad():
+        proj_scaled, proj = adjoint[0].T.split(len(lam))  # (K, T) each
+        ridge = vec @ proj_scaled  # V diag(1 / (lambda + reg)) V^T Phi^T M
+        return ridge, proj.contiguous(), lam, vec
 
 
 def fit_weights(
@@ -134,16 +169,15 @@ def fit_weights(
     dt = demo_dt(n_steps) if dt is None else float(dt)
     if not dt > 0:
         raise ConfigError("dt", dt, "a positive step duration")
-    cfg_fit = replace(cfg, tau=1.0)
-    f = forcing_target(y, cfg_fit, dt)  # (N, T-1, D)
-    s_t = canonical_time(n_steps - 1, n_steps, 1.0, device=y.device, dtype=torch.float64)
-    phi = basis_matrix(s_t, cfg_fit)  # (T-1, K) float64
-    lam, vec = torch.linalg.eigh(phi.T @ phi)  # (K,), (K, K)
+    ridge, proj_op, lam, vec = _fit_operators(replace(cfg, tau=1.0), n_steps, dt, reg, y.device)
+    y64 = y.to(torch.float64)
     y0, g = y[:, 0], y[:, -1]  # (N, D)
-    scale = goal_scale(cfg, g, y0, g, y0).to(torch.float64)  # (N, D)
-    proj = vec.T @ (phi.T @ f.to(torch.float64))  # (N, K, D) V^T Phi^T f
-    gain = scale[:, None, :] / (scale[:, None, :] ** 2 * lam[None, :, None] + reg)  # (N, K, D)
-    w = vec @ (gain * proj)  # (N, K, D)
+    if cfg.goal_scaling == "none":  # the gain is the same for every column: one product
+        w = ridge @ y64  # (N, K, D)
+    else:
+        scale = goal_scale(cfg, g, y0, g, y0).to(torch.float64)[:, None, :]  # (N, 1, D)
+        gain = scale / (scale**2 * lam[None, :, None] + reg)  # (N, K, D)
+        w = vec @ (gain * (proj_op @ y64))  # (N, K, D)
     return JointDMPFit(
         w=w.to(y.dtype),
         y0=y0.clone(),
@@ -211,5 +245,4 @@ def rollout_joint(
     s_t = canonical_time(n - 1, fit.n_steps, tau, device=fit.w.device, dtype=fit.w.dtype)
     phi = basis_matrix(s_t, cfg_r)  # (T'-1, K)
     f = scaled_forcing(cfg, phi, fit.w, goal, start, fit.g_fit, fit.y0_fit)  # (N, T'-1, D)
-    z, _ = rollout(cfg_r, dt, start, z_dot0, goal, f)
-    return z
+    return rollout_positions(cfg_r, dt, start, z_dot0, goal, f)

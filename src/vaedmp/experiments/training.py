@@ -270,13 +270,71 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def _train_job(
-    config: dict[str, Any], role: str, tracking_uri: str, out_dir: str
-) -> tuple[str, dict[str, Any], float]:
-    """One training run in a worker process: (MLflow run id, convergence record, wall s)."""
+def ensembles_enabled() -> bool:
+    """Whether :func:`train_all` trains runs that differ only in their seed as one ensemble.
+
+    On unless ``VAEDMP_ENSEMBLES=0``: on this project's 2-core CPU, 3 seeds of humanoid_5d as
+    one batched model took 2.4x the time of one seed against 3.1x one after another
+    (``benchmarks/bench_ensemble.py``).
+    """
+    env = os.environ.get("VAEDMP_ENSEMBLES", "1")
+    if env not in ("0", "1"):
+        raise ConfigError("VAEDMP_ENSEMBLES", env, "0 or 1")
+    return env == "1"
+
+
+Job = tuple[dict[str, Any], str]
+
+
+def ensemble_units(todo: Sequence[Job]) -> list[list[Job]]:
+    """The jobs grouped into what trains together: runs of one shape (seeds) form one unit.
+
+    Jobs whose configs differ only in the keys an ensemble allows
+    (:data:`vaedmp.train.ensemble.FREE_KEYS`: seed, learning rate, annealing, ...) are one
+    unit, trained as one batched model; every other job is a unit of its own. Units keep the
+    order of their first job.
+    """
+    from vaedmp.train.ensemble import shape_key, unsupported
+
+    units: dict[str, list[Job]] = {}
+    for i, (cfg, role) in enumerate(todo):
+        solo = not ensembles_enabled() or unsupported(cfg) is not None
+        key = f"solo-{i}" if solo else shape_key(cfg)
+        units.setdefault(key, []).append((cfg, role))
+    return list(units.values())
+
+
+def _train_unit(
+    unit: Sequence[Job], tracking_uri: str | None, out_dir: str | Path
+) -> list[tuple[str, Any, float]]:
+    """Train one unit: [(role, TrainResult, wall s)] (one run, or one ensemble of them)."""
     t0 = time.perf_counter()
-    res = _train(config, role, tracking_uri, out_dir)
-    return res.run_id, res.convergence, time.perf_counter() - t0
+    if len(unit) == 1:
+        cfg, role = unit[0]
+        return [(role, _train(cfg, role, tracking_uri, out_dir), time.perf_counter() - t0)]
+    from vaedmp.train.ensemble import train_ensemble
+
+    roles = [role for _, role in unit]
+    k = len(unit)
+    results = train_ensemble(
+        [cfg for cfg, _ in unit],
+        tracking_uri=tracking_uri,
+        run_names=roles,
+        tags=[{"vaedmp.role": r, "vaedmp.ensemble": f"{i + 1}/{k}"} for i, r in enumerate(roles)],
+        out_dir=str(out_dir),
+    )
+    wall = time.perf_counter() - t0
+    return [(role, res, wall) for role, res in zip(roles, results)]
+
+
+def _train_job(
+    unit: list[Job], tracking_uri: str, out_dir: str
+) -> list[tuple[str, str, dict[str, Any], float]]:
+    """One unit in a worker process: [(role, MLflow run id, convergence record, wall s)]."""
+    return [
+        (role, res.run_id, res.convergence, wall)
+        for role, res, wall in _train_unit(unit, tracking_uri, out_dir)
+    ]
 
 
 def _worker_init(parent_pid: int) -> None:
@@ -313,13 +371,13 @@ def _done_text(role: str, convergence: dict[str, Any], wall: float) -> str:
 
 
 def _train_in_processes(
-    todo: Sequence[tuple[dict[str, Any], str]],
+    units: Sequence[list[Job]],
     n: int,
     uri: str,
     out_dir: str | Path,
     progress: Progress,
 ) -> dict[str, str]:
-    """{role: run id} of the ``todo`` jobs trained in ``n`` worker processes, logged as they end."""
+    """{role: run id} of the ``units`` trained in ``n`` worker processes, logged as they end."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -330,13 +388,11 @@ def _train_in_processes(
         initializer=_worker_init,
         initargs=(os.getpid(),),
     ) as pool:
-        futures = {
-            pool.submit(_train_job, cfg, role, uri, str(out_dir)): role for cfg, role in todo
-        }
+        futures = [pool.submit(_train_job, unit, uri, str(out_dir)) for unit in units]
         for fut in as_completed(futures):
-            run_id, convergence, wall = fut.result()
-            ids[futures[fut]] = run_id
-            progress.step(_done_text(futures[fut], convergence, wall))
+            for role, run_id, convergence, wall in fut.result():
+                ids[role] = run_id
+                progress.step(_done_text(role, convergence, wall))
     return ids
 
 
@@ -352,7 +408,10 @@ def train_all(
 
     Roles that ``runs`` names are loaded. The others are trained in ``workers`` processes
     (:func:`default_workers`), in the order given (put the longest first), each one an
-    ordinary :func:`vaedmp.train.api.train` run, then read back from MLflow. The tracking store
+    ordinary :func:`vaedmp.train.api.train` run, then read back from MLflow; runs that differ
+    only in their seed (:func:`ensemble_units`) train together as one batched ensemble
+    (:func:`vaedmp.train.ensemble.train_ensemble`: every member its own run, the numbers of
+    training it alone), unless ``VAEDMP_ENSEMBLES=0``. The tracking store
     and the experiments are created here first, so that the workers never race to create them.
     Each finished run is a step of a :class:`vaedmp.progress.Progress` (``training runs k/n
     <role>: ...; elapsed ..., remaining ...``: a bar on a terminal, else a line on the
@@ -364,20 +423,29 @@ def train_all(
     if len(set(roles)) != len(roles):
         raise VaedmpError("train_all: every job needs its own role")
     todo = [(dict(cfg), role) for cfg, role in jobs if not pick_run(runs, role)]
+    units = ensemble_units(todo)
     n = default_workers() if workers is None else int(workers)
     progress = Progress(len(todo), "training runs")
-    if n <= 1 or len(todo) <= 1:
+    if n <= 1 or len(units) <= 1:
+        trained: dict[str, Trained] = {}
+        for unit in units:
+            for role, res, wall in _train_unit(unit, tracking_uri, out_dir):
+                progress.step(_done_text(role, res.convergence, wall))
+                res.model.eval()
+                trained[role] = Trained(
+                    res.model, res.demos, res.run_id, res.config, res.convergence
+                )
         return {
-            role: train_or_load(
-                cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir, progress=progress
-            )
+            role: trained[role]
+            if role in trained
+            else train_or_load(cfg, role, runs=runs, tracking_uri=tracking_uri, out_dir=out_dir)
             for cfg, role in jobs
         }
     uri = tracking.resolve_uri(tracking_uri)
     cl = tracking.client(uri)
     for name in {str(cfg["tracking"].get("experiment") or cfg["name"]) for cfg, _ in todo}:
         tracking.experiment_id(cl, name)
-    ids = _train_in_processes(todo, n, uri, out_dir, progress)
+    ids = _train_in_processes(units, n, uri, out_dir, progress)
     out: dict[str, Trained] = {}
     for _, role in jobs:
         rid = ids.get(role) or pick_run(runs, role)

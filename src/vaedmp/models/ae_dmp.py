@@ -138,15 +138,39 @@ class AEDMP(LatentDMPModel):
         self.velocity_encoder = None  # LatentDMPModel._velocity: the two-state estimate
 
     # -- autoencoder (encode is deterministic: the corruption is applied in loss only) ---------
-    def corrupt(self, x: Tensor) -> Tensor:
-        """The denoising corruption of an encoder input (training mode only; else x itself)."""
+    def draw_noise(self, batch: Batch) -> dict[str, Tensor]:
+        """The corruption's draws for ``batch.x`` (see :meth:`corruption_draws`)."""
+        return self.corruption_draws(batch.x)
+
+    def corruption_draws(self, x: Tensor) -> dict[str, Tensor]:
+        """The draws of corrupting ``x`` (training mode only; none in eval mode).
+
+        ``"mask"`` uniform and ``"corruption"`` standard normal, each of x's shape, where
+        ``mask_fraction`` / ``corruption`` are > 0.
+        """
+        c = self.config
+        noise: dict[str, Tensor] = {}
+        if self.training and c.mask_fraction > 0:
+            noise["mask"] = torch.rand(x.shape, dtype=x.dtype, device=x.device)
+        if self.training and c.corruption > 0:
+            noise["corruption"] = torch.randn(x.shape, dtype=x.dtype, device=x.device)
+        return noise
+
+    def corrupt(self, x: Tensor, noise: dict[str, Tensor] | None = None) -> Tensor:
+        """The denoising corruption of an encoder input (training mode only; else x itself).
+
+        ``noise``: the draws of :meth:`draw_noise` for a batch whose ``x`` is ``x`` (default:
+        drawn here).
+        """
         c = self.config
         if not self.training:
             return x
-        if c.mask_fraction > 0:
-            x = x * (torch.rand_like(x) >= c.mask_fraction).to(x.dtype)
-        if c.corruption > 0:
-            x = x + c.corruption * torch.randn_like(x)
+        if noise is None:
+            noise = self.corruption_draws(x)
+        if "mask" in noise:
+            x = x * (noise["mask"] >= c.mask_fraction).to(x.dtype)
+        if "corruption" in noise:
+            x = x + c.corruption * noise["corruption"]
         return x
 
     # -- the DMP in the feature layer --------------------------------------------------------
@@ -156,8 +180,14 @@ class AEDMP(LatentDMPModel):
         return (self.w_scale * self.w).expand(demos.shape[0], -1, -1)
 
     # -- training ----------------------------------------------------------------------------
-    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+    def loss(
+        self, batch: Batch, c: float | Tensor = 1.0, noise: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """Denoising frame path + whole-movement DMP path + feature-layer L1; ``c`` is ignored.
+
+        ``noise``: the corruption's draws (:meth:`draw_noise`; default drawn here). Where the
+        batch carries the data set's ``table``, the DMP path rolls out every table row and
+        averages over the rows the batch uses: the same value as the distinct demonstrations.
 
         Returns:
             loss (scalar) and detached terms: se_frame, se_dmp (summed over D), sparsity_penalty
@@ -167,29 +197,46 @@ class AEDMP(LatentDMPModel):
         cfg = self.config
         x = batch.x  # (B, L, D)
         self._check_subsequence(x)
-        z = self.encode(self.corrupt(x))  # (B, L, Z)
+        noise = self.draw_noise(batch) if noise is None else noise
+        z = self.encode(self.corrupt(x, noise))  # (B, L, Z)
         x_frame = self.decode(z)  # (B, L, D)
-        demos, _ = distinct_demos(batch)  # (U, T, D)
-        if demos.shape[1] != cfg.n_steps:
-            raise DataError(
-                f"AE-DMP rolls out whole demonstrations of n_steps = {cfg.n_steps} steps, "
-                f"got batch.demo of shape {tuple(batch.demo.shape)}"
-            )
+        demos, used = self._dmp_demos(batch)  # (U, T, D), (U,) weight of each row
         x_dmp = self.generate(demos).x  # (U, T, D), clean encodings, with gradients
         err_frame = (x_frame - x) ** 2
-        err_dmp = (x_dmp[:, 1:] - demos[:, 1:]) ** 2
+        err_dmp = ((x_dmp[:, 1:] - demos[:, 1:]) ** 2) * used[:, None, None]  # (U, T-1, D)
+        rows = used.sum() * (demos.shape[1] - 1)  # the steps of the demonstrations used
         se_frame = err_frame.sum(-1).mean()
-        se_dmp = err_dmp.sum(-1).mean()
+        se_dmp = err_dmp.sum() / rows
         penalty = z.abs().mean()
         loss = cfg.frame_weight * se_frame + cfg.dmp_weight * se_dmp + cfg.sparsity * penalty
         terms = {
             "se_frame": se_frame.detach(),
             "se_dmp": se_dmp.detach(),
             "sparsity_penalty": penalty.detach(),
-            "recon_mse": err_dmp.mean().detach(),
+            "recon_mse": (err_dmp.sum() / (rows * demos.shape[2])).detach(),
             "recon_mse_enc": err_frame.mean().detach(),
         }
         return loss, terms
+
+    def _dmp_demos(self, batch: Batch) -> tuple[Tensor, Tensor]:
+        """The whole demonstrations the DMP path rolls out and the weight (0 or 1) of each.
+
+        The distinct demonstrations of the batch (weights 1), or, where the batch carries the
+        data set's ``table``, every table row weighted by whether the batch uses it.
+        """
+        if batch.table is not None:
+            demos = batch.table
+            used = torch.zeros(demos.shape[0], dtype=demos.dtype, device=demos.device)
+            used = used.index_fill(0, batch.demo_index, 1.0)  # (N,)
+        else:
+            demos, _ = distinct_demos(batch)  # (U, T, D)
+            used = torch.ones(demos.shape[0], dtype=demos.dtype, device=demos.device)
+        if demos.shape[1] != self.config.n_steps:
+            raise DataError(
+                f"AE-DMP rolls out whole demonstrations of n_steps = {self.config.n_steps} "
+                f"steps, got batch.demo of shape {tuple(batch.demo.shape)}"
+            )
+        return demos, used
 
     def generate(self, demos: Tensor) -> Rollout:
         """(N, T, D) -> Rollout: the zero-noise closed-form rollout of each demonstration.

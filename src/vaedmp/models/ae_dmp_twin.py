@@ -62,8 +62,10 @@ class AEDMPTwin(LatentDMPModel):
         self.decoder = MLP(config.latent_dim, [config.hidden], config.n_dims)
         self._build_mlp_w(config)
 
-    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
-        """Frame path + DMP path squared errors; ``c`` is ignored (no noise term to anneal).
+    def loss(
+        self, batch: Batch, c: float | Tensor = 1.0, noise: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Frame path + DMP path squared errors; ``c`` and ``noise`` are ignored (no noise).
 
         Returns:
             loss (scalar) and detached terms: se_frame, se_dmp (summed over D), recon_mse
@@ -74,7 +76,7 @@ class AEDMPTwin(LatentDMPModel):
         z = self.encode(x)  # (B, L, Z)
         x_frame = self.decode(z)  # (B, L, D)
         z_goal, f = self.batch_forcing(batch)  # (B, Z), (B, L-1, Z)
-        z_dmp, _ = core.rollout(self.dmp, self.dt, z[:, 0], self._velocity(x, z), z_goal, f)
+        z_dmp = core.rollout_positions(self.dmp, self.dt, z[:, 0], self._velocity(x, z), z_goal, f)
         x_dmp = self.decode(z_dmp)  # (B, L, D)
         se_frame = ((x_frame - x) ** 2).sum(-1).mean()
         se_dmp = ((x_dmp[:, 1:] - x[:, 1:]) ** 2).sum(-1).mean()

@@ -67,12 +67,24 @@ class MovementModel(nn.Module, ABC):
 
     # -- training ------------------------------------------------------------------------
     @abstractmethod
-    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+    def loss(
+        self, batch: Batch, c: float | Tensor = 1.0, noise: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """Scalar loss to minimise and its named terms (logged as ``train/<name>``).
 
-        ``c`` is the annealing weight of eq. (21).
+        ``c`` is the annealing weight of eq. (21). ``noise`` holds the random draws of the call
+        as :meth:`draw_noise` makes them (default: drawn inside from torch's global generator),
+        so that a batched ensemble can give every member the draws of its own random state.
         """
         ...
+
+    def draw_noise(self, batch: Batch) -> dict[str, Tensor]:
+        """The random draws one :meth:`loss` call on ``batch`` makes, by name (none by default).
+
+        A family whose loss samples overrides this and reads its draws from the ``noise``
+        argument of :meth:`loss`; the draws depend on the batch's shapes only, never on values.
+        """
+        return {}
 
     def fit_closed_form(self, demos: Tensor) -> None:
         """Fit in one shot (only for ``trainable = False`` models). demos: (N, T, D)."""
@@ -190,7 +202,7 @@ class DynamicsModel(MovementModel):
         s = core.canonical_time(n, self.config.n_steps, cfg.tau, device=z0.device, dtype=z0.dtype)
         phi = core.basis_matrix(s, cfg)  # (T-1, K)
         f = core.scaled_forcing(cfg, phi, w, z_goal, z0, z_goal_fit, z0_fit)  # (N, T-1, Z)
-        z, _ = core.rollout(cfg, self.dt, z0, z_dot0 / tau, z_goal, f)  # (N, T, Z)
+        z = core.rollout_positions(cfg, self.dt, z0, z_dot0 / tau, z_goal, f)  # (N, T, Z)
         return z
 
 

@@ -122,6 +122,49 @@ class GaussianHead(nn.Module):
         return self.mean(h), log_sigma
 
 
+class NoiseSteps:
+    """:class:`NoiseNet` over a sequence whose first input part is known in advance.
+
+    The noise network reads concat(x_{t+1}, z_t) (eq. 13) inside the rollout loop, where z_t is
+    known only step by step. Its first layer splits as W_x x_{t+1} + W_z z_t + b: the x part of
+    every step is one product before the loop, and each step adds one small product and runs the
+    two heads as one fused product. The same numbers as ``NoiseNet.forward`` to rounding.
+
+    Args:
+        net: the noise network.
+        x_next: (B, S, D) the first input part of every step (x_{t+1}).
+    """
+
+    def __init__(self, net: GaussianHead, x_next: Tensor):
+        first: nn.Linear = net.trunk[0]  # type: ignore[assignment]
+        d = x_next.shape[-1]
+        self.pre = torch.nn.functional.linear(x_next, first.weight[:, :d], first.bias)  # (B, S, H)
+        self.w_z = first.weight[:, d:].t()  # (Z, H)
+        self.w_heads = torch.cat([net.mean.weight, net.sigma.weight], dim=0).t()  # (H, 2 Z)
+        self.b_heads = torch.cat([net.mean.bias, net.sigma.bias], dim=0)  # (2 Z,)
+        self.n_out = net.mean.out_features
+        self.floor = torch.tensor(net.sigma_floor, dtype=self.pre.dtype, device=self.pre.device)
+
+    def __call__(self, j: int, z: Tensor) -> tuple[Tensor, Tensor]:
+        """Step j with the second input part z (B, Z) -> mean, raw (B, n_out) each.
+
+        ``raw`` is the sigma head's output W h + b; :meth:`sigma` and :meth:`log_sigma` turn it
+        into sigma = sqrt(raw^2 + floor^2) (one operation inside a loop) and log sigma (for all
+        steps at once after it).
+        """
+        h = torch.relu(self.pre[:, j] + z @ self.w_z)  # (B, H)
+        out = torch.addmm(self.b_heads, h, self.w_heads)  # (B, 2 n_out)
+        return out[:, : self.n_out], out[:, self.n_out :]
+
+    def sigma(self, raw: Tensor) -> Tensor:
+        """The width sqrt(raw^2 + floor^2) of the sigma head's output (eq. 13, as GaussianHead)."""
+        return torch.hypot(raw, self.floor)
+
+    def log_sigma(self, raw: Tensor) -> Tensor:
+        """The log width log(raw^2 + floor^2) / 2, the value ``GaussianHead.forward`` returns."""
+        return 0.5 * torch.log(raw**2 + self.floor**2)
+
+
 class GaussianEncoder(GaussianHead):
     """q_phi(z | x) = N(mu, diag(sigma^2)) (eq. 12): (..., D) -> mu, log_sigma (..., Z)."""
 
@@ -240,9 +283,15 @@ class LatentDMPModel(DynamicsModel):
     config: LatentDMPSettings
 
     def _build_dynamics(self, config: LatentDMPSettings) -> float:
-        """Set ``dmp`` and ``dt``; return the forcing weights' scale (``w_scale``, default alpha beta)."""
+        """Set ``dmp`` and ``dt`` and the basis table; return the forcing weights' scale.
+
+        The scale is ``w_scale``, by default alpha beta. The basis activations of every absolute
+        step, Phi (T, K) of eq. (3), are computed once per dtype and device
+        (:meth:`phi_table`) instead of in every training step.
+        """
         self.dmp = config.dmp_config()
         self.dt = config.dt
+        self._phi_tables: dict[tuple[torch.dtype, torch.device], Tensor] = {}
         return self.dmp.alpha * self.dmp.beta_ if config.w_scale is None else float(config.w_scale)
 
     def _build_mlp_w(self, config: MLPwSettings) -> None:
@@ -294,13 +343,23 @@ class LatentDMPModel(DynamicsModel):
         n = self.config.n_steps
         if bool(((t < 0) | (t >= n)).any()):
             raise DataError(f"absolute steps must lie in 0 .. {n - 1} (n_steps - 1)")
-        s = core.canonical_time(n, n, device=t.device, dtype=self._dtype)  # (T,)
-        return core.basis_matrix(s[t], self.dmp)  # (..., K)
+        return self.phi_table(t.device)[t]  # (..., K)
 
-    @property
-    def _dtype(self) -> torch.dtype:
-        """The dtype of the model's parameters (the first one; a model need not have MLP_w)."""
-        return next(self.parameters()).dtype
+    def phi_table(self, device: torch.device | None = None) -> Tensor:
+        """(T, K) the basis activations of every absolute step (eq. 3), in the parameters' dtype.
+
+        Computed in float64 once per (dtype, device) and kept (a pure function of the config).
+        """
+        dtype = next(self.parameters()).dtype
+        device = torch.device(device) if device is not None else next(self.parameters()).device
+        key = (dtype, device)
+        if key not in self._phi_tables:
+            n = self.config.n_steps
+            s = core.canonical_time(n, n, dtype=torch.float64)  # (T,)
+            with torch.no_grad():
+                table = core.basis_matrix(s, self.dmp).to(device=device, dtype=dtype)
+            self._phi_tables[key] = table
+        return self._phi_tables[key]
 
     def forcing_weights(self, demos: Tensor) -> Tensor:
         """(N, T, D) -> (N, K, Z) forcing weights w = MLP_w(x_{1:n}) (eq. 22)."""
@@ -311,8 +370,11 @@ class LatentDMPModel(DynamicsModel):
         """(B, K, Z) forcing weights of a batch's demonstrations.
 
         MLP_w runs once per distinct demonstration (``demo_index``): the B subsequences share a
-        few demonstrations.
+        few demonstrations. Where the batch carries the data set's ``table``, MLP_w runs on the
+        table and its rows are indexed (no data-dependent shapes: the path of batched ensembles).
         """
+        if batch.table is not None:
+            return self.forcing_weights(batch.table)[batch.demo_index]  # (B, K, Z)
         demos, inverse = distinct_demos(batch)  # (U, T, D), (B,)
         w = self.forcing_weights(demos)  # (U, K, Z)
         return w if inverse is None else w[inverse]  # (B, K, Z)
@@ -348,7 +410,7 @@ class LatentDMPModel(DynamicsModel):
         """
         ends = self.encode(torch.stack([batch.x_start, batch.x_goal], dim=1))  # (B, 2, Z)
         z_start, z_goal = ends[:, 0], ends[:, 1]  # (B, Z) each
-        phi = self.basis_at(batch.t[:, :-1])  # (B, L-1, K)
+        phi = self.phi_table(batch.t.device)[batch.t[:, :-1]]  # (B, L-1, K): valid steps
         w = self.batch_weights(batch)  # (B, K, Z)
         return z_goal, core.scaled_forcing(self.dmp, phi, w, z_goal, z_start)
 

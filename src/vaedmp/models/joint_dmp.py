@@ -124,7 +124,9 @@ class JointDMP(DynamicsModel):
             self._buffers[name] = getattr(fit, name).detach().clone()
         self._buffers["demos"] = demos.detach().clone()
 
-    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+    def loss(
+        self, batch: Batch, c: float | Tensor = 1.0, noise: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """A zero loss without gradient (closed-form model) and the batch's reconstruction MSE.
 
         The Lightning wrapper must call :meth:`fit_closed_form` instead of optimising; the term

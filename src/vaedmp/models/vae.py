@@ -91,16 +91,27 @@ class VAE(MovementModel):
         check_last_dim(z, self.config.latent_dim, "Z latent dims")
         return self.decoder(z)
 
-    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+    def draw_noise(self, batch: Batch) -> dict[str, Tensor]:
+        """``"z"`` (B, L, Z): the standard-normal draws of the encoder samples."""
+        x = batch.x
+        shape = (*x.shape[:-1], self.config.latent_dim)
+        return {"z": torch.randn(shape, dtype=x.dtype, device=x.device)}
+
+    def loss(
+        self, batch: Batch, c: float | Tensor = 1.0, noise: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """Annealed negative ELBO (eq. 7) over every frame of the batch.
+
+        ``noise``: the draws of :meth:`draw_noise` (default: drawn here).
 
         Returns:
             loss and detached terms: loglik_enc, log_q_z, log_p_z, kl_z, recon_mse.
         """
         x = batch.x  # (B, L, D)
         self._check_frames(x)
+        noise = self.draw_noise(batch) if noise is None else noise
         mu, log_sigma = self.encoder(x)  # (B, L, Z)
-        z = mu + torch.exp(log_sigma) * torch.randn_like(mu)
+        z = mu + torch.exp(log_sigma) * noise["z"]
         loglik = self.decoder.loglik(x, self.decoder(z)).mean()
         log_q_z = expected_log_q(log_sigma).sum(-1).mean()
         log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()

@@ -37,6 +37,7 @@ from vaedmp.models.components import (
     GaussianEncoder,
     LatentDMPModel,
     NoiseNet,
+    NoiseSteps,
     TransitionNet,
     check_last_dim,
     expected_log_q,
@@ -117,29 +118,51 @@ class VAEDMP(LatentDMPModel):
         return self.g(self.encoder(x)[0])
 
     # -- training ------------------------------------------------------------------------------
-    def loss(self, batch: Batch, c: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+    def _frame_case(self, x: Tensor) -> bool:
+        """Subsequences of one frame (l_sub = 1) train the l = 1 path alone (eq. 14)."""
+        return x.dim() == 3 and x.shape[1] == 1 and self.config.init_velocity == "two_states"
+
+    def draw_noise(self, batch: Batch) -> dict[str, Tensor]:
+        """The standard-normal draws of one loss call, in this order (see :meth:`loss`).
+
+        ``"z"`` (B, L, Z) for the encoder samples z ~ q_phi(z | x) and, unless l_sub = 1,
+        ``"eps"`` (B, L-1, Z) for the noise samples eps_hat ~ p_gamma (eq. 13).
+        """
+        x = batch.x
+        b, n, z = x.shape[0], x.shape[1], self.config.latent_dim
+        noise = {"z": torch.randn(b, n, z, dtype=x.dtype, device=x.device)}
+        if not self._frame_case(x):
+            noise["eps"] = torch.randn(b, n - 1, z, dtype=x.dtype, device=x.device)
+        return noise
+
+    def loss(
+        self, batch: Batch, c: float | Tensor = 1.0, noise: dict[str, Tensor] | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """Negative annealed lower bound of eq. (21) on a batch of subsequences.
 
         Args:
             batch: B subsequences (x: (B, L, D), t: (B, L), x_start and x_goal: (B, D), demo:
                 (B, T, D)).
             c: the annealing weight c_{t_a} in [0.01, 1].
+            noise: the standard-normal draws of :meth:`draw_noise` (default: drawn here from
+                torch's global generator); given by the batched ensembles, which draw each
+                member's from its own random state.
 
         Returns:
             loss (scalar) and detached terms: loglik_enc, loglik_trans, log_q_eps, log_p_eps,
             kl_eps, log_q_z, log_p_z, kl_z, recon_mse (transition path), recon_mse_enc.
         """
         x = batch.x  # (B, L, D)
-        if x.dim() == 3 and x.shape[1] == 1 and self.config.init_velocity == "two_states":
-            return self._frame_loss(x, c)  # l_sub = 1: eq. (14) alone, no transition to train
+        noise = self.draw_noise(batch) if noise is None else noise
+        if self._frame_case(x):
+            return self._frame_loss(x, c, noise["z"])  # l_sub = 1: eq. (14) alone
         self._check_subsequence(x)
         cfg, dt = self.dmp, self.dt
         n_trans = x.shape[1] - 1
 
         # l = 1: encode and decode every frame (eq. 12, 14, 16)
         mu, log_sigma = self.encoder(x)  # (B, L, Z) each
-        z_raw = mu + torch.exp(log_sigma) * torch.randn_like(mu)
-        z = self.g(z_raw)  # (B, L, Z) z*
+        z = self.g(mu + torch.exp(log_sigma) * noise["z"])  # (B, L, Z) z*
         log_q_z = expected_log_q(log_sigma).sum(-1).mean()
         log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
 
@@ -147,18 +170,19 @@ class VAEDMP(LatentDMPModel):
         z_goal, f = self.batch_forcing(batch)  # (B, Z), (B, L-1, Z)
         z_t = z[:, 0]  # (B, Z)
         z_dot = self._velocity(x, self.g(mu[:, :2]))  # (B, Z), from the means
-        states, eps_means, eps_log_sigmas = [], [], []
+        noise_step = NoiseSteps(self.noise_net, x[:, 1:])  # p_gamma(. | x_{t+1}, z_t), eq. (13)
+        w_eps = self.eps_scale * self.w_eps  # (Z, Z): eps = eps_hat @ w_eps, see noise()
+        states, eps_means, eps_raws = [], [], []
         for j in range(n_trans):
-            m, s = self.noise_net(torch.cat([x[:, j + 1], z_t], dim=-1))  # (B, Z) each
-            eps_hat = m + torch.exp(s) * torch.randn_like(m)  # (B, Z) sample of eq. (13)
-            eps = self.noise(eps_hat)  # (B, Z)
-            z_t, z_dot = core.transition_step(cfg, dt, z_t, z_dot, z_goal, f[:, j], eps)
+            m, raw = noise_step(j, z_t)  # (B, Z) each
+            eps_hat = torch.addcmul(m, noise_step.sigma(raw), noise["eps"][:, j])  # eq. (13)
+            z_t, z_dot = core.transition_step(cfg, dt, z_t, z_dot, z_goal, f[:, j], eps_hat @ w_eps)
             states.append(z_t)
             eps_means.append(m)
-            eps_log_sigmas.append(s)
+            eps_raws.append(raw)
         z_trans = torch.stack(states, dim=1)  # (B, L-1, Z)
         m_eps = torch.stack(eps_means, dim=1)  # (B, L-1, Z)
-        s_eps = torch.stack(eps_log_sigmas, dim=1)  # (B, L-1, Z)
+        s_eps = noise_step.log_sigma(torch.stack(eps_raws, dim=1))  # (B, L-1, Z)
 
         # decode both paths at once (eq. 16)
         x_both = self.decoder(torch.cat([z, z_trans], dim=1))  # (B, 2L-1, D)
@@ -189,7 +213,9 @@ class VAEDMP(LatentDMPModel):
             }
         return loss, terms
 
-    def _frame_loss(self, x: Tensor, c: float) -> tuple[Tensor, dict[str, Tensor]]:
+    def _frame_loss(
+        self, x: Tensor, c: float | Tensor, z_noise: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """The loss of subsequences of one frame (l_sub = 1): the l = 1 path of eq. (14, 16) alone.
 
         Only that path and the encoder term count; the latent DMP, MLP_w and the noise network
@@ -197,7 +223,7 @@ class VAEDMP(LatentDMPModel):
         """
         check_last_dim(x, self.config.n_dims, "D joints")
         mu, log_sigma = self.encoder(x)  # (B, 1, Z)
-        z = self.g(mu + torch.exp(log_sigma) * torch.randn_like(mu))
+        z = self.g(mu + torch.exp(log_sigma) * z_noise)
         x_enc = self.decoder(z)  # (B, 1, D)
         loglik_enc = self.decoder.loglik(x, x_enc).mean()
         log_q_z = expected_log_q(log_sigma).sum(-1).mean()

@@ -3,8 +3,10 @@
 ``run_sweep(spec)`` is what ``vaedmp sweep FILE`` calls. The study (with its sampler's
 directions) and the MLflow experiment + parent run are created in this process *before* any
 worker starts: several workers racing on a fresh SQLite file crash on alembic's UNIQUE
-constraint. Workers are ``multiprocessing`` spawn processes with one torch thread each; a worker
-on another machine joins by running the same command with the same ``--storage`` URL.
+constraint. Local workers are ``multiprocessing`` processes with one torch thread each, forked
+from a forkserver that imported what a trial needs once (spawned where there is no forkserver:
+:mod:`vaedmp.sweep.workers`); a worker on another machine joins by running the same command with
+the same ``--storage`` URL.
 
 The trial budget ``n_trials`` is the study's total: finished trials (COMPLETE, PRUNED, FAIL; a
 failed trial that was retried counts once, through its retry) are counted, so running the same
@@ -15,9 +17,11 @@ plus RUNNING trials (of any worker) reach it, and runs WAITING retries first
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import multiprocessing as mp
 import os
+import signal
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,12 +40,18 @@ from vaedmp.sweep.recovery import (
 from vaedmp.sweep.spec import SweepSpec, from_dict
 from vaedmp.sweep.storage import (
     StorageURL,
-    TrialInterrupted,
     WorkerTerminated,
     fail_dead_trials,
     make_storage,
     parse_storage,
     worker_id,
+)
+from vaedmp.sweep.workers import (
+    WorkerLaunch,
+    join_worker,
+    launch_workers,
+    warm_up,
+    worker_main,
 )
 from vaedmp.train import tracking as run_tracking
 
@@ -70,6 +80,7 @@ class SweepResult:
     best_run_ids: list[str]
     wall_s: float
     worker_exitcodes: list[int] = field(default_factory=list)
+    workers: list[WorkerLaunch] = field(default_factory=list)  # local worker processes
 
 
 # ---------------------------------------------------------------------------------- budget
@@ -180,7 +191,8 @@ def run_worker(
         n_trials: at most this many trials in this worker (None: until the study's budget is
             finished or claimed, retries of other workers' failed trials included).
         timeout: seconds; no new trial starts after that.
-        threads: torch CPU threads of this worker (None: leave torch's setting).
+        threads: torch CPU threads of this worker (None: leave torch's setting; with a
+            stand-in ``objective`` set only where torch is already imported).
         worker_index: offsets the sampler seed so that workers do not sample alike.
         objective: a different objective (a picklable callable for spawned workers); default
             :class:`~vaedmp.sweep.objective.TrialObjective`, which calls ``train``.
@@ -192,7 +204,7 @@ def run_worker(
     """
     if isinstance(spec, dict):
         spec = from_dict(spec, source=spec.get("source"))
-    if threads is not None and objective is None:
+    if threads is not None and (objective is None or "torch" in sys.modules):
         import torch
 
         torch.set_num_threads(threads)
@@ -276,18 +288,6 @@ def _with_sampler(spec: SweepSpec, sampler: dict[str, Any]) -> SweepSpec:
     return other
 
 
-def _worker_main(kwargs: dict[str, Any]) -> None:
-    """Entry point of a spawned worker process."""
-    os.environ.setdefault("OMP_NUM_THREADS", str(kwargs.get("threads") or 1))
-    import warnings
-
-    warnings.filterwarnings("ignore", category=UserWarning)
-    try:
-        run_worker(**kwargs)
-    except (TrialInterrupted, WorkerTerminated):  # SIGTERM: the trial is failed, retried
-        raise SystemExit(143) from None
-
-
 # ---------------------------------------------------------------------------------- sweep
 def run_sweep(
     spec: SweepSpec,
@@ -302,6 +302,7 @@ def run_sweep(
     out_dir: str = "outputs",
     seed_offset: int = 0,
     verbose: bool = True,
+    start_method: str | None = None,
 ) -> SweepResult:
     """Run (or continue) the sweep ``spec`` and return its summary.
 
@@ -320,9 +321,13 @@ def run_sweep(
             containers do not draw the same parameters; see :func:`auto_seed_offset`.
         verbose: log one line at the start and a summary at the end (logger
             ``vaedmp.sweep``, INFO).
+        start_method: how local workers start: ``forkserver`` (the default on Linux) or
+            ``spawn`` (elsewhere); see :mod:`vaedmp.sweep.workers`.
     """
     start = time.perf_counter()
     spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout)
+    if spec.workers > 1:  # the forkserver imports what a trial needs while the study is prepared
+        warm_up(start_method)
     uri = resolve_tracking_uri(spec, tracking_uri)
     parsed = _storage_for(spec, storage)
     study, exp_id, parent = prepare_study(spec, storage or spec.storage, uri)
@@ -342,7 +347,7 @@ def run_sweep(
             uri,
             parent,
         )
-    common = {
+    common: dict[str, Any] = {
         "storage": storage or spec.storage,
         "tracking_uri": uri,
         "timeout": spec.timeout,
@@ -350,7 +355,7 @@ def run_sweep(
         "objective": objective,
         "out_dir": out_dir,
     }
-    exitcodes = _run_workers(spec, study, uri, k, remaining, seed_offset, common)
+    launches = _run_workers(spec, study, uri, (k, remaining, seed_offset, start_method), common)
     summary = tracking.finalize_parent_run(study, uri)
     if not summary["terminated"] and verbose:
         log.info(
@@ -358,7 +363,8 @@ def run_sweep(
         )
     result = summarize(study, exp_id, parent, uri, parsed, time.perf_counter() - start)
     result.best_run_ids = summary["best_run_ids"]
-    result.worker_exitcodes = exitcodes
+    result.workers = launches
+    result.worker_exitcodes = [int(w.exitcode or 0) for w in launches]
     if verbose:
         log.info("%s", format_result(result))
     return result
@@ -368,75 +374,73 @@ def _run_workers(
     spec: SweepSpec,
     study: optuna.Study,
     uri: str,
-    k: int,
-    remaining: int,
-    seed_offset: int,
+    plan: tuple[int, int, int, str | None],
     common: dict[str, Any],
-) -> list[int]:
-    """Run ``remaining`` trials in this process (k = 1) or in ``k`` workers; their exit codes.
+) -> list[WorkerLaunch]:
+    """Run ``remaining`` trials in this process (k = 1) or in ``k`` worker processes.
+
+    ``plan``: (k, remaining, seed_offset, start_method). Returns the worker processes (none
+    for k = 1) with their exit codes.
 
     On Ctrl-C or SIGTERM the trials the workers left RUNNING are failed, the parent run ends
     KILLED unless trials of other commands still run, and KeyboardInterrupt is raised.
     """
     from vaedmp.sweep.objective import TrialProgress
 
-    exitcodes: list[int] = []
+    k, remaining, seed_offset, start_method = plan
+    launches: list[WorkerLaunch] = []
     tracker = TrialProgress(study, remaining, spec.objective.direction)
     try:
         if k == 1:
             run_worker(spec, n_trials=None, worker_index=seed_offset, progress=tracker, **common)
         elif k > 1:
-            exitcodes = _spawn_workers(spec, k, remaining, seed_offset, common, tracker)
+            kwargs = []
+            for i in range(k):  # worker i: its share of the budget, its sampler seed
+                quota = remaining // k + (1 if i < remaining % k else 0)
+                own = {"spec": spec.to_dict(), "n_trials": quota, "worker_index": seed_offset + i}
+                kwargs.append({**own, **common})
+            launches = _spawn_workers(kwargs, tracker, start_method)
             tracker.poll(study)
     except (KeyboardInterrupt, WorkerTerminated):
         recover(study, uri, spec.heartbeat["max_retry"])
         tracking.finalize_parent_run(study, uri, status="KILLED")
         raise KeyboardInterrupt from None
-    return exitcodes
+    return launches
 
 
 def _spawn_workers(
-    spec: SweepSpec,
-    k: int,
-    remaining: int,
-    seed_offset: int,
-    common: dict[str, Any],
-    tracker: TrialProgress,
-) -> list[int]:
-    """Run ``k`` spawned worker processes sharing ``remaining`` trials; their exit codes.
+    kwargs: list[dict[str, Any]], tracker: TrialProgress, start_method: str | None
+) -> list[WorkerLaunch]:
+    """Run one worker process ``run_worker(**kwargs[i])`` per entry until all have ended.
 
     While they run, ``tracker`` polls the study every 2 s (one progress line a finished trial).
-
-    Ctrl-C or SIGTERM while waiting stops every worker (none is orphaned) and re-raises.
+    Ctrl-C or SIGTERM while they start or run stops every worker (none is orphaned) and
+    re-raises.
     """
-    ctx = mp.get_context("spawn")
-    procs = []
-    for i in range(k):
-        quota = remaining // k + (1 if i < remaining % k else 0)
-        kwargs = {"spec": spec.to_dict(), "n_trials": quota, "worker_index": seed_offset + i}
-        p = ctx.Process(
-            target=_worker_main, args=({**kwargs, **common},), name=f"vaedmp-sweep-worker-{i}"
-        )
-        p.start()
-        procs.append(p)
+    procs: list[Any] = []
+    launches: list[WorkerLaunch] = []
     restore = sigterm_as_interrupt()
     try:
-        for p in procs:
-            while p.is_alive():
-                p.join(2.0)
+        launch_workers(worker_main, kwargs, start_method, procs, launches)
+        for p, w in zip(procs, launches):
+            while not join_worker(p, 2.0, w.ticks):
                 tracker.poll(tracker.study)
     except KeyboardInterrupt:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.join(10)
-            if p.is_alive():
-                p.kill()
-                p.join()
+        for p, w in zip(procs, launches):  # by pid: a dead forkserver's worker looks ended
+            if not join_worker(p, 0, w.ticks):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGTERM)
+        for p, w in zip(procs, launches):
+            if not join_worker(p, 10, w.ticks):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGKILL)
+                join_worker(p, 10, w.ticks)
         raise
     finally:
         restore()
-    return [int(p.exitcode or 0) for p in procs]
+    for p, w in zip(procs, launches):
+        w.exitcode = p.exitcode
+    return launches
 
 
 def auto_seed_offset() -> int:

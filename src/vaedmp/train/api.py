@@ -137,9 +137,13 @@ def build_trainer(
         (trainer, the annealing callback).
     """
     import lightning.pytorch as pl
-    from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from vaedmp.train.callbacks import AnnealingCallback, EpochLine, NonFiniteGuard
+    from vaedmp.train.callbacks import (
+        AnnealingCallback,
+        EpochCheckpoint,
+        EpochLine,
+        NonFiniteGuard,
+    )
 
     t = cfg.trainer
     show_bar = bool(progress) and sys.stderr.isatty()
@@ -153,17 +157,7 @@ def build_trainer(
     if epoch_line:
         cbs.append(EpochLine(every=max(1, t.max_epochs // 20), label=label))
     if checkpoint_dir is not None:
-        cbs.append(
-            ModelCheckpoint(
-                dirpath=str(checkpoint_dir),
-                filename="epoch{epoch}",
-                auto_insert_metric_name=False,
-                save_last=True,
-                save_top_k=1,  # with no monitor: the latest epoch, plus last.ckpt
-                every_n_epochs=1,
-                save_on_train_epoch_end=True,
-            )
-        )
+        cbs.append(EpochCheckpoint(str(checkpoint_dir)))
     cbs.extend(callbacks)
     limits = {}
     if t.limit_train_batches is not None:

@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 import lightning.pytorch as pl
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 
 from vaedmp.errors import ConfigError, VaedmpError
@@ -188,7 +189,8 @@ class PlateauStopping(pl.Callback):
             f"< {self.tol:g}, checked from epoch {self.start}"
         )
 
-    def _record(self, epoch: int, value: float) -> None:
+    def record(self, epoch: int, value: float) -> None:
+        """Keep the monitored value of ``epoch`` (1-based; non-finite values are skipped)."""
         if math.isfinite(value):
             self.history = [(e, v) for e, v in self.history if e != epoch] + [(epoch, value)]
 
@@ -198,7 +200,7 @@ class PlateauStopping(pl.Callback):
             return
         value = trainer.callback_metrics.get(self.monitor)
         if value is not None:
-            self._record(trainer.current_epoch + 1, float(value))
+            self.record(trainer.current_epoch + 1, float(value))
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         """Record a training monitor's epoch mean, then decide (and stop) once past ``start``."""
@@ -207,15 +209,24 @@ class PlateauStopping(pl.Callback):
             means = pl_module.epoch_means("train") if hasattr(pl_module, "epoch_means") else {}
             value = means.get(self.monitor, trainer.callback_metrics.get(self.monitor))
             if value is not None:
-                self._record(epoch, float(value))
+                self.record(epoch, float(value))
+        if self.check(epoch):
+            trainer.should_stop = True
+
+    def check(self, epoch: int) -> bool:
+        """Decide at the end of training epoch ``epoch`` (1-based): True when it converged now.
+
+        The one decision of the criterion, for the Trainer and for the batched ensembles alike.
+        """
         if self.converged or epoch < self.start:
-            return
+            return False
         change = plateau_change(self.history, epoch, self.patience)
         self.last_change = change
         if change is not None and change < self.tol:
             self.converged = True
             self.converged_epoch = epoch
-            trainer.should_stop = True
+            return True
+        return False
 
     def state_dict(self) -> dict[str, Any]:
         """The history and the decision, for checkpoints."""
@@ -330,6 +341,41 @@ class EpochLine(pl.Callback):
             file=self.stream,
             flush=True,
         )
+
+
+class EpochCheckpoint(ModelCheckpoint):
+    """``epoch<N>.ckpt`` and ``last.ckpt`` every epoch, serialised once.
+
+    Lightning's ``save_last=True`` serialises the whole training state twice per epoch; here the
+    epoch file is written once and ``last.ckpt`` is an atomic byte copy of it (a temporary file
+    renamed over the old one), so the two stay independent files: a damaged ``last.ckpt`` can
+    be replaced by a sound epoch file (the resume error says so). The copy costs a few
+    milliseconds where the second serialisation cost about as much as the first (30 ms for the
+    humanoid model, a tenth of an epoch of 24 steps).
+    """
+
+    def __init__(self, dirpath: str):
+        super().__init__(
+            dirpath=dirpath,
+            filename="epoch{epoch}",
+            auto_insert_metric_name=False,
+            save_last="link",  # see _link_checkpoint: a copy, not a link
+            save_top_k=1,  # with no monitor: the latest epoch, plus last.ckpt
+            every_n_epochs=1,
+            save_on_train_epoch_end=True,
+        )
+
+    @staticmethod
+    def _link_checkpoint(trainer: pl.Trainer, filepath: str, linkpath: str) -> None:
+        """Copy ``filepath`` to ``linkpath`` atomically (Lightning would symlink it)."""
+        import os
+        import shutil
+
+        if trainer.is_global_zero and os.path.abspath(filepath) != os.path.abspath(linkpath):
+            tmp = f"{linkpath}.tmp"
+            shutil.copyfile(filepath, tmp)
+            os.replace(tmp, linkpath)
+        trainer.strategy.barrier()
 
 
 class RunOwnedMLFlowLogger(MLFlowLogger):

@@ -62,6 +62,15 @@ class MovementModule(pl.LightningModule):
         self.automatic_optimization = bool(model.trainable)
 
     # ------------------------------------------------------------------ training
+    def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int):
+        """A :class:`Batch` moves field by field; one already on ``device`` stays as it is.
+
+        Lightning's generic walk over a dataclass costs about 1 ms a step on the CPU.
+        """
+        if isinstance(batch, Batch):
+            return batch if batch.x.device == device else batch.to(device)
+        return super().transfer_batch_to_device(batch, device, dataloader_idx)
+
     def on_fit_start(self) -> None:
         """Fit a closed-form model (``trainable = False``) to all training demonstrations."""
         if not self.model.trainable:

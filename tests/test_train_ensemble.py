@@ -1,0 +1,150 @@
+"""Ensembles: K runs of one shape trained as one batched model equal K runs trained alone."""
+
+from __future__ import annotations
+
+import math
+
+import mlflow
+import pytest
+import torch
+
+from conftest import tiny_run_config
+from vaedmp.errors import VaedmpError
+from vaedmp.train.callbacks import NonFiniteLossError
+from vaedmp.train.ensemble import shape_key, train_ensemble
+from vaedmp.train.stacked_optim import StackedAdamW, clip_member_grads
+
+
+def config(seed: int, epochs: int = 3, **trainer):
+    cfg = tiny_run_config(epochs, anneal_epochs=2, **trainer)
+    cfg["seed"] = seed
+    cfg["data"]["seed"] = seed
+    return cfg
+
+
+def params(model) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+@pytest.mark.parametrize(
+    "family",
+    [
+        "vae_dmp",
+        pytest.param("ae_dmp_twin", marks=pytest.mark.slow),
+        pytest.param("ae_dmp", marks=pytest.mark.slow),
+    ],
+)
+def test_each_member_equals_its_run_alone(family, train_tiny, tiny_demos, mlflow_uri, tmp_path):
+    model = None
+    if family == "ae_dmp_twin":
+        model = {"family": family, "latent_dim": 2, "hidden": 8, "h": 2, "n_basis": 5}
+    elif family == "ae_dmp":  # the corruption noise and the whole-movement DMP path
+        model = {"family": family, "latent_dim": 2, "hidden": 8, "hidden2": 4, "n_basis": 5}
+    configs = []
+    for seed, epochs, lr in ((0, 3, 3e-3), (1, 2, 1e-2)):  # own seed, epochs and lr
+        cfg = config(seed, epochs, lr=lr)
+        if model:
+            cfg["model"] = dict(model)
+        configs.append(cfg)
+    alone = [train_tiny(cfg) for cfg in configs]
+    together = train_ensemble(configs, tracking_uri=mlflow_uri, out_dir=tmp_path, demos=tiny_demos)
+    for one, member in zip(alone, together):
+        assert member.convergence["epochs"] == one.convergence["epochs"]
+        for name, value in params(one.model).items():
+            torch.testing.assert_close(
+                params(member.model)[name], value, rtol=2e-4, atol=2e-5, msg=name
+            )
+        for key in ("train/loss", "val/recon_mse", "val/gen_mse"):
+            assert member.metrics[key] == pytest.approx(one.metrics[key], rel=1e-3), key
+    # the two members really differ (own seed, data order and learning rate)
+    a, b = params(together[0].model), params(together[1].model)
+    assert any(not torch.allclose(a[k], b[k]) for k in a)
+
+
+def test_members_are_their_own_mlflow_runs(tiny_demos, mlflow_uri, tmp_path):
+    results = train_ensemble(
+        [config(0, 2), config(1, 2)],
+        tracking_uri=mlflow_uri,
+        out_dir=tmp_path,
+        demos=tiny_demos,
+        run_names=["seed-0", "seed-1"],
+        tags=[{"vaedmp.role": "r0"}, {"vaedmp.role": "r1"}],
+    )
+    client = mlflow.MlflowClient(mlflow_uri)
+    for k, res in enumerate(results):
+        run = client.get_run(res.run_id)
+        assert run.info.status == "FINISHED" and run.info.run_name == f"seed-{k}"
+        assert run.data.tags["vaedmp.role"] == f"r{k}"
+        assert run.data.params["seed"] == str(k)
+        history = client.get_metric_history(res.run_id, "train/loss")
+        assert len(history) == 2 and history[0].value != history[1].value
+        assert "val/gen_mse" in run.data.metrics
+        files = {a.path for a in client.list_artifacts(res.run_id)}
+        assert "model.pt" in files and "config.yaml" in files
+    assert results[0].run_id != results[1].run_id
+
+
+def test_a_member_with_a_nan_loss_fails_alone(tiny_demos, mlflow_uri, tmp_path):
+    good, bad = config(0, 2), config(1, 2, lr=1e12, grad_clip=None)
+    with pytest.raises(NonFiniteLossError, match="training loss is"):
+        train_ensemble([good, bad], tracking_uri=mlflow_uri, out_dir=tmp_path, demos=tiny_demos)
+    client = mlflow.MlflowClient(mlflow_uri)
+    runs = client.search_runs([client.get_experiment_by_name("test").experiment_id])
+    status = {r.data.params["seed"]: r.info.status for r in runs}
+    assert status == {"0": "FINISHED", "1": "FAILED"}
+
+
+def test_members_must_share_the_model_shape(tiny_demos, tmp_path):
+    other = config(1)
+    other["model"]["hidden"] = 2 * config(0)["model"]["hidden"]
+    assert shape_key(config(0)) == shape_key(config(1, lr=1e-2))
+    assert shape_key(config(0)) != shape_key(other)
+    with pytest.raises(VaedmpError, match="differ only in seed"):
+        train_ensemble(
+            [config(0), other],
+            tracking_uri=f"sqlite:///{tmp_path / 'm.db'}",
+            out_dir=tmp_path,
+            demos=tiny_demos,
+        )
+
+
+def test_the_joint_space_dmp_is_refused_with_the_reason(tiny_demos, tmp_path):
+    cfg = config(0)
+    cfg["model"] = {"family": "joint_dmp", "n_basis": 5}
+    cfg["trainer"].update(grad_clip=None, max_epochs=1, anneal_epochs=0)
+    with pytest.raises(VaedmpError, match="closed form"):
+        train_ensemble([cfg], tracking_uri=None, out_dir=tmp_path, demos=tiny_demos)
+
+
+def test_stacked_adamw_is_torch_adamw_per_member():
+    torch.manual_seed(0)
+    lr, wd = torch.tensor([1e-3, 3e-2, 0.1]), torch.tensor([0.0, 0.01, 0.5])
+    stacked = torch.randn(3, 4, 5, requires_grad=True)
+    alone = [stacked[k].detach().clone().requires_grad_() for k in range(3)]
+    opts = [
+        torch.optim.AdamW([p], lr=float(lr[k]), weight_decay=float(wd[k]))
+        for k, p in enumerate(alone)
+    ]
+    ours = StackedAdamW([stacked], lr=lr, weight_decay=wd)
+    for _ in range(5):
+        grad = torch.randn(3, 4, 5)
+        stacked.grad = grad.clone()
+        ours.step()
+        for k, (p, opt) in enumerate(zip(alone, opts)):
+            p.grad = grad[k].clone()
+            opt.step()
+    for k in range(3):
+        torch.testing.assert_close(stacked[k].detach(), alone[k].detach(), rtol=1e-5, atol=1e-7)
+
+
+def test_gradient_clipping_is_per_member():
+    torch.manual_seed(1)
+    a = torch.randn(2, 3, requires_grad=True)
+    b = torch.randn(2, 4, requires_grad=True)
+    a.grad, b.grad = torch.randn(2, 3) * 10, torch.randn(2, 4) * 10
+    single = [(a.grad[k].clone(), b.grad[k].clone()) for k in range(2)]
+    norms = clip_member_grads([a, b], torch.tensor([1.0, math.inf]))
+    for k, (ga, gb) in enumerate(single):
+        assert float(norms[k]) == pytest.approx(float(torch.cat([ga, gb]).norm()), rel=1e-6)
+    torch.testing.assert_close(torch.cat([a.grad[0], b.grad[0]]).norm(), torch.tensor(1.0))
+    torch.testing.assert_close(a.grad[1], single[1][0])  # no limit: untouched

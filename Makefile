@@ -7,7 +7,7 @@ TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: help venv quickstart test test-slow test-postgres test-stack test-browser lint format bench clean report
+.PHONY: help venv quickstart test test-slow test-postgres test-stack test-scale test-browser lint format bench clean report
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,9 @@ test-postgres: $(STAMP) ## run the PostgreSQL-backed sweep tests
 
 test-stack: $(STAMP) ## run docker/compose.yaml's sweep stack as local services, one worker killed
 	$(BIN)/pytest -m stack
+
+test-scale: $(STAMP) ## the load test: 32 sweep workers on PostgreSQL and through the gRPC storage proxy, 4 killed
+	$(BIN)/pytest -m scale
 
 test-browser: $(STAMP) ## open a recording in Rerun's web viewer in headless Chromium (installs Debian's chromium if missing)
 	VAEDMP_INSTALL_CHROMIUM=1 $(BIN)/pytest -m browser

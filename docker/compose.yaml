@@ -1,5 +1,5 @@
-# vae-dmp sweep stack: PostgreSQL (Optuna + MLflow), an MLflow server, N sweep workers,
-# optuna-dashboard and a Rerun web viewer. The password comes from docker/.env (see .env.example)
+# vae-dmp sweep stack: PostgreSQL (Optuna + MLflow), an MLflow server, Optuna's gRPC storage
+# proxy, N sweep workers (through the proxy), optuna-dashboard and a Rerun web viewer. The password comes from docker/.env (see .env.example)
 # into each container's environment only: entrypoint.sh refuses an unset password or the
 # placeholder `change-me` and hands it to libpq as PGPASSWORD, so the PostgreSQL URLs below carry
 # no password and no command line shows one. Every port is bound to ${BIND_ADDRESS} (127.0.0.1
@@ -55,6 +55,10 @@ services:
       - "5000"
       - --workers
       - ${MLFLOW_WORKERS:-2}
+      # uvicorn's supervisor kills a server process that answers its health check later than
+      # 5 s (its default), which a busy machine does: every request of that process then fails
+      - --uvicorn-opts
+      - --timeout-worker-healthcheck 60 --timeout-keep-alive 60
       # the Host headers MLflow answers (DNS-rebinding protection): the service name for the
       # workers, localhost for the published port; add yours here if BIND_ADDRESS opens it
       - --allowed-hosts
@@ -89,7 +93,39 @@ services:
       postgres:
         condition: service_healthy
 
-  # the study is created by whichever worker starts first (create_study with load_if_exists)
+  # Optuna's gRPC storage proxy: the one holder of the optuna database's connections (at most
+  # --threads + 1 = 11, whatever the number of workers); it records the workers' heartbeats and
+  # fails (and retries) the trials of workers that stopped beating for PROXY_GRACE seconds.
+  # Published on BIND_ADDRESS for workers on other machines: plain gRPC, no password, so only on
+  # a private network (docker/README.md)
+  optuna-proxy:
+    <<: *platform
+    command:
+      - vaedmp
+      - sweep
+      - proxy
+      - --storage
+      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}@postgres:5432/optuna
+      - --host
+      - 0.0.0.0
+      - --port
+      - "13000"
+      - --grace
+      - ${PROXY_GRACE:-30}
+    ports:
+      - "${BIND_ADDRESS:-127.0.0.1}:${PROXY_PORT:-13000}:13000"
+    depends_on:
+      optuna-schema:
+        condition: service_completed_successfully
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 13000), 5)"]
+      interval: 5s
+      timeout: 5s
+      retries: 20
+    restart: unless-stopped
+
+  # the study is created by whichever worker starts first (create_study with load_if_exists);
+  # workers reach it only through the proxy and hold no database connection
   worker:
     <<: *platform
     command:
@@ -97,7 +133,7 @@ services:
       - sweep
       - ${SWEEP_FILE:-/app/sweeps/humanoid.yaml}
       - --storage
-      - postgresql+psycopg2://${POSTGRES_USER:-vaedmp}@postgres:5432/optuna
+      - grpc://optuna-proxy:13000
       - --tracking-uri
       - http://mlflow:5000
       - --workers
@@ -109,8 +145,8 @@ services:
     deploy:
       replicas: ${SWEEP_WORKERS:-2}
     depends_on:
-      optuna-schema:
-        condition: service_completed_successfully
+      optuna-proxy:
+        condition: service_healthy
       mlflow:
         condition: service_healthy
     restart: on-failure

@@ -58,11 +58,31 @@ def test_services_and_dependencies(compose):
     assert "mlartifacts" in compose["volumes"]
     init = [v for v in services["postgres"]["volumes"] if "docker-entrypoint-initdb.d" in v]
     assert init and (DOCKER / init[0].split(":")[0].removeprefix("./")).is_file()
-    # Optuna's tables are created once, before the workers and the dashboard start
-    for name in ("worker", "dashboard"):
+    # Optuna's tables are created once, before the proxy (and so the workers) and the dashboard
+    for name in ("optuna-proxy", "dashboard"):
         dep = services[name]["depends_on"]["optuna-schema"]
         assert dep["condition"] == "service_completed_successfully", name
     assert "restart" not in services["optuna-schema"]  # a one-shot service
+
+
+def test_workers_reach_the_study_through_the_storage_proxy(compose):
+    services = compose["services"]
+    proxy = [str(c) for c in services["optuna-proxy"]["command"]]
+    assert proxy[:3] == ["vaedmp", "sweep", "proxy"]
+    assert proxy[proxy.index("--storage") + 1].startswith("postgresql+psycopg2://")
+    assert proxy[proxy.index("--storage") + 1].endswith("@postgres:5432/optuna")
+    port = proxy[proxy.index("--port") + 1]
+    worker = [str(c) for c in services["worker"]["command"]]
+    assert worker[worker.index("--storage") + 1] == f"grpc://optuna-proxy:{port}"
+    assert not [c for c in worker if c.startswith("postgresql")]  # no database URL in a worker
+    dep = services["worker"]["depends_on"]
+    assert dep["optuna-proxy"]["condition"] == "service_healthy"
+    assert "optuna-schema" in services["optuna-proxy"]["depends_on"]
+    assert port in " ".join(services["optuna-proxy"]["healthcheck"]["test"])
+    assert any(p.endswith(f":{port}") for p in services["optuna-proxy"]["ports"])
+    # uvicorn's health check must not kill a busy MLflow server process (5 s by default)
+    mlflow = [str(c) for c in services["mlflow"]["command"]]
+    assert "--timeout-worker-healthcheck" in mlflow[mlflow.index("--uvicorn-opts") + 1]
 
 
 def test_mlflow_answers_only_its_own_host_names(compose):
@@ -157,9 +177,14 @@ def test_every_command_exists_in_the_platform(compose, tmp_path):
         if cmd[0] == "vaedmp":
             from vaedmp.cli import build_parser
             from vaedmp.cli import sweep as sweep_cli
+            from vaedmp.sweep.storage import parse_storage
 
             args = build_parser().parse_args(cmd[1:])
             form, ns = sweep_cli.parse(args)
+            assert parse_storage(ns.storage).kind in ("grpc", "postgresql")
+            if form == "proxy":
+                assert ns.host == "0.0.0.0" and ns.port == 13000 and ns.grace >= 1
+                continue
             assert form == "run" and ns.workers == 1
             assert (REPO / ns.file.removeprefix("/app/")).is_file()  # the image copies sweeps/
             continue
@@ -187,8 +212,15 @@ def test_every_command_exists_in_the_platform(compose, tmp_path):
         help_text = subprocess.run(
             [str(exe), *sub, "--help"], capture_output=True, text=True, timeout=120
         ).stdout
-        for opt in (c for c in cmd if c.startswith("--")):
+        values = {cmd[i + 1] for i, c in enumerate(cmd[:-1]) if c == "--uvicorn-opts"}
+        for opt in (c for c in cmd if c.startswith("--") and c not in values):
             assert opt in help_text, f"{name}: {cmd[0]} has no option {opt}"
+        for value in values:  # options handed on to uvicorn
+            uvicorn = subprocess.run(
+                [str(BIN / "uvicorn"), "--help"], capture_output=True, text=True, timeout=60
+            ).stdout
+            for opt in (v for v in value.split() if v.startswith("--")):
+                assert opt in uvicorn, f"{name}: uvicorn has no option {opt}"
     assert {"vaedmp", "mlflow", "optuna-dashboard", "rerun", "python"} <= seen
 
 

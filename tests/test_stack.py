@@ -1,12 +1,13 @@
 """The sweep stack of docker/compose.yaml run as real local services, without Docker.
 
 PostgreSQL (Debian's package, started by the fixture of ``test_sweep_postgres``), ``mlflow
-server`` on its ``mlflow`` database with artifacts served over HTTP, two sweep workers and
-optuna-dashboard, each started with its command from compose.yaml (``${VAR}`` substituted, the
+server`` on its ``mlflow`` database with artifacts served over HTTP, Optuna's gRPC storage proxy
+(``vaedmp sweep proxy``), two sweep workers through it and optuna-dashboard, each started with its command from compose.yaml (``${VAR}`` substituted, the
 service names mapped to 127.0.0.1 and free ports) behind the stack's ``docker/entrypoint.sh``.
-The workers reach PostgreSQL and MLflow only through their URLs; each runs in its own UTS
-namespace with its own host name where ``unshare`` allows it, as containers do, so a killed
-worker's trial is found by the PostgreSQL heartbeat rather than by its pid. One worker is killed
+The workers reach the study (through the proxy) and MLflow only through their URLs; each runs in
+its own UTS namespace with its own host name where ``unshare`` allows it, as containers do, so a
+killed worker's trial is found by its heartbeat (which the proxy records in PostgreSQL and
+checks) rather than by its pid. One worker is killed
 with SIGKILL mid-trial and restarted (compose's ``restart: on-failure``). Run with
 ``make test-stack`` (``pytest -m stack``); ``.ci/run`` runs it.
 """
@@ -67,18 +68,20 @@ class Stack:
 
     def __init__(self, tmp: Path, pg_port: int, password: str) -> None:
         self.tmp = tmp
-        self.ports = {"mlflow": free_port(), "dashboard": free_port()}
+        self.ports = {"mlflow": free_port(), "dashboard": free_port(), "optuna-proxy": free_port()}
         self.env = {
             **env_example(),
             "POSTGRES_PASSWORD": password,
             "MLFLOW_PORT": str(self.ports["mlflow"]),
             "MLFLOW_WORKERS": "1",  # 2 shared cores
             "DASHBOARD_PORT": str(self.ports["dashboard"]),
+            "PROXY_GRACE": "6",  # the sweep file's heartbeat grace
             "SWEEP_FILE": str(tmp / "sweep.yaml"),
         }
         self.hosts = {
             "@postgres:5432": f"@127.0.0.1:{pg_port}",
             "mlflow:5000": f"127.0.0.1:{self.ports['mlflow']}",
+            "optuna-proxy:13000": f"127.0.0.1:{self.ports['optuna-proxy']}",
         }
         self.paths = {"/mlartifacts": str(tmp / "mlartifacts"), "/data/outputs": str(tmp / "out")}
         raw = (REPO / "docker" / "compose.yaml").read_text()
@@ -264,6 +267,9 @@ def test_stack_survives_a_killed_worker(stack):
     schema = stack.start("optuna-schema")  # compose: the workers and dashboard wait for it
     assert schema.wait(timeout=120) == 0, stack.log("optuna-schema")
     stack.start("dashboard")
+    stack.start("optuna-proxy")  # compose: the workers wait for it to be healthy
+    listening = "Optuna storage proxy on grpc://"
+    wait_until("proxy", lambda: listening in stack.log("optuna-proxy"), 120, stack, "optuna-proxy")
     wait_until("MLflow answering", lambda: http_get(search)[0] == 200, 240, stack, "mlflow")
     # DNS-rebinding protection: a Host header outside --allowed-hosts is refused
     assert http_get(search, host="evil.example")[0] in (400, 403)

@@ -4,6 +4,7 @@ two worker processes on one study, recovery from a worker killed mid-trial, the 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -200,12 +201,14 @@ def test_sigterm_to_the_sweep_stops_its_workers(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(SRC)}
     parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, env=env)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # a forkserver first imports what a trial needs
         workers: list[int] = []
-        while len(workers) < 2:  # the two spawned workers
+        while len(workers) < 2:  # the two workers: spawned, or forks of the sweep's forkserver
             assert time.monotonic() < deadline, "the workers did not start"
             assert parent.poll() is None
-            workers = [p for p in _children(parent.pid) if "spawn_main" in _cmdline(p)]
+            kids = _children(parent.pid)
+            workers = [p for p in kids if "spawn_main" in _cmdline(p)]
+            workers += [p for k in kids if "forkserver" in _cmdline(k) for p in _children(k)]
             time.sleep(0.2)
         parent.send_signal(signal.SIGTERM)
         parent.wait(timeout=30)
@@ -259,3 +262,208 @@ def test_stale_trial_reason_names_the_grace_period(tmp_path):
         failed.user_attrs["fail_reason"] == f"worker otherhost:4242 sent no heartbeat for {grace} s"
     )
     assert study.get_trials()[-1].state == TrialState.WAITING  # its retry
+
+
+def test_a_trial_asked_for_after_the_budget_was_claimed_is_surplus(tmp_path):
+    """Workers that raced past the budget check: the trial beyond the first n_trials claiming
+    ones fails at once as surplus (the objective never runs) and does not count."""
+    from vaedmp.sweep.recovery import Recovering, budget_claimed_before, retry_trial
+
+    study = optuna.create_study(study_name="b", storage=make_storage(f"sqlite:///{tmp_path}/o.db"))
+    study.set_user_attr("n_trials", 2)
+    first, second = study.ask(), study.ask()
+    assert not budget_claimed_before(study, second.number)
+    study.tell(first, 1.0)
+    study.tell(second, state=TrialState.FAIL)  # failed and retried: claims through its retry
+    retry_trial(study, study.get_trials()[1], max_retry=1)
+    assert not budget_claimed_before(study, 2)  # the retry (trial 2) runs
+    ran = []
+    study.optimize(
+        Recovering(lambda t: ran.append(t.number) or 0.0, 1), n_trials=3, catch=(Exception,)
+    )
+    trials = study.get_trials()
+    # trial 2 (the retry) ran; trial 3 was surplus: failed before its objective, and stopped
+    assert ran == [2] and [t.state for t in trials[2:]] == [TrialState.COMPLETE, TrialState.FAIL]
+    assert (
+        trials[3].user_attrs["surplus"] is True and "surplus" in trials[3].user_attrs["fail_reason"]
+    )
+    assert finished_count(trials) == 2
+
+
+# ---------------------------------------------------------------------------------- grpc proxy
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_proxy(storage: str, log: Path, *args: str) -> tuple[subprocess.Popen, str]:
+    """``vaedmp sweep proxy --storage STORAGE`` on a free port of 127.0.0.1; (process, grpc URL)
+    once it says where it listens. Its output goes to ``log``."""
+    port = free_port()
+    cmd = [str(Path(sys.executable).parent / "vaedmp"), "sweep", "proxy", "--storage", storage]
+    out = open(log, "wb")  # noqa: SIM115 - closed with the process
+    proc = subprocess.Popen(
+        [*cmd, "--port", str(port), *args], stdout=out, stderr=subprocess.STDOUT
+    )
+    out.close()
+    deadline = time.monotonic() + 60
+    while "Optuna storage proxy on grpc://" not in log.read_text():
+        assert proc.poll() is None, f"the proxy exited {proc.returncode}: {log.read_text()}"
+        assert time.monotonic() < deadline, f"the proxy did not start: {log.read_text()}"
+        time.sleep(0.1)
+    return proc, f"grpc://127.0.0.1:{port}"
+
+
+def stop_proxy(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+        raise
+
+
+def test_grpc_urls_are_parsed_and_bad_ones_name_the_key():
+    from vaedmp.errors import ConfigError
+
+    parsed = parse_storage("grpc://127.0.0.1:13000")
+    assert (parsed.kind, parsed.url, parsed.path) == ("grpc", "grpc://127.0.0.1:13000", None)
+    for bad in (
+        "grpc://host",
+        "grpc://:13000",
+        "grpc://host:0",
+        "grpc://host:70000",
+        "grpc://h/x:1",
+    ):
+        with pytest.raises(ConfigError, match=r"'storage'.*grpc://HOST:PORT"):
+            parse_storage(bad)
+
+
+def test_a_heartbeat_the_proxy_does_not_answer_is_logged_not_raised(caplog):
+    """The heartbeat thread must survive a proxy that restarts: a lost beat is one warning."""
+    from vaedmp.sweep.proxy import HeartbeatGrpcStorage
+
+    storage = HeartbeatGrpcStorage(host="127.0.0.1", port=free_port(), heartbeat_interval=1)
+    with caplog.at_level("WARNING", logger="vaedmp.sweep"):
+        storage.record_heartbeat(7)
+    assert "heartbeat of trial id 7 lost: StatusCode.UNAVAILABLE" in caplog.text
+    assert storage.get_heartbeat_interval() == 1 and storage._get_stale_trial_ids(0) == []
+    storage.close()
+
+
+def test_dashboard_refuses_a_grpc_url(capsys):
+    from vaedmp.cli import main
+
+    assert main(["sweep", "dashboard", "--storage", "grpc://127.0.0.1:13000"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "'--storage'" in line and "not grpc://" in line
+
+
+def test_grpc_storage_without_a_proxy_is_a_one_line_error():
+    from vaedmp.errors import VaedmpError
+
+    url = f"grpc://127.0.0.1:{free_port()}"
+    start = time.monotonic()
+    with pytest.raises(VaedmpError, match="no Optuna storage proxy answers within 1 s") as err:
+        make_storage(url, connect_timeout=1)
+    assert url in str(err.value) and "\n" not in str(err.value)
+    assert time.monotonic() - start < 10
+
+
+@pytest.mark.parametrize("case", ["journal", "grpc", "port in use", "no database", "threads"])
+def test_proxy_refuses_bad_input_with_one_line(tmp_path, case):
+    import socket
+
+    vaedmp = str(Path(sys.executable).parent / "vaedmp")
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen()
+    storage = {
+        "journal": f"journal:///{tmp_path}/o.log",
+        "grpc": "grpc://127.0.0.1:13000",
+        "no database": f"postgresql://u@127.0.0.1:{free_port()}/db",
+    }.get(case, f"sqlite:///{tmp_path / 'o.db'}")
+    port = busy.getsockname()[1] if case == "port in use" else free_port()
+    extra = ["--threads", "0"] if case == "threads" else []
+    cmd = [vaedmp, "sweep", "proxy", "--storage", storage, "--port", str(port), *extra]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    finally:
+        busy.close()
+    assert proc.returncode == 2 and proc.stdout == ""
+    (line,) = proc.stderr.strip().splitlines()
+    expected = {
+        "journal": "'--storage'.*an RDB storage",
+        "grpc": "'--storage'.*an RDB storage",
+        "port in use": f"'--port' = {port}: expected a free port on 127.0.0.1",
+        "no database": "cannot connect",
+        "threads": "'--threads' = 0",
+    }[case]
+    assert re.search(expected, line), line
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_proxy_stops_cleanly_on_sigterm_and_sigint(tmp_path, sig):
+    proc, url = start_proxy(f"sqlite:///{tmp_path / 'o.db'}", tmp_path / "proxy.log")
+    study = optuna.create_study(study_name="up", storage=make_storage(url))
+    assert study.study_name in [
+        s.study_name for s in optuna.get_all_study_summaries(make_storage(url))
+    ]
+    start = time.monotonic()
+    assert stop_proxy(proc, sig) == 0, (tmp_path / "proxy.log").read_text()
+    assert time.monotonic() - start < 10
+    port = int(url.rsplit(":", 1)[1])
+    import socket
+
+    with socket.socket() as s:  # the port is free again (for a new proxy, as it binds)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
+    assert "Traceback" not in (tmp_path / "proxy.log").read_text()
+
+
+@pytest.mark.slow  # a fault test: a frozen worker past the grace period (about 18 s)
+def test_heartbeats_through_the_proxy_fail_a_stopped_worker_and_retry_its_trial(tmp_path):
+    """A worker through the proxy beats while its trial runs (not failed past the grace); once
+    it is frozen (SIGSTOP: its process is alive, so only the heartbeat can tell) the proxy fails
+    its trial with the reason and enqueues the retry, which another worker runs."""
+    grace = 3
+    proc, url = start_proxy(
+        f"sqlite:///{tmp_path / 'o.db'}", tmp_path / "proxy.log", "--grace", str(grace)
+    )
+    victim = None
+    try:
+        spec = mechanics_spec(n_trials=3)
+        study = optuna.create_study(study_name="mech", storage=make_storage(url))
+        victim = _worker(tmp_path, spec, url, sleep=120, n=1)
+        assert victim.stdout.readline().startswith("STARTED")
+        time.sleep(grace + 2)  # beyond the grace: still RUNNING, its heartbeats come through
+        (first,) = study.get_trials()
+        assert first.state == TrialState.RUNNING, first.user_attrs
+        os.kill(victim.pid, signal.SIGSTOP)
+        deadline = time.monotonic() + 30
+        while study.get_trials()[0].state == TrialState.RUNNING:
+            assert time.monotonic() < deadline, "the proxy did not fail the frozen worker's trial"
+            time.sleep(0.2)
+        failed = study.get_trials()[0]
+        assert failed.state == TrialState.FAIL
+        assert "sent no heartbeat for 3 s" in failed.user_attrs["fail_reason"]
+        assert (
+            "vaedmp sweep proxy: study 'mech': failed trial(s) [0]"
+            in (tmp_path / "proxy.log").read_text()
+        )
+        run_worker(spec, url, objective=lambda t: t.suggest_float("model.alpha", 5.0, 50.0))
+        trials = study.get_trials()
+        retry = [t for t in trials[1:] if t.user_attrs.get("retry_of") == 0]
+        assert retry and retry[0].params == failed.params
+        assert retry[0].state == TrialState.COMPLETE
+        assert finished_count(trials) == 3 and len(trials) == 4
+    finally:
+        if victim is not None:
+            os.killpg(victim.pid, signal.SIGKILL)
+            victim.wait(10)
+        assert stop_proxy(proc) == 0

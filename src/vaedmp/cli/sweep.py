@@ -5,6 +5,7 @@ Forms::
     vaedmp sweep sweeps/humanoid.yaml [--n-trials N] [--storage URL] [--workers K] [--timeout S]
     vaedmp sweep status STUDY [--storage URL] [--json]
     vaedmp sweep dashboard [--storage URL] [--port 8081] [--host 127.0.0.1]
+    vaedmp sweep proxy --storage postgresql://... [--host 127.0.0.1] [--port 13000]
 
 ``sweep FILE`` and ``sweep status`` share one argparse entry: the first word picks the form
 (``run FILE`` is accepted too). Only argparse is imported at module level; the command functions
@@ -15,10 +16,11 @@ from __future__ import annotations
 
 import argparse
 
-FORMS = ("run", "status", "dashboard")
+FORMS = ("run", "status", "dashboard", "proxy")
 STORAGE_HELP = (
     "sqlite:///optuna.db (default), journal:///path.log (or a path ending in .log) for parallel "
-    "workers, postgresql://user:pass@host/db for several machines"
+    "workers, postgresql://user:pass@host/db for several machines, grpc://HOST:PORT for many "
+    "workers through `vaedmp sweep proxy`"
 )
 DESCRIPTION = """Hyperparameter sweeps with Optuna, tracked as nested MLflow runs.
 
@@ -28,6 +30,7 @@ FORM_TITLES = {
     "run": "run or continue a sweep file (vaedmp sweep FILE, or vaedmp sweep run FILE)",
     "status": "a study's trials, states, best params and value (vaedmp sweep status STUDY)",
     "dashboard": "optuna-dashboard on the storage (vaedmp sweep dashboard)",
+    "proxy": "Optuna's gRPC storage proxy for many workers (vaedmp sweep proxy)",
 }
 
 
@@ -92,12 +95,57 @@ def _dashboard_parser(prog: str) -> argparse.ArgumentParser:
     return p
 
 
+def _proxy_parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Run Optuna's gRPC storage proxy in front of one database: workers use "
+        "--storage grpc://HOST:PORT and hold no database connection; the proxy fails (and "
+        "retries) the trials of workers whose heartbeat stopped. SIGTERM or Ctrl-C stops it.",
+    )
+    p.add_argument(
+        "--storage",
+        default=None,
+        metavar="URL",
+        help="the database: postgresql://user@host/db (or sqlite:///optuna.db on one machine)",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="bind address (default 127.0.0.1; a private network address for other machines)",
+    )
+    p.add_argument("--port", type=int, default=13000, help="gRPC port (default 13000)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=10,
+        metavar="N",
+        help="gRPC threads; at most N + 1 database connections (default 10)",
+    )
+    p.add_argument(
+        "--grace",
+        type=int,
+        default=30,
+        metavar="S",
+        help="seconds without a heartbeat after which a worker's trial is failed (default 30)",
+    )
+    p.add_argument(
+        "--max-retry",
+        type=int,
+        default=1,
+        metavar="N",
+        help="retries of a trial whose worker died (default 1)",
+    )
+    return p
+
+
 def form_parsers() -> dict[str, argparse.ArgumentParser]:
-    """The parser of each form (``run``, ``status``, ``dashboard``), with its ``prog``."""
+    """The parser of each form (``run``, ``status``, ``dashboard``, ``proxy``), with its ``prog``."""
     return {
         "run": _run_parser("vaedmp sweep"),
         "status": _status_parser("vaedmp sweep status"),
         "dashboard": _dashboard_parser("vaedmp sweep dashboard"),
+        "proxy": _proxy_parser("vaedmp sweep proxy"),
     }
 
 
@@ -127,13 +175,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sweep`` command to the ``vaedmp`` parser."""
     p = subparsers.add_parser(
         "sweep",
-        help="Optuna sweeps: run a sweep file | status STUDY | dashboard",
+        help="Optuna sweeps: run a sweep file | status STUDY | dashboard | proxy",
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
         add_help=False,
     )
     p.add_argument("-h", "--help", action="store_true", help="show this help (or a form's help)")
-    p.add_argument("target", nargs="?", help="a sweep FILE, or 'status' / 'dashboard'")
+    p.add_argument("target", nargs="?", help="a sweep FILE, or 'status' / 'dashboard' / 'proxy'")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="the form's arguments")
     p.__class__ = SweepParser  # its --help lists every form's options (see sweep_help)
     p.set_defaults(func=main, _parser=p, _forms=form_parsers())
@@ -145,7 +193,7 @@ def parse(args: argparse.Namespace) -> tuple[str, argparse.Namespace]:
     if target is None:
         args._parser.print_help()
         raise SystemExit(0 if args.help else 2)
-    if target in ("status", "dashboard"):
+    if target in ("status", "dashboard", "proxy"):
         form, argv = target, rest
     elif target == "run":
         form, argv = "run", rest
@@ -163,6 +211,8 @@ def main(args: argparse.Namespace) -> int:
         return cmd_status(ns)
     if form == "dashboard":
         return cmd_dashboard(ns)
+    if form == "proxy":
+        return cmd_proxy(ns)
     return cmd_run(ns)
 
 
@@ -206,10 +256,14 @@ def cmd_status(ns: argparse.Namespace) -> int:
 
 def cmd_dashboard(ns: argparse.Namespace) -> int:
     """Start optuna-dashboard on the storage and wait for it (Ctrl-C stops it)."""
+    from vaedmp.errors import ConfigError
     from vaedmp.sweep.status import start_dashboard
     from vaedmp.sweep.storage import make_storage, parse_storage
 
-    if parse_storage(ns.storage).kind == "postgresql":  # optuna-dashboard needs Optuna's tables:
+    kind = parse_storage(ns.storage).kind
+    if kind == "grpc":  # optuna-dashboard reads a database or journal file itself
+        raise ConfigError("--storage", ns.storage, "the database URL the proxy serves, not grpc://")
+    if kind == "postgresql":  # optuna-dashboard needs Optuna's tables:
         make_storage(ns.storage)  # made here, retried while workers starting now make them too
     proc = start_dashboard(ns.storage, port=ns.port, host=ns.host)
     print(f"optuna-dashboard on http://{ns.host}:{ns.port}/ (Ctrl-C stops it)", flush=True)
@@ -219,3 +273,29 @@ def cmd_dashboard(ns: argparse.Namespace) -> int:
         proc.terminate()
         proc.wait(10)
         return 0
+
+
+def cmd_proxy(ns: argparse.Namespace) -> int:
+    """Run the gRPC storage proxy until SIGTERM or SIGINT; exit code 0 after a clean stop."""
+    import signal
+    import threading
+
+    from vaedmp.sweep.storage import load_proxy
+
+    serve = load_proxy().serve
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return serve(
+            ns.storage,
+            host=ns.host,
+            port=ns.port,
+            threads=ns.threads,
+            grace=ns.grace,
+            max_retry=ns.max_retry,
+            ready=lambda line: print(f"{line} (SIGTERM or Ctrl-C stops it)", flush=True),
+            stop=stop,
+        )
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

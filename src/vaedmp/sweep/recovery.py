@@ -9,6 +9,8 @@
   the parent waiting on its workers.
 * :class:`StopAtBudget` stops a worker once the study's budget is finished or claimed by
   running trials (see :func:`finished_count`), after it ran the WAITING retries.
+* :func:`budget_claimed_before`: a trial asked for by a worker that raced past that check is
+  surplus: :class:`Recovering` fails it before its objective runs, and it does not count.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 from vaedmp.sweep import tracking
 from vaedmp.sweep.storage import (
     FAIL_REASON_ATTR,
+    SURPLUS_ATTR,
     WORKER_ATTR,
     WORKER_START_ATTR,
     TrialInterrupted,
@@ -54,6 +57,12 @@ class Recovering:
         trial.set_user_attr(WORKER_ATTR, worker_id())
         trial.set_user_attr(WORKER_START_ATTR, process_start())
         fail_dead_trials(trial.study, max_retry=self.max_retry)
+        if budget_claimed_before(trial.study, trial.number):
+            reason = "surplus: the study's n_trials were claimed by earlier trials"
+            trial.set_user_attr(SURPLUS_ATTR, True)
+            trial.set_user_attr(FAIL_REASON_ATTR, reason)
+            trial.study.stop()
+            raise BudgetClaimed(reason)
         try:
             return self.func(trial)
         except (WorkerTerminated, SystemExit) as exc:  # SystemExit: Lightning's own on SIGTERM
@@ -66,8 +75,15 @@ class Recovering:
             raise TrialInterrupted(reason) from exc
 
 
+class BudgetClaimed(Exception):
+    """Raised in a trial asked for after the study's budget was claimed (Optuna fails it)."""
+
+
 def finished_count(trials: list[optuna.trial.FrozenTrial]) -> int:
-    """Trials that used up budget: COMPLETE + PRUNED + FAIL, a retried FAIL counted only once."""
+    """Trials that used up budget: COMPLETE + PRUNED + FAIL, a retried FAIL counted only once.
+
+    A surplus trial (:func:`budget_claimed_before`) is a FAIL that does not count.
+    """
     from optuna.trial import TrialState
 
     retried = {n for n in (retried_number(t) for t in trials) if n is not None}
@@ -75,8 +91,39 @@ def finished_count(trials: list[optuna.trial.FrozenTrial]) -> int:
     return sum(
         1
         for t in trials
-        if t.state in done and not (t.state == TrialState.FAIL and t.number in retried)
+        if t.state in done
+        and not (t.state == TrialState.FAIL and (t.number in retried or _surplus(t)))
     )
+
+
+def _surplus(trial: optuna.trial.FrozenTrial) -> bool:
+    return bool(trial.user_attrs.get(SURPLUS_ATTR))
+
+
+def budget_claimed_before(study: optuna.Study, number: int) -> bool:
+    """Whether the trials numbered below ``number`` already claim the study's ``n_trials``.
+
+    Workers that check the budget after each trial race: two see one trial left and both ask
+    for one. Trial numbers are unique and ordered, so the first ``n_trials`` claiming trials in
+    number order are the budget: claiming are the COMPLETE, PRUNED, RUNNING and WAITING trials
+    and the FAILs not retried (a retried FAIL claims through its retry), never a surplus trial.
+    A trial beyond them is surplus. False where the study has no ``n_trials`` attribute (a
+    study made without ``prepare_study``).
+    """
+    from optuna.trial import TrialState
+
+    n_trials = study.user_attrs.get("n_trials")
+    if not isinstance(n_trials, int):
+        return False
+    trials = study.get_trials(deepcopy=False)
+    retried = {n for n in (retried_number(t) for t in trials) if n is not None}
+    claiming = 0
+    for t in trials:
+        if t.number >= number or _surplus(t):
+            continue
+        if t.state != TrialState.FAIL or t.number not in retried:
+            claiming += 1
+    return claiming >= n_trials
 
 
 class StopAtBudget:

@@ -8,6 +8,9 @@ URL forms (``--storage``):
   or several machines on a shared file system.
 * ``postgresql://user:pass@host:port/db`` -- multi-machine sweeps (taken as
   ``postgresql+psycopg2://``; another ``postgresql+driver://`` is kept).
+* ``grpc://host:port`` -- many workers through Optuna's gRPC storage proxy
+  (``vaedmp sweep proxy``, :mod:`vaedmp.sweep.proxy`), which alone holds the database
+  connections; heartbeats go through it and it fails the trials of dead workers.
 
 Every trial records ``host:pid`` of its worker (user attribute ``worker``, with the process's
 start time in ``worker_start`` against reused pids). :func:`fail_dead_trials` marks FAIL, with a
@@ -28,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from vaedmp.errors import ConfigError
+from vaedmp.errors import ConfigError, VaedmpError
 
 if TYPE_CHECKING:  # pragma: no cover
     import optuna
@@ -38,6 +41,7 @@ WORKER_ATTR = "worker"
 WORKER_START_ATTR = "worker_start"
 RETRY_OF_ATTR = "retry_of"
 FAIL_REASON_ATTR = "fail_reason"
+SURPLUS_ATTR = "surplus"  # a trial asked for after the budget was claimed: FAIL, not counted
 
 
 class WorkerTerminated(BaseException):
@@ -50,7 +54,7 @@ class TrialInterrupted(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class StorageURL:
-    """A parsed storage URL. ``kind`` is ``"sqlite"``, ``"journal"`` or ``"postgresql"``."""
+    """A parsed storage URL: ``kind`` is ``"sqlite"``, ``"journal"``, ``"postgresql"``, ``"grpc"``."""
 
     kind: str
     url: str  # what Optuna / optuna-dashboard take: an RDB URL or the journal file path
@@ -84,6 +88,8 @@ def parse_storage(url: str | os.PathLike[str] | None) -> StorageURL:
         if not rest:
             raise ConfigError("storage", url, "journal:///path/to/file.log")
         return StorageURL("journal", rest, Path(rest))
+    if text.startswith("grpc://"):
+        return StorageURL("grpc", _grpc_url(text, url))
     if "://" not in text and text.endswith((".log", ".journal")):
         return StorageURL("journal", text, Path(text))
     if "://" not in text and text.endswith((".db", ".sqlite", ".sqlite3")):
@@ -91,8 +97,17 @@ def parse_storage(url: str | os.PathLike[str] | None) -> StorageURL:
     raise ConfigError(
         "storage",
         url,
-        "sqlite:///file.db, journal:///file.log (or a path ending in .log) or postgresql://...",
+        "sqlite:///file.db, journal:///file.log (or a path ending in .log), postgresql://... "
+        "or grpc://HOST:PORT",
     )
+
+
+def _grpc_url(text: str, url: object) -> str:
+    """``grpc://HOST:PORT`` checked: a host and a port in 1..65535, nothing after it."""
+    host, _, port = text.removeprefix("grpc://").rstrip("/").rpartition(":")
+    if not host or "/" in host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError("storage", url, "grpc://HOST:PORT (the address of `vaedmp sweep proxy`)")
+    return f"grpc://{host}:{int(port)}"
 
 
 def make_storage(
@@ -101,14 +116,19 @@ def make_storage(
     heartbeat_interval: int = 10,
     grace_period: int = 30,
     max_retry: int = 1,
+    pool_size: int | None = None,
+    connect_timeout: float = 30.0,
 ) -> optuna.storages.BaseStorage:
     """Build the Optuna storage for ``url``.
 
     Args:
         url: a storage URL (see the module docstring) or a parsed :class:`StorageURL`.
-        heartbeat_interval: seconds between heartbeats of a running trial (RDB storages).
+        heartbeat_interval: seconds between heartbeats of a running trial (RDB and grpc).
         grace_period: seconds without a heartbeat after which a trial counts as dead.
         max_retry: how often a trial of a dead worker is retried with the same parameters.
+        pool_size: RDB storages: at most this many database connections (None: SQLAlchemy's
+            pool, 5 kept and 10 more at once; a worker holds about 2: its trial and heartbeat).
+        connect_timeout: grpc: seconds to wait for the proxy to answer.
     """
     import warnings
 
@@ -120,6 +140,8 @@ def make_storage(
     # work (tested in tests/test_sweep_storage.py); keep the warning out of every worker's output
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     parsed = url if isinstance(url, StorageURL) else parse_storage(url)
+    if parsed.kind == "grpc":
+        return load_proxy().grpc_storage(parsed, heartbeat_interval, grace_period, connect_timeout)
     if parsed.kind == "journal":
         assert parsed.path is not None
         parsed.path.parent.mkdir(parents=True, exist_ok=True)
@@ -131,6 +153,8 @@ def make_storage(
         engine_kwargs = {"connect_args": {"timeout": 60}}
     else:
         engine_kwargs = {"pool_pre_ping": True}
+    if pool_size is not None:
+        engine_kwargs.update(pool_size=pool_size, max_overflow=0)
     return _with_schema_retry(
         lambda: RDBStorage(
             parsed.url,
@@ -140,6 +164,18 @@ def make_storage(
             heartbeat_stale_trial_callback=RetryStaleTrial(max_retry),
         )
     )
+
+
+def load_proxy() -> Any:
+    """The module :mod:`vaedmp.sweep.proxy`; a one-line error where grpcio is not installed."""
+    try:
+        from vaedmp.sweep import proxy
+    except ImportError as exc:
+        raise VaedmpError(
+            f"grpc:// storages and `vaedmp sweep proxy` need grpcio ({exc}): "
+            "pip install 'vaedmp[postgres]'"
+        ) from None
+    return proxy
 
 
 SCHEMA_ATTEMPTS = 5

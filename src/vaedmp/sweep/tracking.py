@@ -136,7 +136,8 @@ def close_failed_trial_runs(study: optuna.Study, tracking_uri: str) -> list[int]
     closed = []
     for t in failed:
         mine = runs.get(t.number, [])
-        if mine and all(r.info.status not in ("RUNNING", "SCHEDULED") for r in mine):
+        # FINISHED too: a worker killed after its run ended but before the trial's tell
+        if mine and all(r.info.status not in ("RUNNING", "SCHEDULED", "FINISHED") for r in mine):
             continue
         reason = str(t.user_attrs.get("fail_reason") or "the trial's worker stopped")
         record_failed_trial(tracking_uri, exp_id, parent, t, reason, study_name=study.study_name)

@@ -235,7 +235,9 @@ def test_train_all_workers_end_with_a_killed_parent(tmp_path):
         " trainer={'max_epochs': 100000}), f'r{s}') for s in (0, 1)]\n"
         "    T.train_all(jobs, tracking_uri=uri, workers=2)\n"
     )
-    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
+    # two runs, two worker processes: seeds that differ only in seed would form one ensemble
+    env = {**os.environ, "VAEDMP_ENSEMBLES": "0"}
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, env=env)
     try:
         deadline = time.monotonic() + 120
         workers: list[psutil.Process] = []

@@ -288,7 +288,10 @@ def check_trials(study: optuna.Study, killed: dict[int, int]) -> None:
         reason = t.user_attrs["fail_reason"]
         assert "died" in reason or f"no heartbeat for {GRACE_S} s" in reason, t.user_attrs
         (retry,) = [r for r in trials if r.user_attrs.get("retry_of") == number]
-        assert retry.params == t.params and retry.state.name in ("COMPLETE", "PRUNED")
+        # a worker killed between ask and its first suggestion leaves a trial without params;
+        # its retry then samples its own
+        assert retry.params == t.params or not t.params, (t.params, retry.params)
+        assert retry.state.name in ("COMPLETE", "PRUNED"), table
     assert sum(t.state.name == "PRUNED" for t in trials) > 0  # the pruner saw the reports
     assert len({t.user_attrs["worker"] for t in trials}) == WORKERS
 

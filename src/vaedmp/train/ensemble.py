@@ -63,6 +63,7 @@ from vaedmp.train.callbacks import (
 )
 from vaedmp.train.config import RunConfig, load_config, resolved_dict
 from vaedmp.train.evaluate import evaluate
+from vaedmp.train.module import EVAL_NAMES
 from vaedmp.train.stacked_optim import StackedAdamW, clip_member_grads
 
 #: the config keys in which the members of one ensemble may differ
@@ -271,7 +272,7 @@ class _Stack:
 def _sum_terms(sums: dict[str, Tensor], loss: Tensor, terms: Mapping[str, Tensor], n: int):
     """Add a step's (K,) loss and terms, weighted by the batch size, to the epoch sums."""
     for name, value in {"loss": loss.detach(), **terms}.items():
-        if name in ("recon_mse", "gen_mse", "recon_sd", "gen_sd"):
+        if name in EVAL_NAMES:
             name = f"batch_{name}"
         sums[name] = sums.get(name, 0.0) + value.detach() * n
 
@@ -360,7 +361,7 @@ def _validate(m: Member, stack: _Stack, k: int) -> dict[str, float]:
         noise = m.draw(lambda batch=batch: model.draw_noise(batch))
         loss, terms = model.loss(batch, 1.0, noise=noise)
         for name, value in {"loss": loss, **terms}.items():
-            if name in ("recon_mse", "gen_mse", "recon_sd", "gen_sd"):
+            if name in EVAL_NAMES:
                 name = f"batch_{name}"
             sums[name] = sums.get(name, 0.0) + value * len(batch)
         count += len(batch)

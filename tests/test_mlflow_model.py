@@ -297,3 +297,24 @@ def test_model_over_http_registers_and_loads(mlflow_server, tmp_path, monkeypatc
     np.testing.assert_allclose(
         pyfunc.predict(demos.values), predict(got.model, got.demos).gen, rtol=1e-6, atol=1e-9
     )
+
+
+def test_a_plain_vaes_model_reconstructs_by_default(train_tiny, tiny_demos, mlflow_uri):
+    """The plain VAE has no dynamics: its MLflow Model's ``mode`` defaults to reconstruct (in
+    the signature, which MLflow applies when it checks the input example, and in predict)."""
+    import mlflow
+
+    from conftest import tiny_run_config
+
+    cfg = tiny_run_config(1, {"family": "vae", "latent_dim": 2, "hidden": 16})
+    res = train_tiny(cfg)
+    with _use_tracking_uri(mlflow_uri):
+        pyfunc = mlflow.pyfunc.load_model(f"runs:/{res.run_id}/model")
+    params = pyfunc.metadata.get_params_schema().to_dict()
+    assert params == [{"name": "mode", "type": "string", "default": "reconstruct", "shape": None}]
+    x = tiny_demos.values[:2]
+    out = pyfunc.predict(x)
+    np.testing.assert_allclose(out, pyfunc.predict(x, params={"mode": "reconstruct"}))
+    assert out.shape == x.shape
+    with pytest.raises(VaedmpError, match="no dynamics"):
+        pyfunc.predict(x, params={"mode": "generate"})

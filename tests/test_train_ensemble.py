@@ -61,6 +61,32 @@ def test_each_member_equals_its_run_alone(family, train_tiny, tiny_demos, mlflow
     assert any(not torch.allclose(a[k], b[k]) for k in a)
 
 
+def test_members_may_differ_in_the_loss_weights_and_scales(
+    train_tiny, tiny_demos, mlflow_uri, tmp_path
+):
+    """The ablations' encoder KL weight 0 and unscaled w / eps train in one ensemble with the
+    baseline, each member with its own value (a 0-dim buffer per member, not member 0's float),
+    and a member that finishes first leaves the stack while the others go on."""
+    base = config(0, 4)
+    kl0 = config(1, 2)
+    kl0["model"]["encoder_kl"] = 0.0
+    unscaled = config(2, 3)
+    unscaled["model"].update(w_scale=1.0, eps_scale=1.0)
+    configs = [base, kl0, unscaled]
+    assert len({shape_key(c) for c in configs}) == 1
+    alone = [train_tiny(cfg) for cfg in configs]
+    together = train_ensemble(configs, tracking_uri=mlflow_uri, out_dir=tmp_path, demos=tiny_demos)
+    assert [r.convergence["epochs"] for r in together] == [4, 2, 3]
+    for one, member in zip(alone, together):
+        for name, value in params(one.model).items():
+            torch.testing.assert_close(
+                params(member.model)[name], value, rtol=2e-4, atol=2e-5, msg=name
+            )
+        assert member.metrics["train/loss"] == pytest.approx(one.metrics["train/loss"], rel=1e-3)
+    assert float(together[1].model.encoder_kl) == 0.0
+    assert float(together[2].model.mlp_w.w_scale) == 1.0 == float(together[2].model.eps_scale)
+
+
 def test_members_are_their_own_mlflow_runs(tiny_demos, mlflow_uri, tmp_path):
     results = train_ensemble(
         [config(0, 2), config(1, 2)],
@@ -137,6 +163,33 @@ def test_stacked_adamw_is_torch_adamw_per_member():
             opt.step()
     for k in range(3):
         torch.testing.assert_close(stacked[k].detach(), alone[k].detach(), rtol=1e-5, atol=1e-7)
+
+
+def test_stacked_adamw_keeps_the_rows_of_the_members_that_stay():
+    """After member 1 leaves (keep([0, 2])), members 0 and 2 step on as torch's AdamW."""
+    torch.manual_seed(2)
+    lr, wd = torch.tensor([1e-3, 3e-2, 0.1]), torch.tensor([0.0, 0.01, 0.5])
+    stacked = torch.randn(3, 4, requires_grad=True)
+    alone = [stacked[k].detach().clone().requires_grad_() for k in range(3)]
+    opts = [
+        torch.optim.AdamW([p], lr=float(lr[k]), weight_decay=float(wd[k]))
+        for k, p in enumerate(alone)
+    ]
+    ours = StackedAdamW([stacked], lr=lr, weight_decay=wd)
+    rows = [0, 1, 2]
+    for step in range(6):
+        if step == 3:
+            rows = [0, 2]
+            stacked = stacked.detach()[rows].clone().requires_grad_(True)
+            ours.keep(rows, [stacked])
+        grad = torch.randn(len(rows), 4)
+        stacked.grad = grad.clone()
+        ours.step()
+        for i, k in enumerate(rows):
+            alone[k].grad = grad[i].clone()
+            opts[k].step()
+    for i, k in enumerate(rows):
+        torch.testing.assert_close(stacked[i].detach(), alone[k].detach(), rtol=1e-5, atol=1e-7)
 
 
 def test_stacked_adamw_skips_a_parameter_without_gradient_as_torch_does():

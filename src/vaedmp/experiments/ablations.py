@@ -51,12 +51,12 @@ SIZES = {
         "l_sub": (1, 3, 8),
         "grid": 16,
     },
-    # full: the baseline over the learning experiment's two seeds (their spread is the yardstick
-    # of every effect), each ablation and the held-out run at seed 0 -- what fits the report's
-    # time on 2 cores (one VAE-DMP 5D run trains to convergence in ~4 min there)
+    # full: the baseline, every ablation and the held-out run over the learning experiment's
+    # two seeds (their spread is the yardstick of every effect); the ablations that change only
+    # a loss weight, a scale or the annealing train as one ensemble (train.ensemble.FREE_KEYS)
     "full": {
         "baseline_seeds": (0, 1),
-        "seeds": (0,),
+        "seeds": (0, 1),
         "latent_seeds": (0, 1),
         "l_sub": (1, 5, 20),
         "grid": 120,
@@ -105,8 +105,11 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
         # the baseline: the same config as the learning experiment's VAE-DMP 5D
         cfg = T.humanoid_config(NAME, mode, 5, seed=seed, config=config, tracking_uri=tracking_uri)
         add(cfg, f"vae_dmp_5d_s{seed}", "baseline")
+    base_l = T.HUMANOID_DATA[mode]["l_sub"]
     for seed in size["seeds"]:
-        for key, _label, model, d, trainer in variants(mode):
+        # the longest runs first (train_all's order): the longer subsequences cost more
+        by_cost = sorted(variants(mode), key=lambda v: -int(v[3].get("l_sub", base_l)))
+        for key, _label, model, d, trainer in by_cost:
             cfg = T.run_config(
                 NAME,
                 mode,

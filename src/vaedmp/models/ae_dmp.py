@@ -43,7 +43,7 @@ from vaedmp.data.batch import Batch
 from vaedmp.dmp.checks import check_int, check_positive
 from vaedmp.errors import ConfigError, DataError
 from vaedmp.models.base import Rollout
-from vaedmp.models.components import MLP, LatentDMPModel, distinct_demos
+from vaedmp.models.components import MLP, LatentDMPModel, distinct_demos, register_scalar
 from vaedmp.models.settings import LatentDMPSettings
 
 
@@ -133,7 +133,7 @@ class AEDMP(LatentDMPModel):
         c = config
         self.encoder = MLP(c.n_dims, [c.hidden, c.hidden2], c.latent_dim)
         self.decoder = MLP(c.latent_dim, [c.hidden2, c.hidden], c.n_dims)
-        self.w_scale = self._build_dynamics(c)
+        register_scalar(self, "w_scale", self._build_dynamics(c))
         self.w = nn.Parameter(torch.zeros(c.n_basis, c.latent_dim))  # (K, Z), one movement
         self.velocity_encoder = None  # LatentDMPModel._velocity: the two-state estimate
 

@@ -56,6 +56,19 @@ def distinct_demos(batch: Batch) -> tuple[Tensor, Tensor | None]:
 
 
 # ---------------------------------------------------------------------------- Gaussian helpers
+def register_scalar(module: nn.Module, name: str, value: float) -> None:
+    """Keep a loss weight or scale of ``module`` as a 0-dim buffer, not a Python float.
+
+    Not saved in the state dict (the config gives it). An ensemble
+    (:mod:`vaedmp.train.ensemble`) stacks every buffer along its K axis, so its members may
+    differ in such a value (e.g. ``encoder_kl`` or ``w_scale`` in the ablations) and each one
+    computes with its own. Kept in float64, exact as the Python float it replaces: times a
+    tensor with dimensions it takes that tensor's dtype; with another 0-dim tensor (a mean)
+    cast it first (``.to(other.dtype)``), else the result would be float64.
+    """
+    module.register_buffer(name, torch.tensor(float(value), dtype=torch.float64), persistent=False)
+
+
 def gaussian_loglik(x: Tensor, mean: Tensor, log_sigma: Tensor) -> Tensor:
     """Elementwise log N(x | mean, exp(log_sigma)^2); broadcasts, shape of ``x``."""
     return -0.5 * ((x - mean) * torch.exp(-log_sigma)) ** 2 - log_sigma - 0.5 * LOG_2PI
@@ -238,7 +251,7 @@ class MLPw(nn.Module):
         self.n_basis, self.n_latent = n_basis, n_latent
         self.g1 = nn.Linear(n_dims, h)
         self.g2 = nn.Linear(n_steps * h, n_basis * n_latent)
-        self.w_scale = float(w_scale)
+        register_scalar(self, "w_scale", w_scale)
 
     def forward(self, demos: Tensor) -> Tensor:
         """(B, T, D) whole demonstrations -> (B, K, Z) forcing weights w."""

@@ -25,6 +25,7 @@ from vaedmp.models.components import (
     check_last_dim,
     expected_log_q,
     expected_log_std_normal,
+    register_scalar,
 )
 from vaedmp.models.settings import GaussianSettings
 
@@ -72,6 +73,7 @@ class VAE(MovementModel):
             sigma_init=c.dec_sigma_init,
             learn_sigma=c.learn_dec_sigma,
         )
+        register_scalar(self, "encoder_kl", c.encoder_kl)
 
     @property
     def latent_dim(self) -> int:
@@ -115,7 +117,8 @@ class VAE(MovementModel):
         loglik = self.decoder.loglik(x, self.decoder(z)).mean()
         log_q_z = expected_log_q(log_sigma).sum(-1).mean()
         log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
-        loss = -c * loglik + self.config.encoder_kl * (log_q_z - c * log_p_z)
+        k = self.encoder_kl.to(log_q_z.dtype)  # a 0-dim buffer (register_scalar)
+        loss = -c * loglik + k * (log_q_z - c * log_p_z)
         with torch.no_grad():
             terms = {
                 "loglik_enc": loglik.detach(),

@@ -42,6 +42,7 @@ from vaedmp.models.components import (
     check_last_dim,
     expected_log_q,
     expected_log_std_normal,
+    register_scalar,
 )
 from vaedmp.models.settings import GaussianSettings, MLPwSettings
 
@@ -105,7 +106,9 @@ class VAEDMP(LatentDMPModel):
         )
         self.w_eps = nn.Parameter(c.w_eps_init * torch.eye(z))  # (Z, Z)
         self._build_mlp_w(c)
-        self.eps_scale = self.mlp_w.w_scale if c.eps_scale is None else float(c.eps_scale)
+        eps_scale = self.mlp_w.w_scale if c.eps_scale is None else c.eps_scale
+        register_scalar(self, "eps_scale", float(eps_scale))
+        register_scalar(self, "encoder_kl", c.encoder_kl)
 
     def noise(self, eps_hat: Tensor) -> Tensor:
         """(..., Z) eps_hat -> (..., Z) the system noise eps = eps_scale eps_hat w_eps (eq. 8)."""
@@ -192,7 +195,7 @@ class VAEDMP(LatentDMPModel):
         log_q_eps = expected_log_q(s_eps).sum(-1).mean()
         log_p_eps = expected_log_std_normal(m_eps, s_eps).sum(-1).mean()
 
-        k = self.config.encoder_kl
+        k = self.encoder_kl.to(log_q_z.dtype)  # a 0-dim buffer (register_scalar)
         loss = (
             -c * (loglik_enc + loglik_trans)
             + (log_q_eps - c * log_p_eps)
@@ -228,7 +231,8 @@ class VAEDMP(LatentDMPModel):
         loglik_enc = self.decoder.loglik(x, x_enc).mean()
         log_q_z = expected_log_q(log_sigma).sum(-1).mean()
         log_p_z = expected_log_std_normal(mu, log_sigma).sum(-1).mean()
-        loss = -c * loglik_enc + self.config.encoder_kl * (log_q_z - c * log_p_z)
+        k = self.encoder_kl.to(log_q_z.dtype)
+        loss = -c * loglik_enc + k * (log_q_z - c * log_p_z)
         zero = torch.zeros((), dtype=x.dtype, device=x.device)
         terms = {
             "loglik_enc": loglik_enc.detach(),

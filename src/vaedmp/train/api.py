@@ -438,7 +438,7 @@ def _log_run_end(
 # ---------------------------------------------------------------------------------- artifacts
 def _log_artifacts(ctx: RunContext, model: MovementModel, dm: MotionDataModule) -> str:
     """``model.pt``, the MLflow Model (its id returned), checkpoint, figure and recording."""
-    from vaedmp.train.mlflow_model import log_pyfunc
+    from vaedmp.train.mlflow_model import default_mode, log_pyfunc
 
     cl, run_id, cfg = ctx.client, ctx.run_id, ctx.cfg
     data_hash = dm.demos.content_hash()
@@ -446,7 +446,14 @@ def _log_artifacts(ctx: RunContext, model: MovementModel, dm: MotionDataModule) 
         tmp_path = Path(tmp)
         model_pt = save_model(tmp_path / MODEL_ARTIFACT, cfg, model, dm)
         tracking.log_file(cl, run_id, model_pt)  # the plain file, as runs before models had it
-        model_id = log_pyfunc(cl, run_id, model_pt, dm.demos_train.values[:1], replace=ctx.resumed)
+        model_id = log_pyfunc(
+            cl,
+            run_id,
+            model_pt,
+            dm.demos_train.values[:1],
+            replace=ctx.resumed,
+            mode=default_mode(model),
+        )
         last = ctx.checkpoint_dir / "last.ckpt"
         if cfg.tracking.log_checkpoint and last.is_file():
             tracking.log_file(cl, run_id, last, "checkpoints")

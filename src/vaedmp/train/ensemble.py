@@ -12,12 +12,14 @@ state per member, swapped in while its batch noise is drawn, so the draws are th
 it alone), its own annealing, gradient clipping (the norm over its own gradients), AdamW step
 (:class:`StackedAdamW`: elementwise, with a learning rate and weight decay per member) and
 plateau criterion. A member that has converged (or reached its ``max_epochs``) is finished at
-that epoch while the others go on. The result equals training each member alone to float
+that epoch and leaves the stack (:meth:`_Stack.keep`), so that the others go on without
+computing it. The result equals training each member alone to float
 tolerance (``tests/test_train_ensemble.py``).
 
 What members may differ in: :data:`FREE_KEYS` (seed, learning rate, weight decay, annealing,
-clipping, epochs and the plateau settings); everything else -- family, model sizes, DMP
-constants, data -- must be equal (:func:`shape_key`). Ensembles train on the CPU, in 32-bit
+clipping, epochs, the plateau settings, and the loss weights and scales the models keep as
+buffers: ``encoder_kl``, ``w_scale``, ``eps_scale``); everything else -- family, model sizes,
+DMP constants, data -- must be equal (:func:`shape_key`). Ensembles train on the CPU, in 32-bit
 precision, without ``limit_*_batches`` or ``max_steps`` (:func:`unsupported`); they write no
 ``last.ckpt`` (an interrupted ensemble is trained again; the experiments rerun unfinished
 runs anyway), so their runs cannot be continued with ``--resume``.
@@ -79,6 +81,10 @@ FREE_KEYS = (
     "trainer.plateau_tol",
     "trainer.plateau_patience",
     "trainer.plateau_monitor",
+    # loss weights and scales the models keep as buffers (components.register_scalar)
+    "model.encoder_kl",
+    "model.w_scale",
+    "model.eps_scale",
 )
 #: keys that say nothing about the training itself (names, tracking)
 _IGNORED = ("name", "tracking")
@@ -288,6 +294,17 @@ class _Stack:
         return self._loss(self.params, self.buffers, fields, c, noise)
 
     @torch.no_grad()
+    def keep(self, rows: Sequence[int]) -> None:
+        """Keep only the members at positions ``rows`` (in this order) in the stack."""
+        idx = torch.tensor(list(rows), dtype=torch.long)
+        self.members = [self.members[i] for i in rows]
+        self.params = {
+            name: p.detach()[idx].clone().requires_grad_(True) for name, p in self.params.items()
+        }
+        self.buffers = {name: b[idx] for name, b in self.buffers.items()}
+        self.tables = self.tables[idx]
+
+    @torch.no_grad()
     def export(self, k: int, model: nn.Module) -> nn.Module:
         """Member k's current parameters copied into ``model`` (its own module)."""
         for name, p in _LossCall(model).named_parameters():
@@ -304,25 +321,30 @@ def _sum_terms(sums: dict[str, Tensor], loss: Tensor, terms: Mapping[str, Tensor
 
 
 def _fit(members: Sequence[Member], stack: _Stack) -> None:
-    """Train every member until it converges, reaches its max_epochs or fails."""
+    """Train every member until it converges, reaches its max_epochs or fails.
+
+    The stack holds the active members only: one that is done leaves it at the end of the
+    epoch (parameters, buffers, optimiser state and clipping norm alike).
+    """
     opt = StackedAdamW(
         list(stack.params.values()),
         lr=torch.tensor([m.cfg.trainer.lr for m in members]),
         weight_decay=torch.tensor([m.cfg.trainer.weight_decay for m in members]),
     )
     clip = torch.tensor([m.cfg.trainer.grad_clip or math.inf for m in members])
-    loaders = [m.dm.train_dataloader() for m in members]
+    loaders = {id(m): m.dm.train_dataloader() for m in members}
     t0 = time.perf_counter()
     epoch = 0
-    while any(m.active for m in members):
-        for loader in loaders:
-            loader.sampler.set_epoch(epoch)
-        c = torch.tensor([anneal_c(epoch, m.cfg.trainer.anneal_epochs) for m in members])
+    while stack.members:
+        live = stack.members
+        for m in live:
+            loaders[id(m)].sampler.set_epoch(epoch)
+        c = torch.tensor([anneal_c(epoch, m.cfg.trainer.anneal_epochs) for m in live])
         sums: dict[str, Tensor] = {}
         count = 0
-        for batches in zip(*loaders):
+        for batches in zip(*(loaders[id(m)] for m in live)):
             loss, terms = stack.loss(batches, c, training=True)
-            _check_finite(members, loss, terms, epoch)
+            _check_finite(live, loss, terms, epoch)
             loss.sum().backward()
             clip_member_grads(opt.params, clip)
             opt.step()
@@ -331,12 +353,17 @@ def _fit(members: Sequence[Member], stack: _Stack) -> None:
             count += len(batches[0])
         epoch += 1
         means = {f"train/{k}": v / count for k, v in sums.items()}
-        _end_epoch(members, stack, epoch, means, c, len(loaders[0]))
-        for k, m in enumerate(members):
+        _end_epoch(live, stack, epoch, means, c, len(loaders[id(live[0])]))
+        for k, m in enumerate(live):
             if m.active and m.epochs >= m.cfg.trainer.max_epochs:
                 _retire(m, stack, k)
             if not m.active and not m.wall:
                 m.wall = time.perf_counter() - t0
+        rows = [k for k, m in enumerate(live) if m.active]
+        if len(rows) < len(live):
+            stack.keep(rows)
+            opt.keep(rows, list(stack.params.values()))
+            clip = clip[rows]
 
 
 def _check_finite(members, loss: Tensor, terms: Mapping[str, Tensor], epoch: int) -> None:

@@ -62,7 +62,8 @@ class TrajectoryModel(mlflow.pyfunc.PythonModel):
 
         Args:
             model_input: (N, T, D) or (T, D) joint angles in radians.
-            params: ``{"mode": "generate" | "reconstruct"}`` (default ``"generate"``).
+            params: ``{"mode": "generate" | "reconstruct"}`` (default: :func:`default_mode`,
+                ``"generate"``, or ``"reconstruct"`` for a model without dynamics).
 
         Returns:
             (N, T, D) float64 radians ((T, D) for a (T, D) input).
@@ -72,10 +73,10 @@ class TrajectoryModel(mlflow.pyfunc.PythonModel):
         """
         import torch
 
-        mode = str((params or {}).get("mode", "generate"))
+        model = self.artifact.model
+        mode = str((params or {}).get("mode", default_mode(model)))
         if mode not in MODES:
             raise VaedmpError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
-        model = self.artifact.model
         mean, scale = self.artifact.stats
         n_steps, n_dims = (int(model.config_dict()[k]) for k in ("n_steps", "n_dims"))
         x = np.asarray(model_input, dtype=np.float64)
@@ -109,8 +110,17 @@ def _load_pyfunc(data_path: str) -> TrajectoryModel:
     return TrajectoryModel(load_model(path))
 
 
-def signature(n_steps: int, n_dims: int):
-    """The tensor signature (float64 (-1, T, D) in and out) with the ``mode`` param."""
+def default_mode(model: Any) -> str:
+    """``"generate"``, or ``"reconstruct"`` for a model without dynamics (the plain VAE)."""
+    return "generate" if isinstance(model, DynamicsModel) else "reconstruct"
+
+
+def signature(n_steps: int, n_dims: int, mode: str = "generate"):
+    """The tensor signature (float64 (-1, T, D) in and out) with the ``mode`` param.
+
+    ``mode`` is the param's default (:func:`default_mode` of the model): MLflow fills it in
+    where a caller gives none, as when it checks the input example.
+    """
     from mlflow.models import ModelSignature
     from mlflow.types.schema import ParamSchema, ParamSpec, Schema, TensorSpec
 
@@ -118,7 +128,7 @@ def signature(n_steps: int, n_dims: int):
     return ModelSignature(
         inputs=Schema([spec]),
         outputs=Schema([spec]),
-        params=ParamSchema([ParamSpec("mode", "string", "generate")]),
+        params=ParamSchema([ParamSpec("mode", "string", mode)]),
     )
 
 
@@ -146,6 +156,7 @@ def log_pyfunc(
     input_example: np.ndarray,
     *,
     replace: bool = False,
+    mode: str = "generate",
 ) -> str:
     """Log a run's ``model.pt`` as its MLflow Model ``model``; returns the model id (``m-...``).
 
@@ -161,6 +172,7 @@ def log_pyfunc(
         input_example: one demonstration, (1, T, D) radians.
         replace: delete the run's earlier models ``model`` first (a resumed run), so that
             ``runs:/<run_id>/model`` names one model.
+        mode: the default of the ``mode`` param (:func:`default_mode` of the model).
     """
     from mlflow.models import Model
     from mlflow.tracking._tracking_service.utils import _use_tracking_uri
@@ -185,7 +197,7 @@ def log_pyfunc(
             model_id=logged.model_id,
             loader_module=LOADER_MODULE,
             data_path=str(model_pt),  # copied to <model>/data/model.pt
-            signature=signature(example.shape[1], example.shape[2]),
+            signature=signature(example.shape[1], example.shape[2], mode),
             input_example=example,
             pip_requirements=requirements(),
         )

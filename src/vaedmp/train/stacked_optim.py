@@ -69,6 +69,21 @@ class StackedAdamW:
             denom = (v.sqrt() / bc2_sqrt).add_(self.eps)
             p.sub_(m / denom * step_size)
 
+    @torch.no_grad()
+    def keep(self, rows: Sequence[int], params: Sequence[Tensor]) -> None:
+        """Keep only the members at positions ``rows``: ``params`` are their stacked parameters.
+
+        The moments, learning rates and weight decays keep the same rows; the step counts
+        (shared by the members) stay.
+        """
+        idx = torch.tensor(list(rows), dtype=torch.long)
+        if len(params) != len(self.params):
+            raise ValueError(f"keep: {len(params)} parameters for {len(self.params)}")
+        self.params = list(params)
+        self.exp_avg = [m[idx] for m in self.exp_avg]
+        self.exp_avg_sq = [v[idx] for v in self.exp_avg_sq]
+        self.lr, self.weight_decay = self.lr[idx], self.weight_decay[idx]
+
     def zero_grad(self) -> None:
         """Drop the gradients (set to None, as torch's optimisers do by default)."""
         for p in self.params:

@@ -106,6 +106,13 @@ def test_quiet_output_drops_the_chatter_only_and_only_inside(caplog, recwarn, mo
         warnings.warn("the user's own warning", UserWarning, stacklevel=1)
         with np.errstate(divide="warn"):
             np.log(np.zeros(1))  # numpy's real RuntimeWarning
+        warnings.warn_explicit(  # what MLflow's SQL store makes SQLAlchemy say once a process
+            "The ``noload`` loader strategy is deprecated and will be removed in a future release.",
+            DeprecationWarning,
+            "sqlalchemy_store.py",
+            356,
+            module="mlflow.store.tracking.sqlalchemy_store",
+        )
 
     warnings.simplefilter("always")
     with quiet_output():
@@ -121,12 +128,14 @@ def test_quiet_output_drops_the_chatter_only_and_only_inside(caplog, recwarn, mo
     assert "the user's own warning" in shown
     assert any("divide by zero" in m for m in shown)
     assert not any("identical" in m for m in shown)
+    assert not any("noload" in m for m in shown)
     assert os.environ.get("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR") != "false"
     caplog.clear()
     recwarn.clear()
     emit()  # outside the scope nothing is filtered
     assert len([r for r in caplog.records if r.name in names]) == 7
     assert any("identical" in str(w.message) for w in recwarn)
+    assert any("noload" in str(w.message) for w in recwarn)
 
 
 _USER_CODE = """

@@ -13,13 +13,17 @@ number of epochs (no plateau stop, no MLflow), seeds 0 .. K-1:
 
 Target: K = 3 seeds in <= 1.4x the wall time of one seed.
 
-    .venv/bin/python benchmarks/bench_ensemble.py [--epochs 4] [--members 3]
+    .venv/bin/python benchmarks/bench_ensemble.py [--epochs 4] [--members 3] [--repeat 3]
+
+Every row runs ``--repeat`` times, the rows alternated round by round; the table shows the
+medians (and each round), and the ratio is of medians.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -37,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=str(ROOT / "configs" / "humanoid_5d.yaml"))
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--members", type=int, default=3)
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="rounds of every row, alternated; medians shown"
+    )
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
 
@@ -53,40 +60,50 @@ def main(argv: list[str] | None = None) -> int:
     for seed in range(args.members):
         cfg = load_config(args.config, [*over, f"seed={seed}", f"data.seed={seed}"])
         configs.append(cfg)
-    rows = []
+    k = args.members
+    thread_counts = sorted({1, os.cpu_count() or 1})
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        train(configs[0], progress=False, out_dir=tmp)
-        one = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for cfg in configs[1:]:
-            train(cfg, progress=False, out_dir=tmp)
-        serial = one + time.perf_counter() - t0
-        rows.append({"run": "1 seed, train()", "threads": 1, "wall s": one, "x one seed": 1.0})
-        rows.append(
-            {
-                "run": f"{args.members} seeds one after another",
-                "threads": 1,
-                "wall s": serial,
-                "x one seed": serial / one,
-            }
-        )
-        best = None
-        for threads in sorted({1, os.cpu_count() or 1}):
+        floor_cfg = _floor_config(args, over)
+
+        def timed(fn) -> float:
             t0 = time.perf_counter()
-            train_ensemble(configs, out_dir=tmp, threads=threads)
-            wall = time.perf_counter() - t0
-            best = wall if best is None else min(best, wall)
-            rows.append(
-                {
-                    "run": f"{args.members} seeds, one ensemble",
-                    "threads": threads,
-                    "wall s": wall,
-                    "x one seed": wall / one,
-                }
-            )
-        rows.append(_floor_row(args, over, one, tmp))
-    print_table(rows, f"{Path(args.config).stem}, {args.epochs} epochs per seed")
+            fn()
+            return time.perf_counter() - t0
+
+        runs = {
+            ("1 seed, train()", 1): lambda: train(configs[0], progress=False, out_dir=tmp),
+            (f"{k} seeds one after another", 1): lambda: [
+                train(cfg, progress=False, out_dir=tmp) for cfg in configs
+            ],
+            **{
+                (f"{k} seeds, one ensemble", n): (
+                    lambda n=n: train_ensemble(configs, out_dir=tmp, threads=n)
+                )
+                for n in thread_counts
+            },
+            (f"floor: 1 model, batch {k} x {configs[0].data.batch_size}, {k} x the epochs", 1): (
+                lambda: train(floor_cfg, progress=False, out_dir=tmp)
+            ),
+        }
+        walls: dict[tuple[str, int], list[float]] = {key: [] for key in runs}
+        for _ in range(args.repeat):  # rounds alternate the rows, so that drift hits them alike
+            for key, fn in runs.items():
+                walls[key].append(timed(fn))
+    median = {key: statistics.median(v) for key, v in walls.items()}
+    one = median[("1 seed, train()", 1)]
+    rows = [
+        {
+            "run": run,
+            "threads": threads,
+            "wall s": median[(run, threads)],
+            "x one seed": median[(run, threads)] / one,
+            "rounds (s)": " / ".join(f"{w:.2f}" for w in walls[(run, threads)]),
+        }
+        for run, threads in runs
+    ]
+    best = min(median[(f"{k} seeds, one ensemble", n)] for n in thread_counts)
+    title = f"{Path(args.config).stem}, {args.epochs} epochs per seed, median of {args.repeat}"
+    print_table(rows, title)
     ratio = best / one
     verdict(f"ensemble_{args.members}_seeds", f"{ratio:.2f}x one seed", "<= 1.4x", ratio <= 1.4)
     if not args.no_write:
@@ -94,19 +111,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _floor_row(args, over: list[str], one: float, tmp: str) -> dict:
+def _floor_config(args, over: list[str]):
     """The arithmetic floor: ONE model doing the K members' work, batch K x B for K x the epochs.
 
     A step of the ensemble processes K batches of B windows; one plain model at batch K B does the
     same arithmetic per step with no vmap and no per-member bookkeeping, and K times the epochs
     give it the ensemble's number of steps. No batched ensemble of K can be much cheaper.
     """
-    from vaedmp.train.api import train
     from vaedmp.train.config import load_config
 
     base = load_config(args.config, over)
     k = args.members
-    cfg = load_config(
+    return load_config(
         args.config,
         [
             *over,
@@ -114,15 +130,6 @@ def _floor_row(args, over: list[str], one: float, tmp: str) -> dict:
             f"data.batch_size={base.data.batch_size * k}",
         ],
     )
-    t0 = time.perf_counter()
-    train(cfg, progress=False, out_dir=tmp)
-    wall = time.perf_counter() - t0
-    return {
-        "run": f"floor: 1 model, batch {k} x {base.data.batch_size}, {k} x the epochs",
-        "threads": 1,
-        "wall s": wall,
-        "x one seed": wall / one,
-    }
 
 
 if __name__ == "__main__":

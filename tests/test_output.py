@@ -113,6 +113,14 @@ def test_quiet_output_drops_the_chatter_only_and_only_inside(caplog, recwarn, mo
             356,
             module="mlflow.store.tracking.sqlalchemy_store",
         )
+        warnings.warn_explicit(  # Lightning fitting a closed-form model (no optimiser)
+            "`LightningModule.configure_optimizers` returned `None`, this fit will run with no "
+            "optimizer",
+            UserWarning,
+            "optimizer.py",
+            183,
+            module="lightning.pytorch.core.optimizer",
+        )
 
     warnings.simplefilter("always")
     with quiet_output():
@@ -129,6 +137,7 @@ def test_quiet_output_drops_the_chatter_only_and_only_inside(caplog, recwarn, mo
     assert any("divide by zero" in m for m in shown)
     assert not any("identical" in m for m in shown)
     assert not any("noload" in m for m in shown)
+    assert not any("configure_optimizers" in m for m in shown)
     assert os.environ.get("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR") != "false"
     caplog.clear()
     recwarn.clear()
@@ -136,6 +145,7 @@ def test_quiet_output_drops_the_chatter_only_and_only_inside(caplog, recwarn, mo
     assert len([r for r in caplog.records if r.name in names]) == 7
     assert any("identical" in str(w.message) for w in recwarn)
     assert any("noload" in str(w.message) for w in recwarn)
+    assert any("configure_optimizers" in str(w.message) for w in recwarn)
 
 
 _USER_CODE = """

@@ -57,6 +57,9 @@ HARMLESS_WARNINGS: tuple[tuple[str, str], ...] = (
     (r".*does not have many workers", r"lightning\."),
     (r".*LeafSpec", ""),
     (r"Attempting to set identical (low and high|bottom == top|left == right) [xyz]lims", ""),
+    # the closed-form models (joint-space DMP, ProMP) have no optimiser by design
+    # (train.module.MovementModule.configure_optimizers returns None for them)
+    (r"`LightningModule.configure_optimizers` returned `None`", r"lightning\."),
     # MLflow's SQL store configuring its mappers with a loader strategy SQLAlchemy 2.1 deprecates
     # (shown where warnings are on "default", as in the training workers)
     (r"The ``noload`` loader strategy is deprecated", r"mlflow\."),

@@ -234,3 +234,31 @@ def test_experiment_shows_run_progress_and_no_chatter(tmp_path):
     _no_chatter(p.stderr)
     assert "USER WARNING: check the data" in p.stderr
     assert "training runs" not in p.stdout
+
+
+def test_sweep_progress_counts_only_completed_trials_as_the_best(caplog):
+    """A pruned trial's stored value is its last intermediate (the pruner's monitor, an MSE of
+    some epoch), not the objective: the sweep's progress line names its epochs, never its value,
+    and the best stays that of the completed trials."""
+    import optuna
+
+    from vaedmp.sweep.objective import TrialProgress
+
+    caplog.set_level(logging.INFO, logger="vaedmp.progress")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="minimize")
+    tracker = TrialProgress(study, 3)
+    done = study.ask()
+    study.tell(done, 0.08)
+    pruned = study.ask()
+    for step, value in enumerate((0.03, 0.01)):  # intermediates far below the objective
+        pruned.report(value, step)
+    study.tell(pruned, state=optuna.trial.TrialState.PRUNED)
+    failed = study.ask()
+    study.tell(failed, state=optuna.trial.TrialState.FAIL)
+    assert tracker.poll(study) == 3
+    lines = [r.getMessage() for r in caplog.records if r.name == "vaedmp.progress"]
+    assert "trial 0 complete value 0.08; best 0.08" in lines[0]
+    assert "trial 1 pruned after 2 epochs; best 0.08" in lines[1]
+    assert "value" not in lines[1].split(";")[0]
+    assert "trial 2 fail; best 0.08" in lines[2]

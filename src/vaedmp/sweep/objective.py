@@ -182,8 +182,27 @@ class TrialProgress:
         return sorted(study.get_trials(deepcopy=False, states=done), key=lambda t: t.number)
 
     def _offer(self, trial: optuna.trial.FrozenTrial) -> None:
-        if trial.values:
+        from optuna.trial import TrialState
+
+        # a pruned trial's stored value is its last intermediate, the pruner's monitor (an MSE
+        # of some epoch), not the objective: it never counts as the best
+        if trial.state == TrialState.COMPLETE and trial.values:
             self.progress.offer(float(trial.values[0]))
+
+    @staticmethod
+    def _outcome(trial: optuna.trial.FrozenTrial) -> str:
+        """``trial 3 complete value 0.081``, ``trial 4 pruned after 9 epochs`` or ``trial 5 fail``.
+
+        The pruning callback reports at step ``current_epoch`` (0-based): step 8 is 9 epochs.
+        """
+        from optuna.trial import TrialState
+
+        text = f"trial {trial.number} {trial.state.name.lower()}"
+        if trial.state == TrialState.COMPLETE and trial.values:
+            return f"{text} value {trial.values[0]:.6g}"
+        if trial.state == TrialState.PRUNED and trial.last_step is not None:
+            return f"{text} after {trial.last_step + 1} epochs"
+        return text
 
     def poll(self, study: optuna.Study) -> int:
         """Count the trials finished since the last poll; returns how many were new."""
@@ -191,8 +210,7 @@ class TrialProgress:
         for t in new:
             self.seen.add(t.number)
             self._offer(t)
-            value = f" value {t.values[0]:.6g}" if t.values else ""
-            self.progress.step(f"trial {t.number} {t.state.name.lower()}{value}")
+            self.progress.step(self._outcome(t))
         return len(new)
 
     def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:

@@ -181,16 +181,25 @@ class TrialProgress:
         done = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
         return sorted(study.get_trials(deepcopy=False, states=done), key=lambda t: t.number)
 
-    def _offer(self, trial: optuna.trial.FrozenTrial) -> None:
+    @staticmethod
+    def _objective(trial: optuna.trial.FrozenTrial) -> float | None:
+        """A completed trial's first objective; None for any other trial.
+
+        A pruned trial's stored value is its last intermediate, the pruner's monitor (an MSE of
+        some epoch), not the objective: it is neither shown as its value nor the best.
+        """
         from optuna.trial import TrialState
 
-        # a pruned trial's stored value is its last intermediate, the pruner's monitor (an MSE
-        # of some epoch), not the objective: it never counts as the best
         if trial.state == TrialState.COMPLETE and trial.values:
-            self.progress.offer(float(trial.values[0]))
+            return float(trial.values[0])
+        return None
 
-    @staticmethod
-    def _outcome(trial: optuna.trial.FrozenTrial) -> str:
+    def _offer(self, trial: optuna.trial.FrozenTrial) -> None:
+        value = self._objective(trial)
+        if value is not None:
+            self.progress.offer(value)
+
+    def _outcome(self, trial: optuna.trial.FrozenTrial) -> str:
         """``trial 3 complete value 0.081``, ``trial 4 pruned after 9 epochs`` or ``trial 5 fail``.
 
         The pruning callback reports at step ``current_epoch`` (0-based): step 8 is 9 epochs.
@@ -198,8 +207,9 @@ class TrialProgress:
         from optuna.trial import TrialState
 
         text = f"trial {trial.number} {trial.state.name.lower()}"
-        if trial.state == TrialState.COMPLETE and trial.values:
-            return f"{text} value {trial.values[0]:.6g}"
+        value = self._objective(trial)
+        if value is not None:
+            return f"{text} value {value:.6g}"
         if trial.state == TrialState.PRUNED and trial.last_step is not None:
             return f"{text} after {trial.last_step + 1} epochs"
         return text

@@ -155,6 +155,8 @@ class Member:
     #: epoch metrics not yet sent to MLflow (:meth:`flush`), and when they last were
     pending: list = field(default_factory=list)
     flushed_at: float = field(default_factory=time.perf_counter)
+    #: the member's training batches (its own split and seeded order), made once
+    loader: Any = None
 
     @property
     def cfg(self) -> RunConfig:
@@ -229,7 +231,14 @@ def _open_member(
     except BaseException as exc:
         _fail(ctx, exc)
         raise
-    return Member(ctx=ctx, dm=dm, model=model.train(), plateau=plateau, rng=rng)
+    return Member(
+        ctx=ctx,
+        dm=dm,
+        model=model.train(),
+        plateau=plateau,
+        rng=rng,
+        loader=dm.train_dataloader(),
+    )
 
 
 def _fail(ctx: RunContext, exc: BaseException) -> None:
@@ -332,17 +341,16 @@ def _fit(members: Sequence[Member], stack: _Stack) -> None:
         weight_decay=torch.tensor([m.cfg.trainer.weight_decay for m in members]),
     )
     clip = torch.tensor([m.cfg.trainer.grad_clip or math.inf for m in members])
-    loaders = {id(m): m.dm.train_dataloader() for m in members}
     t0 = time.perf_counter()
     epoch = 0
     while stack.members:
         live = stack.members
         for m in live:
-            loaders[id(m)].sampler.set_epoch(epoch)
+            m.loader.sampler.set_epoch(epoch)
         c = torch.tensor([anneal_c(epoch, m.cfg.trainer.anneal_epochs) for m in live])
         sums: dict[str, Tensor] = {}
         count = 0
-        for batches in zip(*(loaders[id(m)] for m in live)):
+        for batches in zip(*(m.loader for m in live)):
             loss, terms = stack.loss(batches, c, training=True)
             _check_finite(live, loss, terms, epoch)
             loss.sum().backward()
@@ -353,7 +361,7 @@ def _fit(members: Sequence[Member], stack: _Stack) -> None:
             count += len(batches[0])
         epoch += 1
         means = {f"train/{k}": v / count for k, v in sums.items()}
-        _end_epoch(live, stack, epoch, means, c, len(loaders[id(live[0])]))
+        _end_epoch(live, stack, epoch, means, c, len(live[0].loader))
         for k, m in enumerate(live):
             if m.active and m.epochs >= m.cfg.trainer.max_epochs:
                 _retire(m, stack, k)

@@ -39,7 +39,6 @@ class StackedAdamW:
         self.betas, self.eps = betas, eps
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
-        self.steps = 0
         #: steps per parameter: one without a gradient is skipped, as torch's AdamW does
         self.param_steps = [0] * len(self.params)
 
@@ -52,7 +51,6 @@ class StackedAdamW:
         bias corrections count each parameter's own steps.
         """
         b1, b2 = self.betas
-        self.steps += 1
         for i, (p, m, v) in enumerate(zip(self.params, self.exp_avg, self.exp_avg_sq)):
             g = p.grad
             if g is None:
@@ -73,8 +71,8 @@ class StackedAdamW:
     def keep(self, rows: Sequence[int], params: Sequence[Tensor]) -> None:
         """Keep only the members at positions ``rows``: ``params`` are their stacked parameters.
 
-        The moments, learning rates and weight decays keep the same rows; the step counts
-        (shared by the members) stay.
+        The moments, learning rates and weight decays keep the same rows; the per-parameter
+        step counts (shared by the members) stay.
         """
         idx = torch.tensor(list(rows), dtype=torch.long)
         if len(params) != len(self.params):

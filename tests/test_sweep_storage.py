@@ -290,6 +290,45 @@ def test_a_trial_asked_for_after_the_budget_was_claimed_is_surplus(tmp_path):
     assert finished_count(trials) == 2
 
 
+POPPER = """
+import sys, time, optuna
+from vaedmp.sweep.storage import make_storage
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+study = optuna.load_study(study_name="queue", storage=make_storage(sys.argv[1]))
+while time.time() < float(sys.argv[2]):  # all start at once
+    pass
+popped = []
+while (trial_id := study._pop_waiting_trial_id()) is not None:
+    popped.append(trial_id)
+print(" ".join(map(str, popped)))
+"""
+
+
+def test_processes_popping_one_sqlite_queue_take_each_trial_once(tmp_path):
+    """The race behind a flaky two-worker sweep: workers taking the same WAITING (enqueued or
+    retried) trial at the same moment each got it and ran it, and another trial never ran.
+    SQLite has no SELECT ... FOR UPDATE; each transaction now holds the write lock from its
+    start. Four processes, 80 enqueued trials: every one popped exactly once (the old storage
+    popped 94 to 104)."""
+    url = f"sqlite:///{tmp_path / 'o.db'}"
+    study = optuna.create_study(study_name="queue", storage=make_storage(url))
+    for x in range(80):
+        study.enqueue_trial({"x": float(x)})
+    start = time.time() + 4  # past the start-up of all four
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", POPPER, url, str(start)], stdout=subprocess.PIPE, env=env
+        )
+        for _ in range(4)
+    ]
+    outs = [p.communicate(timeout=120)[0].split() for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4
+    popped = sorted(int(i) for out in outs for i in out)
+    assert popped == sorted(t._trial_id for t in study.get_trials()), popped
+    assert {t.state for t in study.get_trials()} == {TrialState.RUNNING}
+
+
 # ---------------------------------------------------------------------------------- grpc proxy
 def free_port() -> int:
     import socket

@@ -150,12 +150,13 @@ def make_storage(
     if parsed.kind == "sqlite":
         assert parsed.path is not None
         parsed.path.parent.mkdir(parents=True, exist_ok=True)
-        engine_kwargs = {"connect_args": {"timeout": 60}}
+        # no implicit transactions: `_begin_immediate` opens every one, holding the write lock
+        engine_kwargs = {"connect_args": {"timeout": 60, "isolation_level": None}}
     else:
         engine_kwargs = {"pool_pre_ping": True}
     if pool_size is not None:
         engine_kwargs.update(pool_size=pool_size, max_overflow=0)
-    return _with_schema_retry(
+    storage = _with_schema_retry(
         lambda: RDBStorage(
             parsed.url,
             engine_kwargs=engine_kwargs,
@@ -164,6 +165,23 @@ def make_storage(
             heartbeat_stale_trial_callback=RetryStaleTrial(max_retry),
         )
     )
+    if parsed.kind == "sqlite":
+        import sqlalchemy
+
+        sqlalchemy.event.listen(storage.engine, "begin", _begin_immediate)
+    return storage
+
+
+def _begin_immediate(connection: Any) -> None:
+    """Open a SQLite transaction with the database's write lock (``BEGIN IMMEDIATE``).
+
+    Optuna reads a row ``FOR UPDATE`` and then changes it, e.g. a WAITING trial it sets RUNNING.
+    SQLite has no ``FOR UPDATE``, and Python's sqlite3 begins a transaction only at the first
+    write, so two workers could both read the same WAITING trial and both run it (measured: 4
+    processes popping 80 enqueued trials popped 94 to 104). Holding the lock from the start of
+    each transaction makes the read and the write one step; other workers wait (``timeout``).
+    """
+    connection.exec_driver_sql("BEGIN IMMEDIATE")
 
 
 def load_proxy() -> Any:

@@ -7,9 +7,10 @@ with its own MLflow store: once as it is (runs that differ only in their seed, o
 weight, train as one batched ensemble: ``train_all``) and once with ``VAEDMP_ENSEMBLES=0``
 (every run on its own; the same two worker processes, one torch thread each). Both settings
 train the same runs to the same plateau criterion. Prints the wall time of each, the speed-up,
-the epochs the runs used, and how far the page's numbers of the two runs lie apart (a member of
-an ensemble equals its run alone to float tolerance step by step, but hundreds of epochs may
-carry the rounding further). Target: the ensembles make the experiment >= 2x faster.
+the epochs the runs used, how far the page's numbers of the two runs lie apart (median and
+largest relative gap; a member of an ensemble equals its run alone to float tolerance step by
+step, but hundreds of epochs may carry the rounding further) and whether the page reaches the
+same verdicts. Target: the ensembles make the experiment >= 2x faster.
 
 Full mode takes about 35 min on 2 cores (both settings); ``--mode reduced`` is a smoke run.
 """
@@ -19,6 +20,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -50,11 +53,26 @@ def learning(mode: str, ensembles: bool) -> dict:
     return {"wall": wall, "result": result}
 
 
-def relative_gap(a: dict[str, float], b: dict[str, float]) -> tuple[float, str]:
-    """The largest |a - b| / |b| over the metrics both hold, and its key."""
-    gaps = {k: abs(a[k] - b[k]) / abs(b[k]) for k in a.keys() & b.keys() if b[k]}
+def relative_gaps(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
+    """|a - b| / |b| for each metric both hold (and b is not 0)."""
+    return {k: abs(a[k] - b[k]) / abs(b[k]) for k in sorted(a.keys() & b.keys()) if b[k]}
+
+
+def gap_row(name: str, gaps: dict[str, float]) -> dict:
+    """Median and largest gap of ``gaps``, with the key of the largest."""
     key = max(gaps, key=gaps.__getitem__)
-    return gaps[key], key
+    return {
+        "metrics": name,
+        "n": len(gaps),
+        "median gap": statistics.median(gaps.values()),
+        "largest gap": gaps[key],
+        "where": key,
+    }
+
+
+def verdicts(result: dict) -> list[str]:
+    """The page's verdicts on the paper's claims, in order (its bold words)."""
+    return re.findall(r"\*\*([^*]+)\*\*", result["measured"])
 
 
 def epochs_used(result: dict) -> str:
@@ -82,10 +100,20 @@ def main(argv: list[str] | None = None) -> int:
         for name, run in (("ensembles (default)", on), ("VAEDMP_ENSEMBLES=0", off))
     ]
     print_table(rows, f"vaedmp experiment learning --mode {args.mode}, 2 workers, 1 thread each")
-    gap, key = relative_gap(on["result"]["metrics"], off["result"]["metrics"])
-    print(f"\nlargest relative gap between the two pages' metrics: {gap:.3g} ({key})")
+    gaps = relative_gaps(on["result"]["metrics"], off["result"]["metrics"])
+    means = {k: g for k, g in gaps.items() if k.count("/") == 1}  # mean over movement types
+    gap_rows = [gap_row("means over movement types", means), gap_row("every metric", gaps)]
+    print_table(gap_rows, "relative gaps |ensembles - alone| / alone between the two pages")
+    said = {name: verdicts(run["result"]) for name, run in (("ensembles", on), ("alone", off))}
+    for name, words in said.items():
+        print(f"verdicts on the page, {name}: {', '.join(words)}")
+    print(f"same verdicts: {said['ensembles'] == said['alone']}")
     if not args.no_write:
-        write_results("learning", [*rows, {"largest relative metric gap": gap, "metric": key}])
+        kept = {
+            f"metrics {k}": {m: run["result"]["metrics"][m] for m in means}
+            for k, run in (("ensembles", on), ("alone", off))
+        }
+        write_results("learning", [*rows, *gap_rows, {**said, **kept}])
     verdict(
         "learning",
         f"{speedup:.2f}x faster end to end with ensembles ({args.mode} mode)",

@@ -292,8 +292,9 @@ def ensembles_enabled() -> bool:
     """Whether :func:`train_all` trains runs that differ only in their seed as one ensemble.
 
     On unless ``VAEDMP_ENSEMBLES=0``: on this project's 2-core CPU, 3 seeds of humanoid_5d as
-    one batched model took 2.4x the time of one seed against 3.1x one after another
-    (``benchmarks/bench_ensemble.py``).
+    one batched model took 2.6x the time of one seed with one thread against 3.15x one after
+    another (``benchmarks/bench_ensemble.py``), and the learning experiment ran 1.13x faster end
+    to end (``benchmarks/bench_learning.py``).
     """
     env = os.environ.get("VAEDMP_ENSEMBLES", "1")
     if env not in ("0", "1"):

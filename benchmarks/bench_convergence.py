@@ -17,7 +17,6 @@ turn in one process), alternated.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import print_table, verdict, write_results
+from common import print_table, run_timed, verdict, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICKSTART_TARGET_S = 90.0
@@ -57,17 +56,8 @@ def quickstart(workers: int | None = None) -> dict:
     exe = Path(sys.executable).with_name("vaedmp")
     extra = [] if workers is None else ["--workers", str(workers)]
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        proc = subprocess.run(
-            [str(exe), "quickstart", "--out-dir", str(Path(tmp) / "out"), "--quiet", *extra],
-            cwd=tmp,
-            capture_output=True,
-            text=True,
-        )
-        wall = time.perf_counter() - t0
-        if proc.returncode:
-            sys.stderr.write(proc.stderr[-3000:])
-            raise SystemExit(f"vaedmp quickstart failed with exit code {proc.returncode}")
+        cmd = [str(exe), "quickstart", "--out-dir", str(Path(tmp) / "out"), "--quiet", *extra]
+        wall = run_timed(cmd, cwd=tmp)
         learned = _learned_runs(Path(tmp) / "out" / "mlflow.db")
     return {
         "job": "vaedmp quickstart" + (f" --workers {workers}" if workers else ""),

@@ -26,12 +26,11 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import print_table, verdict, write_results
+from common import print_table, time_it, verdict, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,11 +64,6 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         floor_cfg = _floor_config(args, over)
 
-        def timed(fn) -> float:
-            t0 = time.perf_counter()
-            fn()
-            return time.perf_counter() - t0
-
         runs = {
             ("1 seed, train()", 1): lambda: train(configs[0], progress=False, out_dir=tmp),
             (f"{k} seeds one after another", 1): lambda: [
@@ -88,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         walls: dict[tuple[str, int], list[float]] = {key: [] for key in runs}
         for _ in range(args.repeat):  # rounds alternate the rows, so that drift hits them alike
             for key, fn in runs.items():
-                walls[key].append(timed(fn))
+                walls[key].append(time_it(fn, repeats=1, warmup=0))
     median = {key: statistics.median(v) for key, v in walls.items()}
     one = median[("1 seed, train()", 1)]
     rows = [

@@ -22,15 +22,13 @@ import json
 import os
 import re
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import print_table, verdict, write_results
+from common import print_table, run_timed, verdict, write_results
 
 TARGET = 2.0
 
@@ -43,12 +41,7 @@ def learning(mode: str, ensembles: bool) -> dict:
         out = Path(tmp) / "reports"
         cmd = [str(exe), "experiment", "learning", "--mode", mode, "--out-dir", str(out)]
         cmd += ["--tracking-uri", f"sqlite:///{tmp}/mlflow.db"]
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if proc.returncode:
-            sys.stderr.write(proc.stderr[-3000:])
-            raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
+        wall = run_timed(cmd, cwd=tmp, env=env)
         result = json.loads((out / "learning" / "result.json").read_text())
     return {"wall": wall, "result": result}
 

@@ -58,6 +58,24 @@ def time_it(fn: Callable[[], Any], repeats: int = 20, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
+def run_timed(cmd: Sequence[str], *, cwd: Path | str, env: dict[str, str] | None = None) -> float:
+    """Run ``cmd`` (a command as a user types it) in ``cwd``; its wall seconds.
+
+    Its output is captured; when it fails, the tail of its stderr is printed and the benchmark
+    exits naming the command and its exit code.
+    """
+    import subprocess
+    import sys
+
+    t0 = time.perf_counter()
+    proc = subprocess.run(list(cmd), cwd=cwd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+        sys.stderr.write(proc.stderr[-3000:])
+        raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
+    return wall
+
+
 def _fmt(value: Any) -> str:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return str(value)

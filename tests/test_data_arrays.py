@@ -148,11 +148,23 @@ def test_nan_reports_demonstration_step_and_dim(tmp_path: Path) -> None:
     v = _values()
     v[2, 7, 1] = np.nan
     np.savez(tmp_path / "nan.npz", values=v)
-    with pytest.raises(DataError, match="demonstration 2, step 7, dim 1"):
-        load_arrays(tmp_path / "nan.npz")
+    for n_steps in (None, 30):  # the file's step, not the resampled one
+        with pytest.raises(DataError, match="1 NaN/inf .*demonstration 2, step 7, dim 1") as err:
+            load_arrays(tmp_path / "nan.npz", n_steps=n_steps)
+        assert err.value.path == str(tmp_path / "nan.npz")
     path = _write_csv(tmp_path / "inf.csv", "a,b\n0,1\n1,inf\n")
-    with pytest.raises(DataError, match="demonstration 0, step 1, dim 1"):
-        load_arrays(path)
+    with pytest.raises(DataError, match="column 'b': 'inf' is not a finite number") as err:
+        load_arrays(path, n_steps=30)
+    assert err.value.line == 3
+
+
+def test_a_misspelt_optional_key_is_refused_other_arrays_are_not(tmp_path: Path) -> None:
+    for key, known in (("label", "labels"), ("DT", "dt"), ("jointnames", "joint_names")):
+        np.savez(tmp_path / "typo.npz", values=_values(), **{key: np.array(0.1)})
+        with pytest.raises(DataError, match=f"key '{key}' .*did you mean '{known}'"):
+            load_arrays(tmp_path / "typo.npz")
+    np.savez(tmp_path / "extra.npz", values=_values(), ee_path=np.zeros((3, 12, 3)))
+    assert load_arrays(tmp_path / "extra.npz").values.shape == (3, 12, 4)
 
 
 def test_csv_non_numeric_cell_names_file_and_line(tmp_path: Path) -> None:

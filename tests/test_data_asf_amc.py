@@ -263,6 +263,47 @@ def test_asf_errors(tmp_path):
     assert "truncated" in e.message or "hierarchy" in e.message
 
 
+def _line_of(text, needle):
+    return [i for i, t in enumerate(text.splitlines(), 1) if needle in t][0]
+
+
+def test_asf_tree_errors_name_the_bone_and_line(tmp_path):
+    orphan = ASF_BONES + (
+        "  begin\n     id 6\n     name orphan\n     direction 1 0 0\n     length 1\n"
+        "     axis 0 0 0  XYZ\n    dof rx\n    limits (-10.0 10.0)\n  end\n"
+    )
+
+    def skeleton(bones, hierarchy):
+        return asf_text("VICON", "test", bones, hierarchy)
+
+    text = skeleton(orphan, ASF_HIERARCHY)  # defined in :bonedata, never in :hierarchy
+    e = _asf_error(tmp_path, text)
+    assert "'orphan' is not below the root" in e.message
+    assert e.line == _line_of(text, "name orphan") - 2  # its begin line
+    looped = ASF_HIERARCHY.replace("  end\n", "    ltibia orphan\n    orphan lfemur\n  end\n")
+    text = skeleton(orphan, looped)  # a loop back to lfemur: a second parent
+    e = _asf_error(tmp_path, text)
+    assert "bone 'lfemur' has a second parent 'orphan'" in e.message
+    assert e.line == _line_of(text, "orphan lfemur")
+    text = skeleton(orphan, ASF_HIERARCHY.replace("  end\n", "    orphan orphan\n  end\n"))
+    assert "'orphan' is not below the root" in _asf_error(tmp_path, text).message  # a self-loop
+    text = ASF.replace("axis 0 0 20  XYZ", "axis 0 0 20  XYQ", 1)
+    e = _asf_error(tmp_path, text)
+    assert "axis order 'XYQ'" in e.message and e.line == _line_of(text, "XYQ")
+    text = ASF.replace("  angle deg", "  angle grad")
+    e = _asf_error(tmp_path, text)
+    assert "units angle" in e.message and e.line == _line_of(text, "angle grad")
+
+
+def test_limits_in_the_asf_unit_whatever_the_amc_says(files):
+    """An AMC in radians with an ASF in degrees: the limits stay the ASF's degrees."""
+    rad = amc(random_frames()).replace(":DEGREES", ":RADIANS")
+    (files / "07_03.amc").write_text(rad)
+    d = mocap.load_mocap([files / "07_03.amc"], n_steps=5)
+    j = d.joint_names.index("ltibia_rx")
+    np.testing.assert_allclose(d.joint_limits[j], np.deg2rad([-10.0, 170.0]))
+
+
 def _twin(v):  # the same Acclaim rotation rx ry rz (M = Rz Ry Rx): (rx + 180, 180 - ry, rz + 180)
     return [v[0] + 180, 180 - v[1], v[2] + 180 - 360]
 

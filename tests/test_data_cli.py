@@ -58,9 +58,22 @@ def test_data_show_user_arrays_in_process(tmp_path: Path, capsys: pytest.Capture
     text = capsys.readouterr().out
     assert "N=4 demonstrations x T=15 steps x D=3 dims" in text
     assert "no pose spec" in text
+    assert "assumed" not in text  # dt=0.1 was given
     assert f"wrote {out / 'trajectories.png'}" in text
     _assert_image(out / "trajectories.png")
     assert not (out / "poses.png").exists()
+
+
+def test_data_show_names_the_channels_it_left_out(tmp_path: Path, capsys) -> None:
+    code = main(
+        ["data", "show", str(CMU_BVH), "--out-dir", str(tmp_path), "--cache-dir",
+         str(tmp_path / "c"), "--n-steps", "10", "-s", 'drop_joints=["LeftHip"]']
+    )  # fmt: skip
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "left out   24 (never move): LHipJoint_Zrotation" in text
+    assert "left out   1 (drop_joints): LeftHip" in text
+    assert "D=63 dims" in text  # 66 moving channels less LeftHip's 3
 
 
 def test_old_flag_spellings_still_work_with_one_deprecation_line_each(
@@ -120,6 +133,8 @@ def test_data_show_cmu_bvh_console_script(tmp_path: Path) -> None:
     res = _run(["data", "show", str(CMU_BVH), "--n-steps", "40"], tmp_path)
     assert res.returncode == 0, res.stderr
     assert "N=1 demonstrations x T=40 steps" in res.stdout
+    # the 24 channels that never move in this file are named, not dropped in silence
+    assert "left out   24 (never move): LHipJoint_Zrotation" in res.stdout
     out = tmp_path / "outputs" / "data" / "131_01"
     _assert_image(out / "trajectories.png")
     _assert_image(out / "poses.png")

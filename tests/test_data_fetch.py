@@ -19,8 +19,8 @@ NAMES = ["07.asf", "07_01.amc", "07_02.amc"]
 def server(tmp_path):
     """(base URL, payload, requests, faults): ``faults[name]`` makes the server misbehave for a
     file: "truncated" (announces 100000 bytes, sends 50), "empty" (200, Content-Length 0),
-    "empty-close" (200, no Content-Length, no body); ``faults["HEAD"] = "unsupported"`` answers
-    HEAD with 501."""
+    "empty-close" (200, no Content-Length, no body), "chunked-cut" (a chunked body: one whole chunk of 70000
+    bytes, then the connection drops inside the next); ``faults["HEAD"] = "unsupported"`` answers HEAD with 501."""
     root = tmp_path / "srv"
     (root / "subjects" / "07").mkdir(parents=True)
     payload = {
@@ -45,6 +45,16 @@ def server(tmp_path):
                 self.end_headers()
                 if self.command == "GET":
                     self.wfile.write(b"x" * 50)
+                self.close_connection = True
+                return True
+            if fault == "chunked-cut":  # a chunked body whose connection drops mid-chunk
+                self.protocol_version = "HTTP/1.1"
+                self.send_response(200)
+                self.send_header("Transfer-Encoding", "chunked")
+                self.end_headers()
+                if self.command == "GET":
+                    self.wfile.write(b"%x\r\n%s\r\n" % (70000, b"y" * 70000))
+                    self.wfile.write(b"%x\r\n%s" % (5000, b"y" * 1200))
                 self.close_connection = True
                 return True
             if fault in ("empty", "empty-close"):
@@ -136,6 +146,32 @@ def test_truncated_body_is_refused_and_not_kept(server, tmp_path):
     assert (dest / "07_01.amc").read_bytes() == payload["07_01.amc"]
 
 
+def test_chunked_body_cut_off_is_refused_and_the_rest_still_fetched(server, tmp_path):
+    base, payload, _, faults = server
+    faults["07_01.amc"] = "chunked-cut"
+    dest = tmp_path / "out"
+    seen = []
+    with pytest.raises(
+        FetchError, match=r"closed after 70000 bytes, in the middle of a chunked body.*07_01"
+    ) as info:
+        fetch_cmu(7, [1, 2], dest, base_url=base, report=seen.append)
+    assert [r.status for r in info.value.results] == ["wrote", "failed", "wrote"]
+    assert _listing(dest) == ["07.asf", "07_02.amc"]  # nothing of 07_01, no temp file
+
+
+def test_downloads_get_the_umask_mode_not_mkstemp_0600(server, tmp_path):
+    import os
+    import stat
+
+    base, _, _, _ = server
+    old = os.umask(0o022)
+    try:
+        results = fetch_cmu(7, [1], tmp_path / "out", base_url=base)
+    finally:
+        os.umask(old)
+    assert {stat.S_IMODE(r.path.stat().st_mode) for r in results} == {0o644}
+
+
 @pytest.mark.parametrize("fault", ["empty", "empty-close"])
 def test_empty_200_is_refused(server, tmp_path, fault):
     base, _, _, faults = server
@@ -214,6 +250,13 @@ def test_bad_arguments(tmp_path):
         fetch_cmu(0, [1], tmp_path)
     with pytest.raises(ConfigError):
         fetch_cmu(7, [1], tmp_path, formats=("bvh",))
+    for timeout in (0, -1.0):
+        with pytest.raises(ConfigError, match="'timeout'"):
+            fetch_cmu(7, [1], tmp_path, timeout=timeout)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    with pytest.raises(ConfigError, match="'out_dir'.*a folder"):
+        fetch_cmu(7, [1], a_file)
 
 
 BAD_TEMPLATES = [

@@ -136,3 +136,18 @@ def test_save_and_load_keep_the_ground_truth(kuka: Demonstrations, tmp_path) -> 
     np.testing.assert_array_equal(back.extras["test_joints"], kuka.extras["test_joints"])
     assert back.meta["test_goals"] == kuka.meta["test_goals"]
     assert back.pose == {"kind": "kr5"}
+
+
+@pytest.mark.parametrize(
+    ("options", "needle"),
+    [
+        ({"start": [0.9]}, "start must be a finite"),
+        ({"start": "p0"}, "start must be a finite"),
+        ({"goals": "p1"}, "goals must be"),
+        ({"goals": [[0.8, "x"]]}, "goal 1 must be a finite"),
+        ({"goals": {"a": [0.8, 0.1, 0.2]}}, "goal 'a' must be a finite"),
+    ],
+)
+def test_bad_start_and_goals_are_one_line_errors(options, needle) -> None:
+    with pytest.raises(DataError, match=needle):
+        load_kuka(n_steps=10, test_goals=False, **options)

@@ -318,3 +318,75 @@ def test_asf_and_amc_files_through_the_factory(tmp_path: Path) -> None:
     hip, knee = names.index("lfemur"), names.index("ltibia")
     seg = np.linalg.norm(pts[:, knee] - pts[:, hip], axis=1)
     assert np.ptp(seg) < 1e-9 and seg[0] > 0
+
+
+def _leg_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "legs"
+    folder.mkdir()
+    (folder / "07.asf").write_text(ASF)
+    (folder / "07_01.amc").write_text(_amc(30, 0.0))
+    return folder
+
+
+def test_the_cache_sees_an_edit_of_the_skeleton_an_amc_finds_beside_it(tmp_path: Path) -> None:
+    """The .asf is read but not named by the source: editing it must rebuild the entry."""
+    folder, cache = _leg_folder(tmp_path), tmp_path / "cache"
+    before = load_demonstrations(str(folder / "07_01.amc"), n_steps=8, cache_dir=cache)
+    moves = {"movements": {"walking": ["07_01"]}}
+    by_moves = load_demonstrations(str(folder), n_steps=8, cache_dir=cache, **moves)
+    (folder / "07.asf").write_text(ASF.replace("length 0.45", "length 1.0"))
+    after = load_demonstrations(str(folder / "07_01.amc"), n_steps=8, cache_dir=cache)
+    assert before.pose["scale_to_metres"] == pytest.approx(0.0254 / 0.45)
+    assert after.pose["scale_to_metres"] == pytest.approx(0.0254)
+    again = load_demonstrations(str(folder), n_steps=8, cache_dir=cache, **moves)
+    assert by_moves.pose["scale_to_metres"] != again.pose["scale_to_metres"]
+
+
+def test_the_cache_sees_an_edit_of_a_deepmimic_clip_given_as_a_path(tmp_path: Path) -> None:
+    import json
+
+    from vaedmp.data.deepmimic import _clip_files
+
+    clip = tmp_path / "myclip.txt"
+    data = json.loads(_clip_files()["walk"].read_text())
+    clip.write_text(json.dumps(data))
+    first = load_demonstrations("deepmimic", clips=[str(clip)], n_steps=8, cache_dir=tmp_path)
+    for frame in data["Frames"]:
+        frame[0] *= 2  # every frame lasts twice as long
+    clip.write_text(json.dumps(data))
+    second = load_demonstrations("deepmimic", clips=[str(clip)], n_steps=8, cache_dir=tmp_path)
+    assert second.dt == pytest.approx(2 * first.dt)
+
+
+def test_a_folder_s_only_subject_skeleton_is_not_lent_to_another_subject(tmp_path: Path) -> None:
+    folder = _leg_folder(tmp_path)
+    (folder / "74_03.amc").write_text(_amc(20, 0.5))  # subject 74, whose 74.asf is missing
+    with pytest.raises(DataError, match=r"74_03\.amc.*no skeleton for this AMC file"):
+        load_demonstrations(str(folder), n_steps=8, cache_dir=tmp_path / "c")
+    (folder / "74_03.amc").unlink()
+    generic = tmp_path / "generic"
+    generic.mkdir()
+    (generic / "skel.asf").write_text(ASF)  # a skeleton named for no subject is shared
+    (generic / "run.amc").write_text(_amc(20, 0.5))
+    assert load_demonstrations(str(generic), n_steps=8, cache_dir=tmp_path / "c").n_demos == 1
+
+
+def test_movements_find_the_zero_padded_files_fetch_cmu_writes(tmp_path: Path) -> None:
+    folder = _leg_folder(tmp_path)
+    d = load_demonstrations(
+        str(folder), n_steps=8, cache_dir=tmp_path / "c", movements={"walking": ["7_1"]}
+    )
+    assert d.sources == [f"mocap:{folder.resolve() / '07_01.amc'}"]
+
+
+@pytest.mark.parametrize(
+    ("source", "options", "key"),
+    [
+        ("deepmimic", {"classes": "walking"}, "'classes'"),
+        ("deepmimic", {"clips": "walk"}, "'clips'"),
+        (str(CMU_BVH), {"labels": "walk"}, "'labels'"),
+    ],
+)
+def test_a_string_for_a_list_of_names_is_refused_not_split(tmp_path, source, options, key):
+    with pytest.raises(ConfigError, match=rf"{key} = '\w+': expected a list of names"):
+        load_demonstrations(source, n_steps=8, cache_dir=tmp_path, **options)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import logging
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -119,6 +122,22 @@ def test_time_split(tiny_demos):
     assert np.allclose(dm.stats[0], tiny_demos.values[:, :t_cut].reshape(-1, 4).mean(0))
     with pytest.raises(DataError, match="l_sub=8"):
         MotionDataModule(demos=tiny_demos, l_sub=8, split="time", val_fraction=0.3).setup()
+
+
+def test_no_demonstration_to_hold_out_is_a_warning_naming_the_fix(tiny_demos, caplog):
+    one_each = replace(tiny_demos, labels=[f"clip{i}" for i in range(tiny_demos.n_demos)])
+    for split in ("demo", "leave_one_out"):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="vaedmp.data.datamodule"):
+            dm = MotionDataModule(demos=one_each, l_sub=5, split=split, val_fraction=0.34)
+            dm.setup()
+        assert dm.val_set is None
+        assert "no validation split" in caplog.text and "labels" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="vaedmp.data.datamodule"):
+        MotionDataModule(demos=one_each, l_sub=5, val_fraction=0.0).setup()  # none was asked
+        MotionDataModule(demos=tiny_demos, l_sub=5, val_fraction=0.34).setup()
+    assert "no validation split" not in caplog.text
 
 
 def test_too_short_demonstrations_name_l_sub_and_t():

@@ -7,6 +7,7 @@ the CLI can print it in one line and exit non-zero without a traceback.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 
 class VaedmpError(Exception):
@@ -41,6 +42,23 @@ class ConfigError(VaedmpError):
         self.value = value
         self.expected = expected
         super().__init__(f"config key {key!r} = {value!r}: expected {expected}")
+
+
+def check_names(key: str, value: Any, example: str) -> list[str] | None:
+    """``value`` as a list of names (None stays None), for ``clips``, ``labels`` and the like.
+
+    A lone string is refused, not split into its characters.
+
+    Raises:
+        ConfigError: a string, or not a list of strings; ``example`` shows a valid value.
+    """
+    if value is None:
+        return None
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+        raise ConfigError(key, value, f"a list of names, e.g. {example}")
+    if not all(isinstance(v, str) for v in value):
+        raise ConfigError(key, value, f"a list of names (strings), e.g. {example}")
+    return list(value)
 
 
 def read_text(

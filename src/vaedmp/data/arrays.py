@@ -45,6 +45,7 @@ Shapes: N demonstrations, T steps, D dimensions.
 from __future__ import annotations
 
 import csv
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -206,6 +207,14 @@ def _as_demos(arr: np.ndarray, path: Path, key: str) -> list[np.ndarray]:
             "at least 2 steps (T >= 2) and one dimension (D >= 1)",
             path,
         )
+    bad = ~np.isfinite(arr.astype(np.float64))
+    if bad.any():
+        i, t_i, j = np.argwhere(bad)[0]
+        raise DataError(
+            f"{key!r} holds {int(bad.sum())} NaN/inf entries (the first at demonstration {i}, "
+            f"step {t_i}, dim {j} of the file's array); expected finite numbers",
+            path,
+        )
     return [a.astype(np.float64) for a in arr]
 
 
@@ -244,10 +253,34 @@ def _scalar(x: object, key: str, path: Path) -> float:
     return float(arr.reshape(-1)[0])
 
 
+_KEYS = ("values", "labels", "joint_names", "dt", "joint_limits")
+
+
+def _check_keys(keys: list[str], path: Path) -> None:
+    """Refuse a key that misspells an optional one (``label``, ``DT``, ``Labels``).
+
+    Left out silently, ``label`` would label every demonstration with the file's stem and
+    ``DT`` would leave dt at its default. Other extra arrays are the user's own and are ignored.
+    """
+    import difflib
+
+    for k in keys:
+        if k in _KEYS:
+            continue
+        close = difflib.get_close_matches(k.lower(), _KEYS[1:], n=1, cutoff=0.75)
+        if close:
+            raise DataError(
+                f"key {k!r} is not one this reader knows: did you mean {close[0]!r}? (known: "
+                f"{', '.join(_KEYS)})",
+                path,
+            )
+
+
 def _pick_values(keys: list[str], get, path: Path) -> list[np.ndarray]:
+    _check_keys(keys, path)
     if "values" in keys:
         return _as_demos(get("values"), path, "values")
-    others = [k for k in keys if k not in ("labels", "joint_names", "dt", "joint_limits")]
+    others = [k for k in keys if k not in _KEYS[1:]]
     if len(others) != 1:
         raise DataError(
             f"no 'values' key and {len(others)} candidate arrays {others}; expected a 'values' "
@@ -391,6 +424,10 @@ def _read_csv(path: Path) -> dict:
                 raise DataError(
                     f"column {header[j]!r}: {cell!r} is not a number", path, line
                 ) from None
+            if not math.isfinite(vals[-1]):
+                raise DataError(
+                    f"column {header[j]!r}: {cell!r} is not a finite number", path, line
+                )
         steps[demo].append(vals)
         if "time" in col:
             cell = row[col["time"]].strip()

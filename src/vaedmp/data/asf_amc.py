@@ -40,6 +40,13 @@ def _axis_frame(angles_deg: list[float], order: str, angle_unit: str) -> np.ndar
     return c
 
 
+def _axis_order(order: str, path: Path, line: int) -> str:
+    """An ``axis`` line's rotation order: a permutation of XYZ."""
+    if sorted(order.upper()) != ["X", "Y", "Z"]:
+        raise DataError(f"axis order {order!r}: expected a permutation of XYZ", path, line)
+    return order
+
+
 def _lines(path: Path, what: str) -> list[str]:
     return read_text(path, f"{what} file", errors="replace").splitlines()
 
@@ -67,6 +74,7 @@ class _AsfParser:
         self.root_axis, self.root_orientation = "XYZ", [0.0, 0.0, 0.0]
         self.bones: dict[str, dict] = {}
         self.children: dict[str, list[str]] = {}
+        self.parent: dict[str, str] = {}
         self.current: dict | None = None
         self.pending_limits = 0
 
@@ -97,7 +105,14 @@ class _AsfParser:
         if key == "length":
             self.length_unit = _floats(parts[1:], 1, "length unit", self.path, no)[0]
         elif key == "angle":
-            self.angle_unit = "rad" if parts[1].lower().startswith("rad") else "deg"
+            unit = parts[1].lower() if len(parts) > 1 else ""
+            if unit not in ("deg", "degree", "degrees", "rad", "radian", "radians"):
+                raise DataError(
+                    f"units angle: {' '.join(parts[1:]) or '(none)'!r}; expected deg or rad",
+                    self.path,
+                    no,
+                )
+            self.angle_unit = unit[:3]
 
     def root(self, key: str, parts: list[str], no: int) -> None:
         if key == "order":
@@ -108,7 +123,7 @@ class _AsfParser:
                     f"root order: unknown dof {bad[0]!r}; expected {_DOFS}", self.path, no
                 )
         elif key == "axis":
-            self.root_axis = parts[1] if len(parts) > 1 else "XYZ"
+            self.root_axis = _axis_order(parts[1] if len(parts) > 1 else "XYZ", self.path, no)
         elif key == "orientation":
             self.root_orientation = _floats(parts[1:], 3, "root orientation", self.path, no)
 
@@ -131,7 +146,7 @@ class _AsfParser:
         elif key == "axis":
             current["axis"] = (
                 _floats(parts[1:4], 3, "axis", path, no),
-                parts[4] if len(parts) > 4 else "XYZ",
+                _axis_order(parts[4] if len(parts) > 4 else "XYZ", path, no),
             )
         elif key == "dof":
             dof = [p.lower() for p in parts[1:]]
@@ -176,7 +191,31 @@ class _AsfParser:
         for child in parts[1:]:
             if child not in self.bones:
                 raise DataError(f"hierarchy: unknown bone {child!r}", self.path, no)
+            if child in self.parent:
+                raise DataError(
+                    f"hierarchy: bone {child!r} has a second parent {parts[0]!r} (its first: "
+                    f"{self.parent[child]!r}); a skeleton is a tree",
+                    self.path,
+                    no,
+                )
+            self.parent[child] = parts[0]
             self.children.setdefault(parts[0], []).append(child)
+
+    def check_tree(self) -> None:
+        """Every bone of ``:bonedata`` hangs below the root (no orphans, no loops)."""
+        reached, todo = set(), ["root"]
+        while todo:
+            kids = self.children.get(todo.pop(), [])
+            reached.update(kids)
+            todo.extend(kids)
+        for name, bone in self.bones.items():
+            if name not in reached:
+                raise DataError(
+                    f"bone {name!r} is not below the root in ':hierarchy' (missing there, or in "
+                    "a loop)",
+                    self.path,
+                    bone["line"],
+                )
 
 
 def _reversed_rotations(dof: list[str]) -> list[str]:
@@ -196,7 +235,8 @@ def read_asf(path: str | Path) -> Skeleton:
 
     Raises:
         DataError (file and line): unknown sections or keywords, bad numbers, fewer limits lines
-        than dofs, a bone in the hierarchy that was never defined, no hierarchy below the root.
+        than dofs, an unknown angle unit or axis order, a bone in the hierarchy that was never
+        defined, a bone not below the root (or with two parents), no hierarchy below the root.
     """
     path = Path(path)
     lines = _lines(path, "ASF")
@@ -209,6 +249,7 @@ def read_asf(path: str | Path) -> Skeleton:
         raise DataError("truncated ASF: bone block without 'end'", path, asf.current["line"])
     if "root" not in asf.children:
         raise DataError("no ':hierarchy' below 'root'", path, len(lines))
+    asf.check_tree()
     return _asf_skeleton(asf)
 
 

@@ -10,7 +10,11 @@ small models: measured ~0.3 ms a step).
 :class:`MotionDataModule` loads a source, splits it by demonstration (stratified by movement type,
 at least one training demonstration per type) or by time (training subsequences from the first
 part of every demonstration, validation ones from the rest), and normalises everything with the
-*training* statistics. It has the method names of a LightningDataModule (``setup``,
+*training* statistics. A split by time holds out the later steps as the subsequences to fit, not
+as unseen data: a batch still carries its whole demonstration (``demo``, which MLP_w reads, eq. 22)
+and its last frame as the goal, in training as at generation. Its validation error measures how
+well the latent dynamics fit the later steps of a demonstration the model is given; for error on
+unseen demonstrations use ``split: demo`` or ``leave_one_out``. It has the method names of a LightningDataModule (``setup``,
 ``train_dataloader``, ``val_dataloader``) without importing Lightning.
 
 Shapes: N demonstrations, M subsequences, B batch, L = l_sub, T steps, D joints.
@@ -18,6 +22,7 @@ Shapes: N demonstrations, M subsequences, B batch, L = l_sub, T steps, D joints.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -30,6 +35,8 @@ from torch import Tensor
 from vaedmp.data.batch import Batch
 from vaedmp.data.demos import Demonstrations
 from vaedmp.errors import ConfigError, DataError, VaedmpError
+
+log = logging.getLogger(__name__)
 
 Split = Literal["demo", "time", "leave_one_out"]
 SPLITS = ("demo", "time", "leave_one_out")
@@ -276,7 +283,9 @@ class MotionDataModule:
         split: ``"demo"`` (whole demonstrations held out, stratified by label),
             ``"leave_one_out"`` (one demonstration of each movement type held out; ignores
             ``val_fraction``) or ``"time"``
-            (the last ``val_fraction`` of every demonstration held out).
+            (the last ``val_fraction`` of every demonstration held out; see the module).
+            A demonstration split logs a warning when no type has two demonstrations to
+            hold one out.
         val_fraction: share of demonstrations (or steps) for validation; 0 disables validation.
         seed: seed of the split and of the per-epoch shuffling.
         options: extra keyword options of the source loader (e.g. ``classes``).
@@ -349,6 +358,15 @@ class MotionDataModule:
                 train_idx, val_idx = split_leave_one_out(raw.labels, self.seed)
             t_cut = t
             train_frames = raw.values[train_idx]  # (N_train, T, D)
+            wanted = self.split == "leave_one_out" or self.val_fraction > 0
+            if wanted and not len(val_idx):
+                log.warning(
+                    "data: no validation split (split %s): every movement type of %s has one "
+                    "demonstration, which it keeps for training; label the demonstrations by "
+                    "movement type (data option labels) or use split: time",
+                    self.split,
+                    raw.name,
+                )
         else:
             train_idx = val_idx = np.arange(n, dtype=np.int64)
             t_cut = time_cut(t, self.l_sub, self.val_fraction) if self.val_fraction > 0 else t

@@ -41,7 +41,7 @@ from vaedmp.data.resample import (
     rotvec_continuity,
     uniform_grid,
 )
-from vaedmp.errors import DataError, read_text
+from vaedmp.errors import DataError, check_names, read_text
 
 FRAME_WIDTH = 44
 
@@ -376,6 +376,8 @@ def load_deepmimic(
         raise DataError(f"n_steps must be an integer >= 2, got {n_steps!r}", "deepmimic")
     if int(windows) != windows or windows < 1:
         raise DataError(f"windows must be an integer >= 1, got {windows!r}", "deepmimic")
+    clips = check_names("clips", clips, "[walk, run]")
+    classes = check_names("classes", classes, "[walking, kicking]")
     loaded = _selected_clips(clips, classes)
 
     values, labels, sources, durations = [], [], [], []

@@ -10,15 +10,16 @@ Shapes: N demonstrations, T steps, D dimensions (joints).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -195,11 +196,21 @@ class Demonstrations:
         lines = [
             f"data set   {self.name}",
             f"shape      N={n} demonstrations x T={t} steps x D={d} dims",
-            f"dt         {self.dt:.6g} s  (duration {self.dt * (t - 1):.3f} s)",
+            f"dt         {self.dt:.6g} s  (duration {self.dt * (t - 1):.3f} s)"
+            + (
+                "; assumed: neither the file nor the options give dt"
+                if self.meta.get("dt_assumed")
+                else ""
+            ),
             f"hash       {self.content_hash()}",
         ]
         counts = {c: self.labels.count(c) for c in self.classes}
         lines.append("labels     " + ", ".join(f"{c} ({k})" for c, k in counts.items()))
+        for key, why in (("dropped_constant", "never move"), ("dropped_joints", "drop_joints")):
+            left_out = self.meta.get(key) or []
+            if left_out:
+                shown = ", ".join(left_out[:12]) + (", ..." if len(left_out) > 12 else "")
+                lines.append(f"left out   {len(left_out)} ({why}): {shown}")
         lo, hi = self.values.min((0, 1)), self.values.max((0, 1))
         lines.append(f"{'joint':<28}{'min':>10}{'max':>10}{'limits':>22}")
         for j, name in enumerate(self.joint_names):
@@ -270,19 +281,34 @@ class Demonstrations:
             raise DataError(f"not a vaedmp demonstrations file ({exc})", path) from exc
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+@contextlib.contextmanager
+def atomic_file(path: Path, suffix: str = "") -> Iterator[BinaryIO]:
+    """A binary file handle whose content replaces ``path`` only when the block succeeds.
+
+    The bytes go to a temp file beside ``path`` (``.<name>.<random><suffix>``), are synced and
+    renamed over ``path``: readers see the old file or the whole new one, and a failed block
+    leaves no temp file. The file gets the mode a new file gets under the umask (``mkstemp``
+    alone would make it 0600, unreadable for the others sharing a data folder).
+    """
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one."""
+    with atomic_file(path) as fh:
+        fh.write(data)
 
 
 def most_moving_joints(values: np.ndarray, n: int) -> list[int]:

@@ -21,10 +21,8 @@ mocap.cs.cmu.edu, created with funding from NSF EIA-0196217.
 from __future__ import annotations
 
 import http.client
-import os
 import re
 import string
-import tempfile
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -33,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
+from vaedmp.data.demos import atomic_file
 from vaedmp.errors import ConfigError, VaedmpError
 
 CMU_BASE_URL = "http://mocap.cs.cmu.edu/subjects/{subject:02d}/"
@@ -111,15 +110,30 @@ def check_base_url(base_url: str, key: str = "base_url") -> str:
     return base_url
 
 
+def _truncated(url: str, got: int, announced: int | None, left: int | None) -> VaedmpError:
+    """The error for a body that ended early.
+
+    ``announced`` is the Content-Length (None: not given), ``left`` the bytes the HTTP layer
+    still expected (None in a chunked body that broke off).
+    """
+    if announced is None and left is not None:
+        announced = got + left
+    if announced is None:
+        return VaedmpError(
+            f"download failed: truncated, the connection closed after {got} bytes, in the "
+            f"middle of a chunked body, from {url}"
+        )
+    return VaedmpError(
+        f"download failed: truncated, received {got} of the {announced} bytes "
+        f"announced (Content-Length) from {url}"
+    )
+
+
 def _failure(url: str, exc: Exception) -> VaedmpError:
     if isinstance(exc, urllib.error.HTTPError):
         return VaedmpError(f"download failed: HTTP {exc.code} {exc.reason} for {url}")
     if isinstance(exc, http.client.IncompleteRead):
-        got, left = len(exc.partial), exc.expected
-        return VaedmpError(
-            f"download failed: truncated, received {got} of the {got + left} bytes "
-            f"announced (Content-Length) from {url}"
-        )
+        return _truncated(url, len(exc.partial), None, exc.expected)
     if isinstance(exc, http.client.HTTPException):
         return VaedmpError(f"download failed: broken HTTP response from {url} ({exc!r})")
     reason = getattr(exc, "reason", exc)
@@ -150,13 +164,15 @@ def _stream(url: str, fh: BinaryIO, timeout: float) -> tuple[int, int | None]:
 
     The bytes received are verified non-zero and equal to the announced size.
     """
-    received = 0
+    received, expected = 0, None
     try:
         with urllib.request.urlopen(url, timeout=timeout) as resp:
             expected = _length(resp)
             while chunk := resp.read(1 << 16):
                 fh.write(chunk)
                 received += len(chunk)
+    except http.client.IncompleteRead as exc:
+        raise _truncated(url, received + len(exc.partial), expected, exc.expected) from exc
     except _NET_ERRORS as exc:
         raise _failure(url, exc) from exc
     if received == 0:
@@ -171,17 +187,8 @@ def _stream(url: str, fh: BinaryIO, timeout: float) -> tuple[int, int | None]:
 
 def _download(url: str, dest: Path, timeout: float) -> tuple[int, int | None]:
     """Download ``url`` to a temp file beside ``dest``, verify it, rename it (see _stream)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            sizes = _stream(url, fh, timeout)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, dest)
-        return sizes
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_file(dest, suffix=".part") as fh:
+        return _stream(url, fh, timeout)
 
 
 def _announced(url: str, timeout: float) -> int | None:
@@ -257,7 +264,8 @@ def fetch_cmu(
         One :class:`Fetched` per requested file (all ``wrote`` or ``skipped``).
 
     Raises:
-        ConfigError: a bad subject, trial, format or ``base_url`` pattern (nothing is written).
+        ConfigError: a bad subject, trial, format, timeout, destination (a file) or ``base_url``
+            pattern (nothing is written).
         FetchError: some files failed (an HTTP error, an unreachable server, an empty or
             truncated body), after every file was tried; it names the first failure's URL.
         VaedmpError: the folder index (``trials=None``) cannot be read.
@@ -269,6 +277,11 @@ def fetch_cmu(
         raise ConfigError("formats", formats, f"a non-empty subset of {FORMATS}")
     if trials is not None and any(not isinstance(t, int) or t < 1 for t in trials):
         raise ConfigError("trials", trials, "positive trial numbers")
+    if not timeout > 0:
+        raise ConfigError("timeout", timeout, "seconds per request, > 0")
+    dest = Path(dest)
+    if dest.exists() and not dest.is_dir():
+        raise ConfigError("out_dir", str(dest), "a folder (this is a file)")
     url = check_base_url(base_url).format(subject=subject)
     if not url.endswith("/"):
         url += "/"
@@ -280,7 +293,6 @@ def fetch_cmu(
         if trials is None:
             trials = list_trials(subject, base_url, timeout)
         names += [f"{subject:02d}_{t:02d}.{f}" for t in trials for f in per_trial]
-    dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     results = []
     for name in names:

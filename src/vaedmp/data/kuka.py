@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -285,16 +285,28 @@ def ik_line(
 def _named_goals(goals, default: Mapping[str, tuple[float, float]]) -> dict[str, np.ndarray]:
     if goals is None:
         goals = default
+    if isinstance(goals, (str, bytes)) or not isinstance(goals, (Mapping, list, tuple)):
+        raise DataError(
+            f"goals must be {{label: (x, y)}} or a list of (x, y) points, got {goals!r}", "kuka"
+        )
     if isinstance(goals, Mapping):
-        named = {str(k): np.asarray(v, dtype=np.float64) for k, v in goals.items()}
+        named = {str(k): _point(v, f"goal {k!r}") for k, v in goals.items()}
     else:
-        named = {f"g{i + 1}": np.asarray(v, dtype=np.float64) for i, v in enumerate(goals)}
+        named = {f"g{i + 1}": _point(v, f"goal {i + 1}") for i, v in enumerate(goals)}
     if not named:
         raise DataError("goals must name at least one (x, y) point", "kuka")
-    for k, v in named.items():
-        if v.shape != (2,) or not np.all(np.isfinite(v)):
-            raise DataError(f"goal {k!r} must be a finite (x, y) pair, got {v.tolist()}", "kuka")
     return named
+
+
+def _point(value: Any, what: str) -> np.ndarray:
+    """A finite (x, y) pair in metres, or a DataError naming ``what``."""
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        v = None
+    if v is None or v.shape != (2,) or not np.all(np.isfinite(v)):
+        raise DataError(f"{what} must be a finite (x, y) pair in metres, got {value!r}", "kuka")
+    return v
 
 
 def load_kuka(
@@ -320,7 +332,7 @@ def load_kuka(
         meta ``p0``, ``goals``, ``z``, ``test_goals``.
     """
     named = _named_goals(goals, KR5_GOALS)
-    p0 = np.asarray(start, dtype=np.float64)
+    p0 = _point(start, "start")
     q0 = ik_point([*p0, KR5_Z])  # (6,) one start configuration shared by every line
     values = np.stack([ik_line(p0, g, n_steps, seed=q0) for g in named.values()])  # (N, T, 6)
     extras = {"ee_path": np.stack([kr5_fk(v)[:, -1] for v in values])}  # (N, T, 3)

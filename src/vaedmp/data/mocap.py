@@ -33,7 +33,7 @@ import numpy as np
 
 from vaedmp.data.demos import Demonstrations
 from vaedmp.data.resample import euler_continuity, euler_twin_map, resample_linear_at, uniform_grid
-from vaedmp.errors import DataError
+from vaedmp.errors import DataError, check_names
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 #: channel name (lower case) -> (kind, axis); BVH names and ASF dof names.
@@ -235,6 +235,18 @@ def skeleton_bones(pose: dict[str, Any]) -> list[tuple[int, int]]:
 
 
 # ---------------------------------------------------------------------- loading
+def _skeleton_candidates(amc: Path) -> list[Path]:
+    return [amc.with_suffix(".asf"), amc.with_name(amc.stem.split("_")[0] + ".asf")]
+
+
+def skeleton_of(amc: str | Path) -> Path | None:
+    """The ``.asf`` an ``.amc`` file finds beside it; None when there is none.
+
+    ``<stem>.asf``, else its subject's ``<subject>.asf`` (``07_01.amc`` -> ``07.asf``).
+    """
+    return next((c for c in _skeleton_candidates(Path(amc)) if c.is_file()), None)
+
+
 def read_clip(
     path: str | Path, asf: str | Path | None = None, frame_time: float | None = None
 ) -> MocapClip:
@@ -251,18 +263,12 @@ def read_clip(
         return bvh.read_bvh(path)
     if suffix == ".amc":
         if asf is None:
-            candidates = [
-                path.with_suffix(".asf"),
-                path.with_name(path.stem.split("_")[0] + ".asf"),
-            ]
-            found = [c for c in candidates if c.is_file()]
-            if not found:
-                raise DataError(
-                    f"no skeleton for this AMC file: looked for {', '.join(str(c) for c in candidates)}"
-                    "; pass asf=...",
-                    path,
-                )
-            asf = found[0]
+            asf = skeleton_of(path)
+        if asf is None:
+            looked = ", ".join(str(c) for c in _skeleton_candidates(path))
+            raise DataError(
+                f"no skeleton for this AMC file: looked for {looked}; pass asf=...", path
+            )
         skel = asf_amc.read_asf(asf)
         return asf_amc.read_amc(path, skel, frame_time=frame_time or asf_amc.CMU_FRAME_TIME)
     raise DataError(f"unknown motion capture format {suffix!r}; expected .bvh or .amc", path)
@@ -331,13 +337,17 @@ def continuous_radians(clip: MocapClip) -> np.ndarray:
     return f
 
 
-def _kept_limits(skel: Skeleton, angle_unit: str, keep: np.ndarray) -> np.ndarray | None:
-    """(D, 2) limits of the kept channels in radians (+-inf where none); None without limits."""
+def _kept_limits(skel: Skeleton, keep: np.ndarray) -> np.ndarray | None:
+    """(D, 2) limits of the kept channels in radians (+-inf where none); None without limits.
+
+    The limits are in the skeleton's angle unit (an ASF's ``:units``), which an AMC file's
+    ``:RADIANS``/``:DEGREES`` line does not change.
+    """
     lims = skel.channel_limits()
     if not any(x is not None for x in lims):
         return None
     limits = np.array([x if x is not None else (-np.inf, np.inf) for x in lims], float)  # (C, 2)
-    if angle_unit == "deg":
+    if skel.angle_unit == "deg":
         limits[skel.rotation_mask] = np.deg2rad(limits[skel.rotation_mask])
     return limits[keep]
 
@@ -402,7 +412,8 @@ def load_mocap(
         keep_constant: keep the degrees of freedom that never move.
         tolerance: a channel whose range over all files is <= this (radians for rotations, file
             units for positions) counts as never moving.
-        asf: the skeleton of ``.amc`` files, if not found beside them.
+        asf: the skeleton of every ``.amc`` file; default: each finds its own beside it
+            (:func:`skeleton_of`).
         scale_to_metres: file length unit in metres (overrides the file's; BVH has none).
         name: data set name (default: the first path).
         drop_joints: joints whose channels are left out (e.g. CMU's ``rfingers``, ``rthumb``,
@@ -418,6 +429,7 @@ def load_mocap(
         raise DataError("load_mocap: no files given")
     if int(n_steps) != n_steps or n_steps < 2:
         raise DataError(f"n_steps must be an integer >= 2, got {n_steps!r}", str(paths[0]))
+    labels = check_names("labels", labels, "[walking, kicking] (one per file)")
     if labels is not None and len(labels) != len(paths):
         raise DataError(f"{len(labels)} labels for {len(paths)} files", str(paths[0]))
     clips = _read_clips(paths, asf)
@@ -439,7 +451,7 @@ def load_mocap(
         grid = uniform_grid(0.0, times[-1], n_steps)
         values.append(resample_linear_at(f[:, keep], times, grid))  # (T, D)
         durations.append(clip.duration)
-    limits = _kept_limits(skel, clips[0].angle_unit, keep)
+    limits = _kept_limits(skel, keep)
     scale = scale_to_metres if scale_to_metres is not None else skel.scale_to_metres
     pose = _skeleton_pose(skel, keep, fill, scale)
     return Demonstrations(

@@ -230,6 +230,19 @@ def _missing(path: Path, subject: int | None, folder: Path, files: list[Path]) -
     )
 
 
+def _trial_file(folder: Path, name: str) -> Path:
+    """The file of a ``movements`` entry.
+
+    ``name`` (``.amc`` when it has no extension) as given if it exists, else CMU's zero-padded
+    name, as ``fetch-cmu`` writes it (``35_1`` -> ``35_01.amc``).
+    """
+    given = folder / (name if Path(name).suffix else name + ".amc")
+    trial = _trial_of(given)
+    if given.is_file() or trial is None:
+        return given
+    return given.with_name(f"{trial[0]:02d}_{trial[1]:02d}{given.suffix}")
+
+
 def movement_files(
     source: str | Path, movements: Any, classes: Any = None
 ) -> tuple[ResolvedSource, list[str]]:
@@ -258,7 +271,7 @@ def movement_files(
     if isinstance(source, (list, tuple)) or "," in str(source) or Path(source).suffix:
         raise ConfigError("source", source, "one folder when the movements option is given")
     folder = Path(source).expanduser()
-    files = [folder / (f if Path(f).suffix else f + ".amc") for fs in moves.values() for f in fs]
+    files = [_trial_file(folder, f) for fs in moves.values() for f in fs]
     labels = [c for c, fs in moves.items() for _ in fs]
     for f in files:
         trial = _trial_of(f)
@@ -270,6 +283,42 @@ def movement_files(
             raise _missing(skel, subject, folder, files)
     paths = tuple(f.resolve() for f in files)
     return ResolvedSource("mocap", paths, folder.resolve()), labels
+
+
+def _lone_skeleton(resolved: ResolvedSource) -> Path | None:
+    """The one ``.asf`` that a source's ``.amc`` files share, or None (each finds its own).
+
+    A listed skeleton (``skel.asf,motion.amc``) is shared. In a folder, its only ``.asf`` is
+    shared unless it is a CMU subject's (``35.asf``): that one belongs to trials ``35_*`` alone.
+    """
+    skeletons = [p for p in resolved.paths if p.suffix.lower() == ".asf"]
+    if len(skeletons) != 1 or (resolved.folder is not None and skeletons[0].stem.isdigit()):
+        return None
+    return skeletons[0]
+
+
+def _files_read(
+    resolved: ResolvedSource, options: dict[str, Any], lone_asf: Path | None
+) -> list[Path]:
+    """Every file that loading reads, so that the cache sees a change to any of them.
+
+    The source's files, the skeleton each ``.amc`` finds beside it and the files an option
+    names (``asf=``, DeepMimic ``clips=`` given as paths).
+    """
+    from vaedmp.data.mocap import skeleton_of
+
+    files = list(resolved.paths)
+    if resolved.kind == "mocap" and lone_asf is None and "asf" not in options:
+        files += [
+            skel
+            for p in resolved.paths
+            if p.suffix.lower() == ".amc" and (skel := skeleton_of(p)) is not None
+        ]
+    for value in options.values():
+        for item in value if isinstance(value, (list, tuple)) else [value]:
+            if isinstance(item, (str, Path)) and Path(item).expanduser().is_file():
+                files.append(Path(item).expanduser())
+    return list(dict.fromkeys(f.resolve() for f in files))
 
 
 def load_demonstrations(
@@ -314,10 +363,11 @@ def load_demonstrations(
     if n_steps is not None and (int(n_steps) != n_steps or n_steps < 2):
         raise ConfigError("n_steps", n_steps, "an integer >= 2")
 
+    lone_asf = _lone_skeleton(resolved) if "asf" not in options else None
     key = cache_key(
         {
             "source": resolved.kind,
-            "files": [file_fingerprint(p) for p in resolved.paths],
+            "files": [file_fingerprint(p) for p in _files_read(resolved, options, lone_asf)],
             "n_steps": n_steps,
             "options": key_options,
             "code": code_fingerprint(modules),
@@ -332,9 +382,8 @@ def load_demonstrations(
             demos = loader(resolved.paths[0], **kwargs)
         elif resolved.kind == "mocap":
             motions = [str(p) for p in resolved.paths if p.suffix.lower() != ".asf"]
-            skeletons = [p for p in resolved.paths if p.suffix.lower() == ".asf"]
-            if len(skeletons) == 1 and "asf" not in kwargs:
-                kwargs["asf"] = str(skeletons[0])  # else each .amc finds its .asf beside it
+            if lone_asf is not None:
+                kwargs["asf"] = str(lone_asf)  # else each .amc finds its .asf beside it
             demos = loader(motions, **kwargs)
         else:
             demos = loader(**kwargs)

@@ -148,6 +148,32 @@ def test_generate_unknown_run_and_bad_output(run, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_bad_recording_or_output_paths_fail_before_any_file_is_written(run, tmp_path, capsys):
+    (tmp_path / "adir.rrd").mkdir()
+    (tmp_path / "a_file").write_text("x")
+    for args, out, message in (
+        (["--rrd", str(tmp_path / "adir.rrd")], "o.csv", "is a directory"),
+        (["--rrd", str(tmp_path / "a_file" / "x.rrd")], "o.csv", "it is a file, not a folder"),
+        (["--rrd", str(tmp_path / "x.txt")], "o.csv", "expected one of ['.rrd']"),
+        ([], "a_file/o.npz", "it is a file, not a folder"),
+    ):
+        assert _gen(run, tmp_path, "--sample", "2", *args, out=out) == 2
+        _one_line_error(capsys.readouterr().err, message)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "adir.rrd"]
+
+
+def test_a_goal_starting_with_a_negative_value_is_read_as_the_goal(run, tmp_path):
+    from vaedmp.generalize import read_trajectories
+
+    _, _, demos = run
+    goal = demos.values[0, -1].copy()
+    goal[0] = -abs(goal[0]) - 0.01  # the first value negative: argparse would read an option
+    assert _gen(run, tmp_path, "--goal", ",".join(map(str, goal)), out="neg.npz") == 0
+    t = read_trajectories(tmp_path / "neg.npz")
+    np.testing.assert_allclose(t["meta"]["goal"], [goal.tolist()])
+    assert t["meta"]["run_id"] == run[0] and "model_uri" not in t["meta"]
+
+
 def test_experiment_unknown_name_and_mode(tmp_path):
     for argv in (["experiment", "dancing"], ["experiment", "latent", "--mode", "huge"]):
         with pytest.raises(SystemExit) as exc:

@@ -200,3 +200,48 @@ def test_settled_rollout_continues_the_plain_one(fitted):
     out = G.generate_goal(m, d, [0.3, -0.4, 0.6], G.GoalOptions(settle=True, settle_tol=1e-3))
     np.testing.assert_allclose(out.times, np.arange(out.x.shape[1]) * d.dt)
     assert out.meta["settle"]["steps"] == out.x.shape[1]
+
+
+def test_a_rhythmic_model_refuses_switching_in_one_line(fitted):
+    from vaedmp.models.joint_dmp_rhythmic import JointRhythmicDMP, JointRhythmicDMPConfig
+
+    _, d, x = fitted
+    m = JointRhythmicDMP(JointRhythmicDMPConfig(n_dims=3, n_steps=40, n_basis=10))
+    m.fit_closed_form(x)
+    with pytest.raises(VaedmpError, match="joint_dmp_rhythmic model cannot switch movements"):
+        G.generate_switch(m, d, "walking", "jogging", 5, 20)
+
+
+def test_goal_inputs_numpy_indices_and_shapes(fitted):
+    m, d, x = fitted
+    goal = [0.3, -0.4, 0.6]
+    by_np = G.generate_goal(m, d, goal, movement=np.int64(2))  # a numpy index is an index
+    np.testing.assert_array_equal(by_np.x, G.generate_goal(m, d, goal, movement=2).x)
+    with pytest.raises(VaedmpError, match="holds no goal"):
+        G.generate_goal(m, d, np.zeros((0, 3)))
+    with pytest.raises(VaedmpError, match=r"2 demonstration\(s\) but goals of shape \(3, 3\)"):
+        G.change_goal(m, x[:2], torch.zeros(3, 3))
+    with pytest.raises(VaedmpError, match="'sigma'.*finite"):
+        G.generate_samples(m, d, 2, sigma=float("inf"))
+
+
+def test_read_trajectories_reads_predict_files_and_refuses_others(tmp_path):
+    np.savez(
+        tmp_path / "p.npz",
+        x=np.zeros((1, 4, 2)),
+        t=np.arange(4.0),
+        joint_names=np.array(["a", "b"]),
+        labels=np.array(["w"]),
+        mode=np.array("generate"),
+        run_id=np.array("abc"),
+    )  # the layout of vaedmp predict
+    back = G.read_trajectories(tmp_path / "p.npz")
+    np.testing.assert_array_equal(back["times"], np.arange(4.0))
+    assert back["meta"] == {"run_id": "abc", "mode": "generate"}
+    np.savez(tmp_path / "q.npz", values=np.zeros((1, 4, 2)))
+    with pytest.raises(VaedmpError, match="not a trajectory file"):
+        G.read_trajectories(tmp_path / "q.npz")
+    for text in ("", "a,b\n1,2\n"):
+        (tmp_path / "e.csv").write_text(text)
+        with pytest.raises(VaedmpError, match="not a trajectory file"):
+            G.read_trajectories(tmp_path / "e.csv")

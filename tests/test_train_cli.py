@@ -146,6 +146,89 @@ def test_fit_validate_test_predict(tmp_path, capsys, tiny_demos, mlflow_uri):
     assert "nope" in capsys.readouterr().err
 
 
+def _fitted_run(tmp_path, capsys, tiny_demos, uri, **data) -> str:
+    """The run id of a 2-epoch tiny fit whose data section has ``data`` on top."""
+    cfg_dict = tiny_run_config(
+        2, name="cli", source=str(write_source(tiny_demos, tmp_path / "d.npz"))
+    )
+    cfg_dict["data"].update(data)
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(cfg_dict))
+    assert _fit(cfg, "--tracking-uri", uri, "--quiet", "--out-dir", str(tmp_path / "out")) == 0
+    out = capsys.readouterr().out
+    return [line.split()[1] for line in out.splitlines() if line.startswith("run ")][0]
+
+
+def test_trained_run_commands_check_paths_keys_and_stores_first(
+    tmp_path, capsys, tiny_demos, mlflow_uri
+):
+    run_id = _fitted_run(tmp_path, capsys, tiny_demos, mlflow_uri, options={"dt": 0.05})
+    base = ["--run", run_id, "--tracking-uri", mlflow_uri]
+    (tmp_path / "a_dir").mkdir()
+    (tmp_path / "a_file").write_text("x")
+    for argv, message in (
+        (["predict", *base, "-o", str(tmp_path / "p.csv")], "expected one of ['.npz']"),
+        (["predict", *base, "-o", str(tmp_path / "a_dir")], "expected one of ['.npz']"),
+        (["predict", *base, "-o", str(tmp_path / "a_dir.npz" / "x.npz")], "no such"),
+        (["predict", *base, "-o", str(tmp_path / "a_file" / "x.npz")], "it is a file"),
+        (["validate", *base, "--data.bogus", "1"], "'data.bogus'"),
+        (["validate", "--run", run_id, "--tracking-uri", str(tmp_path / "mlflow.db")],
+         "sqlite:///"),
+        (["validate", "--run", run_id, "--tracking-uri", f"sqlite:///{tmp_path}/none.db"],
+         "no MLflow tracking store at"),
+    ):  # fmt: skip
+        before = sorted(p.name for p in tmp_path.iterdir())
+        code = main(argv)
+        err = capsys.readouterr().err
+        if "no such" in message:  # a folder that is not there yet is created: this one works
+            assert code == 0, err
+            continue
+        assert code == 2 and message in err and "Traceback" not in err, (argv, err)
+        assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+    # validate logs validate/... beside the training's val/... curve, not into it
+    from mlflow.tracking import MlflowClient
+
+    cl = MlflowClient(tracking_uri=mlflow_uri)
+    epochs = [m.step for m in cl.get_metric_history(run_id, "val/recon_mse")]
+    assert main(["validate", *base]) == 0
+    assert [m.step for m in cl.get_metric_history(run_id, "val/recon_mse")] == epochs
+    assert "validate/recon_mse" in cl.get_run(run_id).data.metrics
+
+
+def test_another_data_source_drops_the_run_s_data_options(tmp_path, capsys, mlflow_uri):
+    from vaedmp.data.sources import load_demonstrations
+
+    walk = load_demonstrations("deepmimic", clips=["walk", "run"], n_steps=20, use_cache=False)
+    run_id = _fitted_run(
+        tmp_path, capsys, walk, mlflow_uri, source="deepmimic", n_steps=20,
+        options={"clips": ["walk", "run"]},
+    )  # fmt: skip
+    other = write_source(walk, tmp_path / "walk.npz")  # clips= is no option of an .npz
+    base = ["--run", run_id, "--tracking-uri", mlflow_uri, "--data.source", str(other)]
+    assert main(["test", *base, "--no-log"]) == 0, capsys.readouterr().err
+    assert "test demonstrations" in capsys.readouterr().out
+
+
+def test_a_split_by_time_scores_validation_on_the_held_out_steps(
+    tmp_path, capsys, tiny_demos, mlflow_uri
+):
+    from mlflow.tracking import MlflowClient
+
+    run_id = _fitted_run(tmp_path, capsys, tiny_demos, mlflow_uri, split="time", val_fraction=0.3)
+    metrics = MlflowClient(tracking_uri=mlflow_uri).get_run(run_id).data.metrics
+    # the same demonstrations, different steps: [0, T_cut) for train, [T_cut, T) for val
+    assert metrics["train/recon_mse"] != metrics["val/recon_mse"]
+    assert main(["validate", "--run", run_id, "--tracking-uri", mlflow_uri, "--no-log"]) == 0
+    from vaedmp.train.evaluate import evaluate
+    from vaedmp.train.runs import load_run
+
+    loaded = load_run(run_id, mlflow_uri)
+    dm = loaded.datamodule()
+    assert dm.eval_steps("val") == slice(dm.t_cut, None) and dm.t_cut == 14
+    val = evaluate(loaded.model, dm.demos_val, "val", dm.eval_steps("val"))
+    assert val["val/recon_mse"] == pytest.approx(metrics["val/recon_mse"], rel=1e-6)
+
+
 def _fit_cmd(*args):
     return [sys.executable, "-m", "vaedmp.cli", "fit", *args]
 

@@ -68,13 +68,38 @@ def show_progress_lines() -> None:
         logger.setLevel(logging.INFO)
 
 
+#: options whose value is a list of numbers that may start with a minus sign
+NUMBER_LIST_OPTIONS = ("--goal",)
+
+
+def attach_negative_values(argv: list[str]) -> list[str]:
+    """``--goal -0.3,1.1`` -> ``--goal=-0.3,1.1``.
+
+    argparse reads a token that starts with ``-`` as an option unless it is one plain negative
+    number, so a comma-separated list of numbers starting with a negative one would be refused
+    ("expected one argument"); a KR5 goal often starts with a negative q1.
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a in NUMBER_LIST_OPTIONS and len(nxt) > 1 and nxt[0] == "-" and nxt[1] in "0123456789.":
+            out.append(f"{a}={nxt}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``vaedmp`` command on ``argv`` (default ``sys.argv[1:]``); the exit code."""
     from vaedmp.errors import VaedmpError
     from vaedmp.progress import quiet_output
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(attach_negative_values(sys.argv[1:] if argv is None else argv))
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None else 2

@@ -202,10 +202,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from vaedmp import generalize as G
 
     path = G.check_export_path(args.output)  # before any work
-    if args.rrd and not str(args.rrd).endswith(".rrd"):
-        from vaedmp.errors import ConfigError
-
-        raise ConfigError("--rrd", args.rrd, "a file name ending in .rrd")
+    if args.rrd:
+        G.check_output_path(args.rrd, (".rrd",))
     switch = parse_switch(args.switch) if args.switch else None
     goal = parse_goal(args.goal) if args.goal is not None else None
     goal_mode = G.check_goal_mode(args.goal_mode)
@@ -238,10 +236,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
         out.x,
         out.joint_names,
         labels=out.labels,
-        meta={**out.meta, "run_id": args.run},
+        meta={**out.meta, **_run_meta(args.run, loaded.run_id)},
     )
     if args.rrd:
-        _write_rrd(args.rrd, out, demos, model, args.run)
+        _write_rrd(args.rrd, out, demos, model, loaded.run_id)
     v = out.violations
     extra = ""
     if out.meta.get("kind") == "goal":
@@ -257,6 +255,11 @@ def cmd_generate(args: argparse.Namespace) -> int:
         f"{v['steps']} step(s) outside the joint limits{extra}"
     )
     return 0
+
+
+def _run_meta(given: str, run_id: str) -> dict[str, str]:
+    """The run id a file records, and the model URI it was given as (``models:/NAME/1``)."""
+    return {"run_id": run_id} if given == run_id else {"run_id": run_id, "model_uri": given}
 
 
 def reference_indices(out) -> list[int]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
 from vaedmp.cli.flags import add_out_dir, add_run
 
@@ -162,7 +161,8 @@ def register(subparsers) -> None:
             name,
             help=f"evaluate a trained run on {what}",
             description=f"Evaluate a trained run on {what} of its data (or of --data.source"
-            " ...); prints the table and logs the metrics to that run.",
+            f" ...); prints the table and logs the metrics to that run as {name}/... (apart "
+            "from the training's per-epoch val/... curves).",
             epilog=DOTTED_HELP,
         )
         add_run(q)
@@ -308,51 +308,50 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     run = load_run(args.run, args.tracking_uri)
     data_over = _data_overrides(args.overrides, parse_override)
-    dm = run.datamodule(**data_over)
+    dm = run.datamodule(data_over)
+    steps = None
     if args.stage == "validate":
-        demos, prefix = dm.demos_val, "val"
+        demos, prefix, steps = dm.demos_val, "val", dm.eval_steps("val")
         if demos is None:
             raise VaedmpError("this data split has no validation demonstrations (val_fraction 0)")
     else:
         demos, prefix = dm.demos, "test"
-    metrics = evaluate(run.model, demos, prefix=prefix)
+    metrics = evaluate(run.model, demos, prefix, steps)
     print(results_table({run.config.family: metrics}, demos.classes, prefix=prefix))
     if not args.no_log:
+        # validate/* and test/*, apart from the training's per-epoch val/* curves
+        logged = {f"{args.stage}/{k.split('/', 1)[1]}": v for k, v in metrics.items()}
         cl = tracking.client(run.tracking_uri)
-        tracking.log_metrics(cl, run.run_id, metrics, step=0)
-        print(f"logged {len(metrics)} metrics to run {run.run_id}")
+        tracking.log_metrics(cl, run.run_id, logged, step=0)
+        print(f"logged {len(logged)} metrics ({args.stage}/...) to run {run.run_id}")
     return 0
 
 
-def _data_overrides(overrides: list[str], parse) -> dict[str, Any]:
+def _data_overrides(overrides: list[str], parse) -> list[str]:
+    """The overrides, each a ``data.*`` key (only the data can change for a trained run)."""
     from vaedmp.errors import ConfigError
 
-    out: dict[str, Any] = {}
     for item in overrides:
         parts, value = parse(item)
         if parts[0] != "data":
             raise ConfigError(
                 ".".join(parts), value, "a data.* key (only the data can change here)"
             )
-        node = out
-        for p in parts[1:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
-    return out
+    return list(overrides)
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
     """Write a run's generated or reconstructed trajectories (radians) to an .npz file."""
-    from pathlib import Path
-
     import numpy as np
 
     from vaedmp.data.demos import atomic_write_bytes
+    from vaedmp.generalize.export import check_output_path
     from vaedmp.train.config import parse_override
     from vaedmp.train.runs import load_run
 
+    path = check_output_path(args.output, (".npz",))  # before any work
     run = load_run(args.run, args.tracking_uri)
-    dm = run.datamodule(**_data_overrides(args.overrides, parse_override))
+    dm = run.datamodule(_data_overrides(args.overrides, parse_override))
     demos = {"all": dm.demos, "train": dm.demos_train, "val": dm.demos_val}[args.split]
     if demos is None:
         from vaedmp.errors import VaedmpError
@@ -374,7 +373,6 @@ def cmd_predict(args: argparse.Namespace) -> int:
         mode=np.array(args.mode),
         run_id=np.array(run.run_id),
     )
-    path = Path(args.output)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, buf.getvalue())
     print(

@@ -398,6 +398,17 @@ class MotionDataModule:
         self._ready = True
         return self
 
+    def eval_steps(self, part: str) -> slice | None:
+        """The steps of a whole demonstration whose error scores ``part`` ("train" or "val").
+
+        A split by time scores training on steps [0, T_cut) and validation on [T_cut, T) of
+        the same demonstrations; the other splits score whole demonstrations (None).
+        """
+        self.setup()
+        if self.split != "time" or not len(self.val_index):
+            return None
+        return slice(0, self.t_cut) if part == "train" else slice(self.t_cut, None)
+
     def set_statistics(self, mean: np.ndarray, scale: np.ndarray) -> MotionDataModule:
         """Use given training statistics (a trained run's) in place of the ones computed here.
 

@@ -49,6 +49,7 @@ from vaedmp.generalize.common import (
 from vaedmp.generalize.export import (
     EXPORT_SUFFIXES,
     check_export_path,
+    check_output_path,
     export_trajectories,
     limit_violations,
     read_trajectories,
@@ -117,6 +118,7 @@ __all__ = [
     "change_goal",
     "change_goal_detailed",
     "check_export_path",
+    "check_output_path",
     "check_goal",
     "check_goal_mode",
     "check_limit_weight",

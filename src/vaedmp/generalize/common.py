@@ -119,6 +119,8 @@ def movement_index(demos: Demonstrations, movement: str | int) -> int:
     Raises:
         DataError: naming the valid movement types, for an unknown movement or index.
     """
+    if isinstance(movement, (int, np.integer)) and not isinstance(movement, bool):
+        movement = int(movement)
     if isinstance(movement, int) or (isinstance(movement, str) and movement.isdigit()):
         k = int(movement)
         if not 0 <= k < demos.n_demos:
@@ -158,6 +160,8 @@ def goal_array(
             f"{np.asarray(goal).shape}); expected {expected}",
             "goal",
         )
+    if g.shape[0] == 0:
+        raise DataError(f"{name} holds no goal (shape {g.shape}); expected {expected}", "goal")
     if not np.all(np.isfinite(g)):
         raise DataError(f"{name} contains NaN or inf; expected finite {finite}", "goal")
     return g

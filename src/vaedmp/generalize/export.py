@@ -44,18 +44,31 @@ def limit_violations(x: np.ndarray, limits: np.ndarray | None) -> dict[str, Any]
     }
 
 
-def check_export_path(path: str | Path) -> Path:
-    """The output path must end in .npz or .csv and must not be a directory (DataError)."""
+def check_output_path(path: str | Path, suffixes: tuple[str, ...] = EXPORT_SUFFIXES) -> Path:
+    """A file path that can be written, checked before any work so that a bad path costs nothing.
+
+    Its suffix is among ``suffixes``, it is not a directory, and no folder above it is a file.
+
+    Raises:
+        DataError: naming the path and what was expected.
+    """
     path = Path(path)
-    if path.suffix.lower() not in EXPORT_SUFFIXES:
+    if path.suffix.lower() not in suffixes:
         raise DataError(
-            f"unknown output format {path.suffix or '(none)'!r}; expected one of "
-            f"{list(EXPORT_SUFFIXES)}",
+            f"unknown output format {path.suffix or '(none)'!r}; expected one of {list(suffixes)}",
             path,
         )
-    if path.exists() and path.is_dir():
+    if path.is_dir():
         raise DataError("output path is a directory; expected a file name", path)
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise DataError(f"cannot write below {blocking}: it is a file, not a folder", path)
     return path
+
+
+def check_export_path(path: str | Path) -> Path:
+    """The trajectory export path: .npz or .csv (see :func:`check_output_path`)."""
+    return check_output_path(path, EXPORT_SUFFIXES)
 
 
 def _npz_bytes(
@@ -145,7 +158,7 @@ def export_trajectories(
 
 
 def read_trajectories(path: str | Path) -> dict[str, Any]:
-    """Read back a file written by :func:`export_trajectories`.
+    """Read back a file written by :func:`export_trajectories` (or by ``vaedmp predict``).
 
     Returns:
         {"times", "x", "joint_names", "labels", "meta"} (``meta`` is {} for csv).
@@ -155,15 +168,32 @@ def read_trajectories(path: str | Path) -> dict[str, Any]:
         raise DataError("no such file", path)
     if path.suffix.lower() == ".npz":
         with np.load(path, allow_pickle=False) as z:
+            keys = set(z.files)
+            missing = {"x", "joint_names", "labels"} - keys
+            if missing or not keys & {"times", "t"}:
+                raise DataError(
+                    f"not a trajectory file: lacks {sorted(missing) or ['times']}; expected "
+                    "the output of vaedmp generate or vaedmp predict",
+                    path,
+                )
+            meta = json.loads(str(z["meta"])) if "meta" in keys else {}
+            if "run_id" in keys:  # a vaedmp predict file
+                meta = {"run_id": str(z["run_id"]), "mode": str(z["mode"]), **meta}
             return {
-                "times": z["times"],
+                "times": z["times"] if "times" in keys else z["t"],
                 "x": z["x"],
                 "joint_names": [str(s) for s in z["joint_names"]],
                 "labels": [str(s) for s in z["labels"]],
-                "meta": json.loads(str(z["meta"])),
+                "meta": meta,
             }
     with path.open(newline="") as fh:
         rows = list(csv.reader(fh))
+    if len(rows) < 2 or rows[0][:4] != ["trajectory", "label", "step", "time"]:
+        raise DataError(
+            "not a trajectory file: expected the header trajectory,label,step,time,<joints> "
+            "and at least one row (the CSV of vaedmp generate)",
+            path,
+        )
     header, body = rows[0], rows[1:]
     names = header[4:]
     m = max(int(r[0]) for r in body) + 1

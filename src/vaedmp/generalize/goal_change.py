@@ -82,6 +82,14 @@ def change_goal_detailed(
 
     opt = GoalOptions() if options is None else options
     require_dynamics(model, "change goals")
+    target = goal.z if isinstance(goal, LatentGoal) else goal
+    if target.ndim != 2 or target.shape[0] != demos.shape[0]:
+        raise DataError(
+            f"change_goal: {demos.shape[0]} demonstration(s) but goals of shape "
+            f"{tuple(target.shape)}; expected one goal a demonstration, (N, D) (or (N, P) "
+            "task goals)",
+            "goal",
+        )
     n = demos.shape[1] if opt.n_steps is None else int(opt.n_steps)
     s = latent_state(model, demos)
     if isinstance(goal, LatentGoal):

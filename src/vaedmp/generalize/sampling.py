@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 from vaedmp.errors import ConfigError
@@ -46,8 +47,8 @@ def sample_latent(
 
     if int(n) < 1:
         raise ConfigError("n", n, "a positive number of samples")
-    if not sigma >= 0:
-        raise ConfigError("sigma", sigma, "a non-negative standard deviation")
+    if not (sigma >= 0 and math.isfinite(sigma)):
+        raise ConfigError("sigma", sigma, "a finite, non-negative standard deviation")
     require_dynamics(model, "sample movements")
     gen = torch.Generator().manual_seed(int(seed))
     steps = demos.shape[1] if n_steps is None else int(n_steps)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Literal
 
-from vaedmp.errors import ConfigError, DataError
+from vaedmp.errors import ConfigError, DataError, VaedmpError
 from vaedmp.generalize.common import (
     GeneratedMovement,
     latent_state,
@@ -147,6 +147,12 @@ def switch_movement(
     from vaedmp.models.base import Rollout
 
     require_dynamics(model, "switch movements")
+    if not getattr(model, "switchable", True):
+        raise VaedmpError(
+            f"the {model.family} model cannot switch movements: a rhythmic DMP has one anchor "
+            "and one set of weights, so the per-step goals and weights of eq. 23 are not "
+            "defined for it"
+        )
     n = demo_a.shape[1] if n_steps is None else int(n_steps)
     a, b = latent_state(model, demo_a), latent_state(model, demo_b)
     with torch.no_grad():

@@ -132,6 +132,9 @@ class DynamicsModel(MovementModel):
     """
 
     has_dynamics: ClassVar[bool] = True
+    #: whether the rollout takes per-step goals and weights (movement switching, eq. 23);
+    #: False for the rhythmic families, whose oscillator has one anchor and one set of weights
+    switchable: ClassVar[bool] = True
 
     dmp: core.DMPConfig
     dt: float

@@ -83,6 +83,7 @@ class JointRhythmicDMP(JointSpaceLatent, DynamicsModel):
 
     family = "joint_dmp_rhythmic"
     trainable = False
+    switchable = False
 
     def __init__(self, config: JointRhythmicDMPConfig) -> None:
         super().__init__()

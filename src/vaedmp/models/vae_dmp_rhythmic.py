@@ -76,6 +76,7 @@ class VAEDMPRhythmic(VAEDMP):
     """VAE-DMP with a rhythmic latent DMP; see the module docstring."""
 
     family = "vae_dmp_rhythmic"
+    switchable = False
 
     def __init__(self, config: VAEDMPRhythmicConfig):
         if not isinstance(config, VAEDMPRhythmicConfig):

@@ -196,6 +196,7 @@ def build_module(cfg: RunConfig, model: MovementModel, dm: MotionDataModule):
         weight_decay=cfg.trainer.weight_decay,
         demos_train=dm.demos_train,
         demos_val=dm.demos_val,
+        val_steps=dm.eval_steps("val"),
         stats=dm.stats,
     )
 
@@ -374,9 +375,9 @@ def _train_run(ctx: RunContext) -> TrainResult:
     model = module.model.cpu().eval()
     convergence = convergence_record(plateau, trainer.current_epoch, model.trainable)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
-    metrics.update(evaluate(model, dm.demos_train, prefix="train"))
+    metrics.update(evaluate(model, dm.demos_train, "train", dm.eval_steps("train")))
     if dm.demos_val is not None:
-        metrics.update(evaluate(model, dm.demos_val, prefix="val"))
+        metrics.update(evaluate(model, dm.demos_val, "val", dm.eval_steps("val")))
     model_id = None
     if cl is not None:
         _log_run_end(ctx, metrics, convergence, trainer.global_step)

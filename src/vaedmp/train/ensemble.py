@@ -426,7 +426,7 @@ def _validate(m: Member, stack: _Stack, k: int) -> dict[str, float]:
             sums[name] = sums.get(name, 0.0) + value * len(batch)
         count += len(batch)
     metrics = {f"val/{name}": float(v) / count for name, v in sums.items()}
-    metrics.update(evaluate(model, m.dm.demos_val, prefix="val"))
+    metrics.update(evaluate(model, m.dm.demos_val, "val", m.dm.eval_steps("val")))
     model.train()
     return metrics
 
@@ -442,9 +442,9 @@ def _finish(m: Member) -> TrainResult:
     model = m.model.cpu().eval()
     convergence = convergence_record(m.plateau, m.epochs, True)
     metrics = dict(m.last)
-    metrics.update(evaluate(model, m.dm.demos_train, prefix="train"))
+    metrics.update(evaluate(model, m.dm.demos_train, "train", m.dm.eval_steps("train")))
     if m.dm.demos_val is not None:
-        metrics.update(evaluate(model, m.dm.demos_val, prefix="val"))
+        metrics.update(evaluate(model, m.dm.demos_val, "val", m.dm.eval_steps("val")))
     model_id = None
     ctx = m.ctx
     m.flush()

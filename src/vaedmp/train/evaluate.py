@@ -42,10 +42,20 @@ def predictions(model: MovementModel, demos: Demonstrations) -> dict[str, np.nda
     return out
 
 
-def errors_per_demo(model: MovementModel, demos: Demonstrations) -> dict[str, np.ndarray]:
-    """{"recon": (N,), "gen": (N,)} MSE of every demonstration over steps and joints."""
+def errors_per_demo(
+    model: MovementModel, demos: Demonstrations, steps: slice | None = None
+) -> dict[str, np.ndarray]:
+    """{"recon": (N,), "gen": (N,)} MSE of every demonstration over steps and joints.
+
+    ``steps`` limits the mean to those steps of the whole-demonstration prediction (a split by
+    time: :meth:`~vaedmp.data.datamodule.MotionDataModule.eval_steps`); None: every step.
+    """
     pred = predictions(model, demos)
-    return {k: ((v - demos.values) ** 2).mean(axis=(1, 2)) for k, v in pred.items()}
+    window = slice(None) if steps is None else steps
+    return {
+        k: ((v[:, window] - demos.values[:, window]) ** 2).mean(axis=(1, 2))
+        for k, v in pred.items()
+    }
 
 
 def metrics_from_errors(
@@ -67,13 +77,18 @@ def metrics_from_errors(
     return out
 
 
-def evaluate(model: MovementModel, demos: Demonstrations, prefix: str = "val") -> dict[str, float]:
+def evaluate(
+    model: MovementModel,
+    demos: Demonstrations,
+    prefix: str = "val",
+    steps: slice | None = None,
+) -> dict[str, float]:
     """Reconstruction and generation MSE in original units, overall and per movement type.
 
-    Returns keys ``<prefix>/recon_mse``, ``<prefix>/gen_mse`` (no ``gen`` for the plain VAE),
+    ``steps``: the steps that count (see :func:`errors_per_demo`). Returns keys ``<prefix>/recon_mse``, ``<prefix>/gen_mse`` (no ``gen`` for the plain VAE),
     ``.../<class>`` per movement type and ``<prefix>/<path>_sd``.
     """
-    return metrics_from_errors(errors_per_demo(model, demos), demos.labels, prefix)
+    return metrics_from_errors(errors_per_demo(model, demos, steps), demos.labels, prefix)
 
 
 def results_table(

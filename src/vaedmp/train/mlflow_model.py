@@ -9,8 +9,9 @@ registered) gives a model whose ``predict`` runs the trained network::
     x = model.predict(demos, params={"mode": "reconstruct"})
 
 Input: a numpy array (N, T, D) of joint angles in radians (original units, the run's T and D;
-one demonstration may be given as (T, D)). MLflow checks it against the tensor signature
-(float64, (-1, T, D)); a pandas DataFrame is not accepted, since a (N, T, D) tensor has no
+one demonstration as ``x[None]``, (1, T, D)). MLflow checks it against the tensor signature
+(float64, (-1, T, D)), so a bare (T, D) array is refused there; only :class:`TrajectoryModel`
+called directly takes one. A pandas DataFrame is not accepted, since a (N, T, D) tensor has no
 table form. Output: (N, T, D) radians, the movement generated from each demonstration (eps = 0),
 or with ``params={"mode": "reconstruct"}`` its reconstruction (the only mode of the plain VAE).
 
@@ -61,7 +62,8 @@ class TrajectoryModel(mlflow.pyfunc.PythonModel):
         """Generate (or reconstruct) a trajectory from each demonstration.
 
         Args:
-            model_input: (N, T, D) or (T, D) joint angles in radians.
+            model_input: (N, T, D) or (T, D) joint angles in radians (through
+                ``mlflow.pyfunc`` the signature admits (N, T, D) only).
             params: ``{"mode": "generate" | "reconstruct"}`` (default: :func:`default_mode`,
                 ``"generate"``, or ``"reconstruct"`` for a model without dynamics).
 

@@ -36,6 +36,7 @@ class MovementModule(pl.LightningModule):
         demos_train: all training demonstrations (normalised with the training statistics);
             the closed-form fit of a non-trainable model uses them.
         demos_val: whole validation demonstrations for the end-of-epoch metrics (None: skip).
+        val_steps: the steps of ``demos_val`` that count (a split by time), None: all.
         stats: (mean, scale) of the training data, kept for the checkpoint.
     """
 
@@ -47,6 +48,7 @@ class MovementModule(pl.LightningModule):
         weight_decay: float = 0.0,
         demos_train: Demonstrations | None = None,
         demos_val: Demonstrations | None = None,
+        val_steps: slice | None = None,
         stats: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         super().__init__()
@@ -55,6 +57,7 @@ class MovementModule(pl.LightningModule):
         self.weight_decay = float(weight_decay)
         self.demos_train = demos_train
         self.demos_val = demos_val
+        self.val_steps = val_steps
         self.stats = stats
         self.c = 1.0  # eq. (21), set each epoch by AnnealingCallback
         self.last_terms: dict[str, Any] = {}
@@ -118,7 +121,7 @@ class MovementModule(pl.LightningModule):
             return
         metrics = self.epoch_means("val")
         if self.demos_val is not None:
-            metrics.update(evaluate(self.model, self.demos_val, prefix="val"))
+            metrics.update(evaluate(self.model, self.demos_val, "val", self.val_steps))
         self.log_dict(metrics, on_step=False, on_epoch=True)
 
     # ------------------------------------------------------------------ epoch means

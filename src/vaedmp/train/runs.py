@@ -8,6 +8,7 @@ its convergence record. ``load_run`` (hence every ``--run`` option) takes a run 
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,10 +48,14 @@ class LoadedRun:
     tracking_uri: str | None = None
     convergence: dict[str, Any] = field(default_factory=dict)
 
-    def datamodule(self, **data_overrides: Any) -> MotionDataModule:
-        """The run's data module (same split), optionally with other data settings."""
-        kwargs = {**self.config.to_dict()["data"], **data_overrides}
-        return MotionDataModule(**kwargs).setup().set_statistics(*self.stats)
+    def datamodule(self, overrides: Sequence[str] = ()) -> MotionDataModule:
+        """The run's data module (same split), optionally with other data settings.
+
+        ``overrides`` are ``data.KEY=VALUE`` strings, checked as ``fit``'s are (an unknown key
+        is a ConfigError naming it; another ``data.source`` drops the run's ``data.options``).
+        """
+        cfg = load_config(self.config, list(overrides), check_model_keys=False)
+        return MotionDataModule(**cfg.to_dict()["data"]).setup().set_statistics(*self.stats)
 
 
 def converged_word(converged: bool | None) -> str:
@@ -87,7 +92,7 @@ def load_run(
             bad one.
     """
     uri = tracking.resolve_uri(tracking_uri)
-    cl = tracking.client(uri)
+    cl = tracking.client(uri, create=False)
     model_id = None
     if run_id.startswith("models:/"):
         from vaedmp.train.mlflow_model import resolve_model_uri
@@ -120,7 +125,7 @@ def load_run(
 def run_config(run_id: str, tracking_uri: str | None = None) -> RunConfig:
     """The resolved config.yaml a run logged (for ``fit --resume RUN_ID`` without ``-c``)."""
     uri = tracking.resolve_uri(tracking_uri)
-    cl = tracking.client(uri)
+    cl = tracking.client(uri, create=False)
     tracking.get_run(cl, run_id)
     with tempfile.TemporaryDirectory(prefix="vaedmp-cfg-") as tmp:
         return load_config(tracking.download(run_id, CONFIG_ARTIFACT, uri, tmp))

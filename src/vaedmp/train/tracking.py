@@ -28,13 +28,31 @@ TAG_SOURCE_TYPE = "mlflow.source.type"
 
 
 def resolve_uri(uri: str | None = None) -> str:
-    """The tracking URI: ``uri``, else MLFLOW_TRACKING_URI, else sqlite:///<cwd>/mlflow.db."""
+    """The tracking URI: ``uri``, else MLFLOW_TRACKING_URI, else sqlite:///<cwd>/mlflow.db.
+
+    Raises:
+        ConfigError: a plain path (``mlflow.db``, ``/tmp/runs``): MLflow would read it as its
+            ``file:`` store, which MLflow 3 refuses; the error shows the ``sqlite:///`` URI.
+    """
     if uri:
-        return uri
+        return _checked_uri(uri, "--tracking-uri")
     env = os.environ.get("MLFLOW_TRACKING_URI")
     if env:
-        return env
+        return _checked_uri(env, "MLFLOW_TRACKING_URI")
     return f"sqlite:///{Path.cwd() / 'mlflow.db'}"
+
+
+def _checked_uri(uri: str, key: str) -> str:
+    import re
+
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", uri) or uri in ("databricks",):
+        return uri  # a scheme: sqlite:, http(s)://, postgresql://, file:, databricks://...
+    from vaedmp.errors import ConfigError
+
+    example = f"sqlite:///{Path(uri).expanduser().absolute()}"
+    raise ConfigError(
+        key, uri, f"a tracking URI such as {example} or http://HOST:PORT, not a plain path"
+    )
 
 
 def sqlite_path(uri: str) -> Path | None:
@@ -68,8 +86,11 @@ def store_lock(db: Path) -> Iterator[None]:
         os.close(fd)  # closing the descriptor releases the lock
 
 
-def client(uri: str):
+def client(uri: str, *, create: bool = True):
     """An ``MlflowClient`` on the tracking URI ``uri``, its store created and migrated.
+
+    With ``create=False`` (commands that only read runs) a SQLite store that does not exist is
+    a VaedmpError naming it, rather than a new empty database in its place.
 
     MLflow creates (and migrates) a new SQLite store's tables on first use without any lock
     between processes: two processes on a new file crash (``duplicate column name: step``,
@@ -82,6 +103,11 @@ def client(uri: str):
     db = sqlite_path(uri)
     if db is None:
         return MlflowClient(tracking_uri=uri)
+    if not create and not db.is_file():
+        raise VaedmpError(
+            f"no MLflow tracking store at {db} ({uri}); give the one the run was trained in "
+            "with --tracking-uri or MLFLOW_TRACKING_URI"
+        )
     with store_lock(db):
         cl = MlflowClient(tracking_uri=uri)  # its TracingClient creates the store (and tables)
         cl.search_experiments(max_results=1)  # the store, should a later MLflow defer it
@@ -122,7 +148,9 @@ def get_run(cl, run_id: str):
     try:
         return cl.get_run(run_id)
     except Exception as exc:  # MlflowException for unknown or malformed ids, re-raised
-        raise VaedmpError(f"no MLflow run {run_id!r} in the tracking store ({exc})") from exc
+        raise VaedmpError(
+            f"no MLflow run {run_id!r} in the tracking store {cl.tracking_uri} ({exc})"
+        ) from exc
 
 
 def log_params(cl, run_id: str, params: dict[str, str]) -> None:

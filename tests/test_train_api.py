@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
@@ -184,7 +185,31 @@ def test_resume_continues_run_and_annealing(train_tiny, tiny_demos, mlflow_uri, 
 
 
 def test_unknown_run_ids_are_named(mlflow_uri):
+    from vaedmp.train import tracking
+
+    with pytest.raises(VaedmpError, match="no MLflow tracking store at .*mlflow.db"):
+        load_run("deadbeef", mlflow_uri)  # no store yet: it is named, and none is created
+    assert not (Path.cwd() / "mlflow.db").exists()
+    tracking.client(mlflow_uri)  # an empty store
     with pytest.raises(VaedmpError, match="deadbeef"):
         load_run("deadbeef", mlflow_uri)
     with pytest.raises(VaedmpError, match="deadbeef"):
         train(tiny_config(), tracking_uri=mlflow_uri, resume="deadbeef")
+
+
+@pytest.mark.parametrize(
+    "accelerator, says",
+    [("gpu", "use auto or cpu"), ("cuda", "use auto or cpu"), ("mps", "an Apple MPS device")],
+)
+def test_an_accelerator_the_machine_lacks_is_refused_before_any_run(
+    tiny_demos, mlflow_uri, tmp_path, monkeypatch, accelerator, says
+):
+    """Lightning's 'No supported gpu backend found!' came as a traceback after the run started."""
+    from vaedmp.errors import ConfigError
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # as on a CPU wheel
+    monkeypatch.setattr(torch.backends.mps, "is_available", lambda: False)
+    with pytest.raises(ConfigError) as err:
+        train(tiny_config(accelerator=accelerator), tracking_uri=mlflow_uri, demos=tiny_demos)
+    assert err.value.key == "trainer.accelerator" and says in str(err.value)
+    assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "outputs").exists()

@@ -56,12 +56,38 @@ def test_name_defaults_to_the_file_stem(tmp_path):
         ("trainer.lr=-1", "trainer.lr"),
         ("data.split=random", "data.split"),
         ("model.n_dims=3", "model.n_dims"),
+        # Lightning's own values, refused before a run starts (they were tracebacks after it)
+        ("trainer.precision=7", "trainer.precision"),
+        ("trainer.devices=0", "trainer.devices"),
+        ("trainer.devices=gpus", "trainer.devices"),
+        ("trainer.devices=[]", "trainer.devices"),
+        ("trainer.limit_train_batches=1.5", "trainer.limit_train_batches"),
+        ("trainer.limit_val_batches=-2", "trainer.limit_val_batches"),
     ],
 )
 def test_bad_keys_and_values_name_the_dotted_key(override, key):
     with pytest.raises(ConfigError) as err:
         load_config({"model": {"family": "vae_dmp"}}, [override])
     assert err.value.key == key
+
+
+@pytest.mark.parametrize(
+    "override,value",
+    [
+        ("trainer.precision=bf16-mixed", "bf16-mixed"),
+        ("trainer.precision=16", 16),
+        ("trainer.devices=auto", "auto"),
+        ("trainer.devices=-1", -1),
+        ("trainer.devices=[0, 1]", [0, 1]),
+        ("trainer.devices='0,1'", "0,1"),
+        ("trainer.limit_train_batches=0.5", 0.5),
+        ("trainer.limit_train_batches=3", 3),
+    ],
+)
+def test_lightning_trainer_values_are_taken_as_given(override, value):
+    cfg = load_config({"model": {"family": "vae_dmp"}}, [override])
+    section, key = override.split("=")[0].split(".")
+    assert getattr(cfg.trainer, key) == value
 
 
 def test_unknown_model_key_lists_the_family_keys():

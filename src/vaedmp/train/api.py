@@ -27,11 +27,17 @@ import torch
 
 from vaedmp.data.datamodule import MotionDataModule
 from vaedmp.data.demos import Demonstrations, one_per_class
-from vaedmp.errors import VaedmpError
+from vaedmp.errors import ConfigError, VaedmpError
 from vaedmp.models.base import MovementModel
 from vaedmp.train import tracking
 from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, check_checkpoint, save_model
-from vaedmp.train.config import RunConfig, flatten_config, load_config, resolved_dict
+from vaedmp.train.config import (
+    RunConfig,
+    TrainerConfig,
+    flatten_config,
+    load_config,
+    resolved_dict,
+)
 from vaedmp.train.evaluate import evaluate
 from vaedmp.train.runs import TAG_CONVERGED, TAG_CRITERION, converged_word
 
@@ -248,6 +254,7 @@ def train(
             reason in the tag ``vaedmp.failure``, and the exception is re-raised.
     """
     cfg = load_config(config, list(overrides))
+    check_device(cfg.trainer)
     # the run is created before the data is loaded, so that a data error is recorded too
     ctx = _open_run(
         cfg,
@@ -277,6 +284,31 @@ def train(
     if cl is not None:
         tracking.terminate(cl, run_id, "FINISHED")
     return result
+
+
+def check_device(t: TrainerConfig) -> None:
+    """Refuse an accelerator this machine lacks, before any run is created.
+
+    Lightning would raise its own traceback (``No supported gpu backend found!``) after the
+    MLflow run had started.
+
+    Raises:
+        ConfigError: ``trainer.accelerator`` gpu/cuda without a CUDA device visible to torch
+            (a CPU wheel, or no driver), mps without MPS, or more ``trainer.devices`` than GPUs.
+    """
+    if t.accelerator in ("gpu", "cuda"):
+        n_gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n_gpus == 0:
+            raise ConfigError(
+                "trainer.accelerator",
+                t.accelerator,
+                f"a CUDA device, and torch {torch.__version__} sees none (a CPU wheel, or no "
+                "driver); use auto or cpu, or install the CUDA wheel as the README says",
+            )
+        if isinstance(t.devices, int) and t.devices > n_gpus:
+            raise ConfigError("trainer.devices", t.devices, f"at most the {n_gpus} GPU(s) here")
+    if t.accelerator == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("trainer.accelerator", "mps", "an Apple MPS device (none here)")
 
 
 def _open_run(

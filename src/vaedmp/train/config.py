@@ -75,6 +75,11 @@ SECTIONS = ("name", "seed", "model", "data", "trainer", "tracking")
 Split = Literal["demo", "time", "leave_one_out"]
 Accelerator = Literal["auto", "cpu", "gpu", "cuda", "mps"]
 PlateauMonitor = Literal["auto", "train/loss", "val/loss"]
+#: Lightning's precision values (its ``transformer-engine`` ones need a package not installed)
+Precision = Literal[
+    "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64-true",
+    "32", "16", "bf16", "64", 32, 16, 64,
+]  # fmt: skip
 
 
 @dataclass
@@ -114,10 +119,12 @@ class TrainerConfig:
         check_val_every_n_epoch: validation (and the whole-demonstration metrics) frequency.
         accelerator: passed to the Lightning Trainer, as are ``devices``, ``precision`` and
             ``deterministic``.
-        devices: Lightning's devices.
+        devices: Lightning's devices: a count (>= 1, or -1 for all), ``"auto"``, or a list of
+            device indices (``[0, 1]``, or ``"0,1"``).
         precision: Lightning's precision (``"32-true"``, ``"bf16-mixed"``, 16, ...).
         deterministic: Lightning's deterministic flag.
-        limit_train_batches: Lightning's limit, a batch count or a fraction (None: all).
+        limit_train_batches: Lightning's limit, a batch count (an int) or a fraction (a float in
+            [0, 1]; None: all).
         limit_val_batches: the same for validation.
         plateau_tol: training to convergence: stop once the relative change of the monitored
             loss between two adjacent ``plateau_patience``-epoch windows is below this (e.g.
@@ -143,8 +150,8 @@ class TrainerConfig:
     anneal_epochs: int = 20
     check_val_every_n_epoch: int = 1
     accelerator: Accelerator = "auto"
-    devices: Any = 1
-    precision: str | int = "32-true"
+    devices: int | str | list[int] = 1
+    precision: Precision = "32-true"
     deterministic: bool = True
     limit_train_batches: int | float | None = None
     limit_val_batches: int | float | None = None
@@ -174,7 +181,30 @@ class TrainerConfig:
         require(tol is None or tol > 0, "trainer.plateau_tol", tol, "null or a number > 0")
         for key in ("limit_train_batches", "limit_val_batches"):
             v = getattr(self, key)
-            require(v is None or v >= 0, f"trainer.{key}", v, "null, a batch count or a fraction")
+            ok = v is None or (isinstance(v, int) and v >= 0) or 0 <= v <= 1
+            require(
+                ok, f"trainer.{key}", v, "null, a batch count (int >= 0) or a fraction in [0, 1]"
+            )
+        require(
+            _valid_devices(self.devices),
+            "trainer.devices",
+            self.devices,
+            "a count >= 1 (or -1: all), 'auto', or a list of device indices such as [0, 1]",
+        )
+
+
+def _valid_devices(devices: int | str | list[int]) -> bool:
+    """Whether ``devices`` is a value Lightning's Trainer takes (checked before any run starts)."""
+    if isinstance(devices, str):
+        parts = [p.strip() for p in devices.split(",") if p.strip()]
+        return (
+            devices == "auto"
+            or devices.strip() == "-1"
+            or (bool(parts) and all(p.isdigit() for p in parts))
+        )
+    if isinstance(devices, list):
+        return bool(devices) and all(isinstance(d, int) and d >= 0 for d in devices)
+    return devices >= 1 or devices == -1
 
 
 @dataclass

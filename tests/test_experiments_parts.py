@@ -99,6 +99,29 @@ def test_tables_and_modes(tmp_path):
     assert C.ExperimentResult.load(tmp_path) == r
 
 
+def test_a_saved_result_keeps_the_order_of_its_tables_figures_and_runs(tmp_path):
+    """``vaedmp report --from-existing`` rebuilds a page in the experiment's order, not A-Z."""
+    from vaedmp.report import experiment_page
+
+    r = C.ExperimentResult(
+        name="x",
+        title="X",
+        tables={"Main result": "|a|", "Ablation": "|b|"},
+        figures={"Fig. 4 generation": "g.png", "Fig. 4 reconstruction": "r.png", "A": "a.png"},
+        metrics={"z": 1.0, "a": 2.0},
+        claim="c",
+        measured="m",
+        mode="full",
+        runs={"vae_dmp": "1", "ae_dmp": "2"},
+        recordings={"second": "b.rrd", "first": "a.rrd"},
+    )
+    r.save(tmp_path)
+    back = C.ExperimentResult.load(tmp_path)
+    for key in ("tables", "figures", "metrics", "runs", "recordings"):
+        assert list(getattr(back, key)) == list(getattr(r, key)), key
+    assert experiment_page(back, tmp_path) == experiment_page(r, tmp_path)
+
+
 def test_run_config_is_valid_for_every_family():
     """The run config of every family passes the config's validation (model keys too) and comes
     back as it was given, in the experiment's MLflow experiment."""

@@ -80,10 +80,10 @@ class ExperimentResult:
         return text
 
     def save(self, folder: str | Path) -> Path:
-        """Write ``<folder>/result.json``; returns its path."""
+        """Write ``<folder>/result.json`` (keys in the page's order: a rebuilt page matches); its path."""
         path = Path(folder) / "result.json"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(asdict(self), indent=1, sort_keys=True))
+        path.write_text(json.dumps(asdict(self), indent=1))
         return path
 
     @classmethod

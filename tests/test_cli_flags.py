@@ -97,6 +97,24 @@ def test_old_spellings_parse_to_the_new_dest(capsys, argv, dest, value) -> None:
     assert err and all("is deprecated" in line and "use --" in line for line in err)
 
 
+@pytest.mark.parametrize("command", sorted(OUT_DIR_COMMANDS))
+@pytest.mark.parametrize("below", [False, True], ids=["a-file", "below-a-file"])
+def test_out_dir_naming_a_file_is_one_line_before_any_work(tmp_path, capsys, command, below):
+    afile = tmp_path / "results.csv"
+    afile.write_text("kept")
+    out = afile / "run1" if below else afile
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with pytest.raises(SystemExit) as exit_:
+        main([*command.split(), "--out-dir", str(out), "--tracking-uri", uri])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2
+    what = f"lies under the file {afile}" if below else "is a file"
+    assert err[-1].endswith(f"argument --out-dir: {str(out)!r} {what}; expected a folder"), err
+    assert afile.read_text() == "kept" and sorted(p.name for p in tmp_path.iterdir()) == [
+        afile.name
+    ]
+
+
 def test_new_spellings_keep_their_defaults() -> None:
     parser = build_parser()
     assert parser.parse_args(["data", "fetch-cmu", "7"]).out_dir == "data/cmu"

@@ -152,9 +152,13 @@ def test_bad_recording_or_output_paths_fail_before_any_file_is_written(run, tmp_
     (tmp_path / "adir.rrd").mkdir()
     (tmp_path / "a_file").write_text("x")
     for args, out, message in (
-        (["--rrd", str(tmp_path / "adir.rrd")], "o.csv", "is a directory"),
+        (["--rrd", str(tmp_path / "adir.rrd")], "o.csv", "it is a folder"),
         (["--rrd", str(tmp_path / "a_file" / "x.rrd")], "o.csv", "it is a file, not a folder"),
-        (["--rrd", str(tmp_path / "x.txt")], "o.csv", "expected one of ['.rrd']"),
+        (
+            ["--rrd", str(tmp_path / "x.txt")],
+            "o.csv",
+            f"'--rrd' = '{tmp_path / 'x.txt'}': expected a file name ending in .rrd",
+        ),
         ([], "a_file/o.npz", "it is a file, not a folder"),
     ):
         assert _gen(run, tmp_path, "--sample", "2", *args, out=out) == 2

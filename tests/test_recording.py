@@ -347,6 +347,47 @@ def test_bad_inputs_raise_clear_errors(deepmimic, tmp_path):
         R.MethodTrack("A", np.full((1, 3, 2), np.nan))
 
 
+def test_bad_record_input_fails_before_any_model_runs_and_writes_nothing(tmp_path, monkeypatch):
+    """A folder, a file below a file, a wrong suffix, a repeated demonstration or run, an unknown
+    joint: one-line errors raised before a model runs, and no file written."""
+    from conftest import make_demos
+    from vaedmp.models.factory import build_model
+
+    d = make_demos(n_steps=20, n_dims=4)
+    run = FakeRun(build_model("vae_dmp", n_dims=4, n_steps=20, latent_dim=2), d, "r1", {})
+
+    def no_model_runs(*args, **kwargs):
+        raise AssertionError("a model ran before the input was checked")
+
+    monkeypatch.setattr(R, "model_track", no_model_runs)
+    (tmp_path / "folder.rrd").mkdir()
+    (tmp_path / "afile").write_text("")
+    bad = {
+        "folder.rrd": (DataError, "it is a folder"),
+        "afile/x.rrd": (DataError, "cannot write below .*afile: it is a file"),
+        "out.txt": (ConfigError, "'--output' = .*out.txt'.*ending in .rrd"),
+    }
+    for name, (error, message) in bad.items():
+        with pytest.raises(error, match=message):
+            R.record_runs([run], tmp_path / name)
+    out = tmp_path / "new" / "a.rrd"
+    with pytest.raises(ConfigError, match="'--demos' = '0,3,0': .*distinct"):
+        R.record_runs([run], out, indices=[0, 3, 0])
+    with pytest.raises(ConfigError, match="joints"):
+        R.record_runs([run], out, joints=["no_such_joint"])
+    with pytest.raises(ConfigError, match="'--compare' = 'r1'"):
+        R.record_runs([run, run], out)
+    assert not out.parent.exists() and not (tmp_path / "out.txt").exists()
+    assert sorted(p.name for p in (tmp_path / "folder.rrd").iterdir()) == []
+
+
+def test_classes_that_miss_a_label_leave_no_partial_recording(deepmimic, tmp_path):
+    path = tmp_path / "a.rrd"
+    with pytest.raises(ConfigError, match="classes"):
+        R.write_recording(path, deepmimic, [R.MethodTrack("A", deepmimic.values)], classes=["x"])
+    assert not path.exists()
+
+
 # ------------------------------------------------------------------------------- experiments
 def test_switching_recording(deepmimic, tmp_path):
     a, b = deepmimic.values[0], deepmimic.values[6]

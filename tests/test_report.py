@@ -76,3 +76,28 @@ def test_experiment_results_are_logged_to_mlflow(tmp_path):
     run = client.get_run(res.mlflow_run_id)
     assert run.data.metrics["silhouette/vae"] == 0.5
     assert client.get_experiment(run.info.experiment_id).name == "experiment-latent"
+
+
+def test_report_into_a_file_is_a_one_line_error_before_any_experiment(tmp_path):
+    """``build_report`` into a file (or a folder below one): a DataError before any experiment
+    runs or a tracking store is made; ``--from-existing`` says so too (not "no result")."""
+    import pytest
+
+    from vaedmp.errors import DataError
+
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    for out, why in ((afile, "it is"), (afile / "sub", f"{afile} is")):
+        message = f"{out}: the report folder cannot be written: {why} a file, not a folder"
+        for from_existing in (True, False):
+            with pytest.raises(DataError) as err:
+                build_report(
+                    out,
+                    mode="reduced",
+                    from_existing=from_existing,
+                    only=["switching"],
+                    tracking_uri=uri,
+                )
+            assert str(err.value) == message
+    assert not (tmp_path / "mlflow.db").exists() and afile.read_text() == ""

@@ -224,3 +224,28 @@ def test_record_command_on_a_trained_run(tmp_path, mlflow_uri, capsys):
         )
         == 2
     )
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("folder.rrd", "folder.rrd: it is a folder; expected the name of a .rrd file"),
+        ("afile/x.rrd", "x.rrd: cannot write below .*afile: it is a file, not a folder"),
+        ("out.txt", "config key '--output' = '.*out.txt': expected a file name ending in .rrd"),
+    ],
+)
+def test_record_checks_the_output_path_before_loading_a_run(
+    name, message, tmp_path, mlflow_uri, capsys
+):
+    """A bad -o is the one-line error, before the run (here not even its store) is looked up."""
+    import re
+
+    (tmp_path / "folder.rrd").mkdir()
+    (tmp_path / "afile").write_text("")
+    out = tmp_path / name
+    code = main(["record", "--run", "nosuchrun", "--tracking-uri", mlflow_uri, "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert re.search(message, err[0]), err[0]
+    assert not (tmp_path / "mlflow.db").exists()  # no store created either
+    assert list((tmp_path / "folder.rrd").iterdir()) == []

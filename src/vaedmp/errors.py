@@ -83,3 +83,39 @@ def read_text(
         raise DataError(
             f"cannot read {what}: not {encoding or 'text'} ({exc.reason})", path
         ) from exc
+
+
+def file_in_the_way(path: str | Path) -> Path | None:
+    """The existing file that stands where ``path`` or a folder above it must be; None if none.
+
+    ``results.csv/run1``: ``results.csv``. Writing there would fail with ``NotADirectoryError``
+    or ``FileExistsError`` after the work was done; commands check their outputs first.
+    """
+    path = Path(path).expanduser()
+    return next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+
+
+def check_output_file(path: str | Path, suffixes: tuple[str, ...], key: str | None = None) -> Path:
+    """A file path that can be written, checked before any work so that a bad path costs nothing.
+
+    Its suffix is among ``suffixes``, it is not a folder, and no folder above it is a file (an
+    existing file at ``path`` itself is replaced).
+
+    Raises:
+        ConfigError: (``key`` given, the option that named the path) a suffix not in ``suffixes``.
+        DataError: (naming the path) a suffix not in ``suffixes``, a folder, a file in the way.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        if key is not None:
+            raise ConfigError(key, str(path), "a file name ending in " + " or ".join(suffixes))
+        shown = path.suffix or "(none)"
+        raise DataError(f"unknown output format {shown!r}; expected one of {list(suffixes)}", path)
+    if path.is_dir():
+        raise DataError(
+            f"it is a folder; expected the name of a {' or '.join(suffixes)} file to write", path
+        )
+    blocking = file_in_the_way(path.parent)
+    if blocking is not None:
+        raise DataError(f"cannot write below {blocking}: it is a file, not a folder", path)
+    return path

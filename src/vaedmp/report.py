@@ -13,7 +13,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from vaedmp.errors import VaedmpError
+from vaedmp.errors import DataError, VaedmpError, file_in_the_way
 
 REGENERATE = "vaedmp report --mode {mode} --out-dir {out}"
 #: experiments that reuse another experiment's models in a report run:
@@ -191,6 +191,22 @@ def _index(results: dict, out_dir, mode: str, names: Sequence[str], elapsed: flo
     return "\n".join(lines)
 
 
+def check_out_dir(out: Path) -> Path:
+    """``out`` where the report can write its folder: not a file, no file above it.
+
+    Checked before any experiment runs: the experiments would otherwise train first and fail
+    with a traceback on ``mkdir``, and ``--from-existing`` would only say that no result is there.
+
+    Raises:
+        DataError: naming the folder and the file in its way.
+    """
+    blocking = file_in_the_way(out)
+    if blocking is not None:
+        where = "it is" if blocking == out else f"{blocking} is"
+        raise DataError(f"the report folder cannot be written: {where} a file, not a folder", out)
+    return out
+
+
 def build_report(
     out_dir: str | Path = "reports",
     mode: str = "full",
@@ -205,7 +221,7 @@ def build_report(
 
     check_mode(mode)
     t0 = time.perf_counter()
-    out = Path(out_dir)
+    out = check_out_dir(Path(out_dir))
     names = list(only or EXPERIMENTS)
     results = _results(names, out, mode, from_existing, tracking_uri)
     # pages for every result present (also ones run earlier, when --only narrows the run)

@@ -203,7 +203,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
     path = G.check_export_path(args.output)  # before any work
     if args.rrd:
-        G.check_output_path(args.rrd, (".rrd",))
+        from vaedmp.errors import check_output_file
+
+        check_output_file(args.rrd, (".rrd",), "--rrd")
     switch = parse_switch(args.switch) if args.switch else None
     goal = parse_goal(args.goal) if args.goal is not None else None
     goal_mode = G.check_goal_mode(args.goal_mode)

@@ -50,13 +50,40 @@ class DeprecatedAlias(argparse.Action):
 
 
 def add_deprecated(
-    parser: argparse.ArgumentParser, *old: str, new: str, dest: str, append: bool = False
+    parser: argparse.ArgumentParser,
+    *old: str,
+    new: str,
+    dest: str,
+    append: bool = False,
+    **kwargs,
 ) -> None:
     """Add ``old`` as hidden, deprecated spellings of the flag ``new`` (which stores to ``dest``).
 
     Call it after adding the new flag, so that the new flag's default is the one that holds.
+    ``kwargs`` go to argparse (the new flag's ``type``, so that both spellings are checked alike).
     """
-    parser.add_argument(*old, dest=dest, action=DeprecatedAlias, new=new, append=append)
+    parser.add_argument(*old, dest=dest, action=DeprecatedAlias, new=new, append=append, **kwargs)
+
+
+def folder(value: str) -> str:
+    """An ``--out-dir`` value: a folder, or a path where one can be made (checked before any work).
+
+    Refused: an existing file, or a path below one (``results.csv/run1``); otherwise the command
+    would train first and fail with a traceback when it writes.
+    """
+    from pathlib import Path
+
+    from vaedmp.errors import file_in_the_way
+
+    blocking = file_in_the_way(value)
+    if blocking is not None:
+        what = (
+            "is a file"
+            if blocking == Path(value).expanduser()
+            else f"lies under the file {blocking}"
+        )
+        raise argparse.ArgumentTypeError(f"{value!r} {what}; expected a folder")
+    return value
 
 
 def add_out_dir(
@@ -66,10 +93,10 @@ def add_out_dir(
     *,
     old: tuple[str, ...] = (),
 ) -> None:
-    """Add ``--out-dir DIR`` (dest ``out_dir``) and the command's old spellings of it."""
-    parser.add_argument("--out-dir", default=default, metavar="DIR", help=help)
+    """Add ``--out-dir DIR`` (dest ``out_dir``, checked by :func:`folder`) and its old spellings."""
+    parser.add_argument("--out-dir", default=default, metavar="DIR", help=help, type=folder)
     if old:
-        add_deprecated(parser, *old, new="--out-dir", dest="out_dir")
+        add_deprecated(parser, *old, new="--out-dir", dest="out_dir", type=folder)
 
 
 def add_run(parser: argparse.ArgumentParser, what: str = "") -> None:

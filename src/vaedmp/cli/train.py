@@ -140,7 +140,7 @@ def _register_fit(subparsers) -> None:
         " with their defaults), then exit",
     )
     p.add_argument("--no-record", action="store_true", help="do not log a Rerun recording")
-    p.add_argument("--out-dir", default="outputs", help="checkpoints go to OUT/checkpoints/RUN_ID")
+    add_out_dir(p, "outputs", "checkpoints go to DIR/checkpoints/RUN_ID (default outputs)")
     p.add_argument("--run-name", help="MLflow run name")
     p.add_argument(
         "--register",

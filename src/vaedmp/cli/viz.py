@@ -111,18 +111,21 @@ def record(
 ) -> Path:
     """Write a comparison recording of MLflow runs; the first run's data is the ground truth.
 
-    Loads each run, writes :func:`vaedmp.viz.compare.record_runs`'s recording and, with
-    ``verify``, checks it with ``rerun rrd verify``.
+    Checks ``output`` first (a ``.rrd`` name, not a folder, not below a file), so that a bad
+    path costs no run loading; then loads each run, writes
+    :func:`vaedmp.viz.compare.record_runs`'s recording and, with ``verify``, checks it with
+    ``rerun rrd verify``.
 
     Returns:
         The recording's path.
     """
     from vaedmp.train.runs import load_run
     from vaedmp.viz.compare import record_runs
-    from vaedmp.viz.rerun_io import verify_rrd
+    from vaedmp.viz.rerun_io import check_rrd_path, verify_rrd
 
     if not run_ids:
         raise ConfigError("--run", None, "at least one MLflow run id")
+    check_rrd_path(output, "--output")
     runs = [load_run(r, tracking_uri=tracking_uri) for r in run_ids]
     path = record_runs(runs, output, indices=indices, joints=joints, tracking_uri=tracking_uri)
     if verify:

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from vaedmp.errors import DataError
+from vaedmp.errors import DataError, check_output_file
 
 EXPORT_SUFFIXES = (".npz", ".csv")
 
@@ -45,25 +45,12 @@ def limit_violations(x: np.ndarray, limits: np.ndarray | None) -> dict[str, Any]
 
 
 def check_output_path(path: str | Path, suffixes: tuple[str, ...] = EXPORT_SUFFIXES) -> Path:
-    """A file path that can be written, checked before any work so that a bad path costs nothing.
-
-    Its suffix is among ``suffixes``, it is not a directory, and no folder above it is a file.
+    """A file path that can be written, checked before any work (:func:`check_output_file`).
 
     Raises:
         DataError: naming the path and what was expected.
     """
-    path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise DataError(
-            f"unknown output format {path.suffix or '(none)'!r}; expected one of {list(suffixes)}",
-            path,
-        )
-    if path.is_dir():
-        raise DataError("output path is a directory; expected a file name", path)
-    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
-    if blocking is not None:
-        raise DataError(f"cannot write below {blocking}: it is a file, not a folder", path)
-    return path
+    return check_output_file(path, suffixes)
 
 
 def check_export_path(path: str | Path) -> Path:

@@ -155,11 +155,17 @@ def _check_tracks(demos: Demonstrations, tracks: Sequence[MethodTrack]) -> None:
 
 
 def _selection(n: int, indices: Sequence[int] | None, key: str = "indices") -> list[int]:
-    """The demonstrations selected by ``indices`` (default all N); ``key`` names the option."""
+    """The demonstrations selected by ``indices`` (default all N); ``key`` names the option.
+
+    An index given twice is refused: both copies would be logged to the same ``d<i>`` entities,
+    two rows per step on one timeline.
+    """
     idx = list(range(n)) if indices is None else [int(i) for i in indices]
-    if not idx or any(not 0 <= i < n for i in idx):
+    if not idx or any(not 0 <= i < n for i in idx) or len(set(idx)) != len(idx):
         shown = indices if key == "indices" else ",".join(map(str, idx))
-        raise ConfigError(key, shown, f"a non-empty list of demonstration indices in 0..{n - 1}")
+        raise ConfigError(
+            key, shown, f"a non-empty list of distinct demonstration indices in 0..{n - 1}"
+        )
     return idx
 
 
@@ -287,6 +293,7 @@ def write_recording(
     gt = MethodTrack(GROUND_TRUTH, demos.values, color=METHOD_COLORS["ground_truth"])
     all_tracks = [gt, *tracks]
     colors = [gt.color, *[tr.color or method_color(tr.name, k) for k, tr in enumerate(tracks)]]
+    class_of = _class_indices(demos, classes)  # before the file is opened: no partial .rrd
     pose = demos.pose
     dnames = [f"d{ids[i]}" for i in idx]
     bp = None
@@ -310,7 +317,6 @@ def write_recording(
     try:
         times = rio.timelines(demos.n_steps, demos.dt)
         rio.log_meta(rec, {**_compare_meta(demos, tracks, idx, dnames), **(metadata or {})})
-        class_of = _class_indices(demos, classes)
         if pose is not None:
             _log_poses(rec, demos, all_tracks, colors, idx, dnames, spacing, times)
         _log_series(rec, demos, all_tracks, colors, idx, dnames, class_of, times)
@@ -384,6 +390,15 @@ def _config_dict(config: object) -> object:
     return config
 
 
+def _check_distinct_runs(runs: Sequence[Any]) -> None:
+    """Refuse a run given twice (``--run X --compare X``): its two tracks would be the same."""
+    seen: set[str] = set()
+    for run in runs:
+        if run.run_id in seen:
+            raise ConfigError("--compare", run.run_id, "each run once; it is already given")
+        seen.add(run.run_id)
+
+
 def record_runs(
     runs: Sequence[Any],
     output: str | Path,
@@ -411,9 +426,12 @@ def record_runs(
     """
     if not runs:
         raise ConfigError("--run", None, "at least one MLflow run id")
+    rio.check_rrd_path(output, "--output")  # every check before any model runs
     gt = runs[0].demos
     idx = _selection(gt.n_demos, indices, "--demos")
     sub = gt.subset(idx)
+    resolve_joints(gt.joint_names, joints, sub.values)
+    _check_distinct_runs(runs)
     tracks, used, meta_runs = [], set(), []
     for run in runs:
         d = run.demos

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from vaedmp.errors import ConfigError, DataError, VaedmpError
+from vaedmp.errors import DataError, VaedmpError, check_output_file
 from vaedmp.viz.style import Color
 
 #: the first bytes of every Rerun recording file
@@ -33,15 +33,31 @@ def rr():
     return rerun
 
 
+def check_rrd_path(path: str | Path, key: str = "path") -> Path:
+    """``path`` as a Path where a recording can be written, checked before any work.
+
+    Its name ends in ``.rrd``, it is not a folder and no folder above it is a file (rerun and
+    ``mkdir`` would fail there with a traceback, after the models had run); see
+    :func:`vaedmp.errors.check_output_file`.
+
+    Args:
+        path: the ``.rrd`` file to write.
+        key: the option named by the error (``-o/--output`` for ``vaedmp record``).
+
+    Raises:
+        ConfigError: the name does not end in ``.rrd`` (naming ``key``).
+        DataError: the path is a folder, or lies below a file (naming the path).
+    """
+    return check_output_file(path, (".rrd",), key)
+
+
 def open_recording(path: str | Path, application_id: str, blueprint: Any | None):
     """A recording stream that writes to ``path`` (created with its parent folder).
 
     Returns:
         ``(stream, path)``; close the stream with :func:`close_recording`.
     """
-    path = Path(path)
-    if path.suffix != ".rrd":
-        raise ConfigError("path", str(path), "a file name ending in .rrd")
+    path = check_rrd_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr().RecordingStream(application_id, recording_id=str(uuid.uuid4()))
     rec.save(path, default_blueprint=blueprint)

@@ -179,3 +179,25 @@ def test_fit_from_trial_retrains_the_trials_config(swept, capsys, tmp_path):
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"
     assert runs[0].data.params["data.l_sub"] == str(study.best_trial.params["data.l_sub"])
     assert main(["fit", "--from-trial", "tiny:99", "--storage", storage]) == 2
+
+
+def test_status_gives_a_pruned_trial_no_objective_value(tmp_path):
+    """Optuna stores a pruned trial's last intermediate (an epoch's MSE) as its value."""
+    storage = f"sqlite:///{tmp_path / 'o.db'}"
+    study = optuna.create_study(study_name="p", storage=storage)
+    study.set_user_attr("objective_names", ["val/gen_rmse"])
+
+    def objective(trial):
+        x = trial.suggest_float("model.alpha", 5.0, 50.0)
+        trial.report(0.0004, step=0)  # the monitored val/gen_mse of epoch 1
+        if trial.number == 1:
+            raise optuna.TrialPruned()
+        return x
+
+    study.optimize(objective, n_trials=2)
+    assert study.trials[1].state.name == "PRUNED" and study.trials[1].values == [0.0004]
+    status = study_status(storage, "p")
+    pruned = status["trials"][1]
+    assert pruned["state"] == "PRUNED" and pruned["values"] is None and pruned["last_step"] == 0
+    assert status["trials"][0]["values"] == study.trials[0].values
+    assert "0.0004" not in format_status(status)

@@ -56,6 +56,11 @@ def test_yaml_floats_and_defaults():
         ({"n_trials": 0}, "n_trials"),
         ({"space": {"l_sub": {"type": "int", "low": 1, "high": 2}}}, "space.l_sub"),
         ({"space": {"data.l_sub": {"type": "int", "low": 5, "high": 2}}}, "space.data.l_sub.high"),
+        # an int's step that is not an integer: suggest_int took int(0.5) = 0, every trial failed
+        (
+            {"space": {"data.l_sub": {"type": "int", "low": 1, "high": 3, "step": 0.5}}},
+            "space.data.l_sub.step",
+        ),
         (
             {"space": {"model.alpha": {"low": 0.0, "high": 1.0, "log": True}}},
             "space.model.alpha.low",
@@ -205,3 +210,16 @@ def test_a_value_of_the_wrong_type_names_the_key_and_the_line(tmp_path, line, ke
     assert info.value.path == str(path) and info.value.line == 5
     assert f"config key {key!r}" in str(info.value) and expected in str(info.value)
     assert isinstance(info.value.__cause__, ConfigError) and info.value.__cause__.key == key
+
+
+def test_a_grid_budget_is_at_most_the_grid_and_defaults_to_it():
+    space = {"model.hidden": {"choices": [16, 32]}, "data.l_sub": {"choices": [10, 20]}}
+    assert from_dict(spec_dict(space=space, sampler="grid")).n_trials == 4  # the whole grid
+    assert from_dict(spec_dict(space=space, sampler="grid", n_trials=3)).n_trials == 3
+    # more than the grid: each run of the command after the grid was done repeated one point
+    with pytest.raises(ConfigError) as info:
+        from_dict(spec_dict(space=space, sampler="grid", n_trials=5))
+    assert info.value.key == "n_trials" and "at most 4" in str(info.value)
+    spec = from_dict(spec_dict(space=space, sampler="grid"))
+    with pytest.raises(ConfigError):
+        spec.with_options(n_trials=20)  # --n-trials 20

@@ -8,13 +8,16 @@ Forms::
     vaedmp sweep proxy --storage postgresql://... [--host 127.0.0.1] [--port 13000]
 
 ``sweep FILE`` and ``sweep status`` share one argparse entry: the first word picks the form
-(``run FILE`` is accepted too). Only argparse is imported at module level; the command functions
-import Optuna, MLflow and torch when they run.
+(``run FILE`` is accepted too). Only argparse (and :mod:`vaedmp.cli.flags`, which imports no
+more) is imported at module level; the command functions import Optuna, MLflow and torch when
+they run.
 """
 
 from __future__ import annotations
 
 import argparse
+
+from vaedmp.cli.flags import add_out_dir
 
 FORMS = ("run", "status", "dashboard", "proxy")
 STORAGE_HELP = (
@@ -61,9 +64,7 @@ def _run_parser(prog: str) -> argparse.ArgumentParser:
         metavar="URI",
         help="MLflow tracking URI (default ./mlflow.db)",
     )
-    p.add_argument(
-        "--out-dir", default="outputs", metavar="DIR", help="checkpoint folder of the trials"
-    )
+    add_out_dir(p, "outputs", "checkpoint folder of the trials")  # refuses a file
     p.add_argument(
         "--threads", type=int, default=1, metavar="N", help="torch threads per worker (default 1)"
     )
@@ -219,8 +220,9 @@ def main(args: argparse.Namespace) -> int:
 def cmd_run(ns: argparse.Namespace) -> int:
     """Run (or continue) a sweep file; exit code 1 when no trial completed."""
     from vaedmp.errors import ConfigError
+    from vaedmp.sweep.objective import check_trial_configs
     from vaedmp.sweep.runner import auto_seed_offset, run_sweep
-    from vaedmp.sweep.spec import load_spec
+    from vaedmp.sweep.spec import load_spec, located
 
     if ns.seed_offset == "auto":
         offset = auto_seed_offset()
@@ -228,18 +230,25 @@ def cmd_run(ns: argparse.Namespace) -> int:
         offset = int(ns.seed_offset)
     else:
         raise ConfigError("--seed-offset", ns.seed_offset, "an integer or 'auto'")
-    spec = load_spec(ns.file)
-    result = run_sweep(
-        spec,
-        storage=ns.storage,
-        n_trials=ns.n_trials,
-        workers=ns.workers,
-        timeout=ns.timeout,
-        tracking_uri=ns.tracking_uri,
-        threads=ns.threads,
-        out_dir=ns.out_dir,
-        seed_offset=offset,
-    )
+    if ns.threads < 1:
+        raise ConfigError("--threads", ns.threads, "an integer >= 1 (torch threads per worker)")
+    spec = load_spec(ns.file, check=check_trial_configs)
+    try:
+        result = run_sweep(
+            spec,
+            storage=ns.storage,
+            n_trials=ns.n_trials,
+            workers=ns.workers,
+            timeout=ns.timeout,
+            tracking_uri=ns.tracking_uri,
+            threads=ns.threads,
+            out_dir=ns.out_dir,
+            seed_offset=offset,
+        )
+    except ConfigError as exc:  # found with the study open: at its line in the file
+        options = ("storage", "tracking_uri", "n_trials", "workers", "timeout", "threads")
+        given = [k for k in options if getattr(ns, k) is not None]
+        raise located(exc, ns.file, given) from exc
     return 0 if result.best_numbers else 1
 
 

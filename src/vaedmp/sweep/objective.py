@@ -15,7 +15,7 @@ import math
 import time
 from typing import TYPE_CHECKING, Any
 
-from vaedmp.errors import VaedmpError
+from vaedmp.errors import ConfigError, VaedmpError
 from vaedmp.sweep import tracking
 from vaedmp.sweep.spec import SweepSpec
 from vaedmp.sweep.storage import WorkerTerminated
@@ -32,6 +32,42 @@ SWEEP_DEFAULTS = ("tracking.record=false", "tracking.log_checkpoint=false")
 def trial_overrides(spec: SweepSpec, params: dict[str, Any]) -> list[str]:
     """The ``section.key=value`` overrides for one trial's parameters (after the spec's own)."""
     return [*SWEEP_DEFAULTS, *spec.overrides, *(f"{k}={json.dumps(v)}" for k, v in params.items())]
+
+
+def check_trial_configs(spec: SweepSpec) -> None:
+    """Load the training config of the sweep's trials before anything of the study is written.
+
+    Loaded: the base config, then with the file's overrides, then with each parameter at each
+    end of its range (or at each of its choices), one parameter at a time. A key the training
+    config does not have (``model.hiden``, ``modle.h``) or a value it refuses would otherwise
+    fail every trial (or every trial with that value), after the study and its MLflow runs were
+    created. Combinations are not tried: an impossible one (``data.l_sub`` longer than
+    ``data.n_steps``, which the data module finds) fails as its own trial.
+
+    Raises:
+        ConfigError: ``base.KEY`` (a bad base config), ``overrides``, or ``space.NAME`` with the
+            value the training config refused and its reason.
+    """
+    from vaedmp.train.config import load_config
+
+    try:
+        load_config(spec.base, list(SWEEP_DEFAULTS))
+    except ConfigError as exc:
+        raise ConfigError(f"base.{exc.key}", exc.value, exc.expected) from None
+    try:
+        load_config(spec.base, trial_overrides(spec, {}))
+    except ConfigError as exc:
+        raise ConfigError(
+            "overrides", spec.overrides, f"overrides the training config accepts ({exc})"
+        ) from None
+    for p in spec.space:
+        for value in p.ends():
+            try:
+                load_config(spec.base, trial_overrides(spec, {p.name: value}))
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"space.{p.name}", value, f"a value the training config accepts ({exc})"
+                ) from None
 
 
 class TrialObjective:

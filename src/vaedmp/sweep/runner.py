@@ -100,9 +100,79 @@ def remaining_trials(study: optuna.Study, n_trials: int) -> int:
 
 # ---------------------------------------------------------------------------------- study
 def resolve_tracking_uri(spec: SweepSpec, tracking_uri: str | None = None) -> str:
-    """``--tracking-uri``, the sweep file's, the base config's ``tracking.uri`` or the default."""
+    """``--tracking-uri``, the sweep file's, the base config's ``tracking.uri`` or the default.
+
+    Raises:
+        ConfigError: a plain path instead of a URI (MLflow would take it for its retired
+            ``file:`` store), named by where it came from (``--tracking-uri``, ``tracking_uri``
+            or ``base.tracking.uri``).
+    """
     base_uri = (spec.base.get("tracking") or {}).get("uri")
-    return tracking_uri or spec.tracking_uri or base_uri or run_tracking.resolve_uri()
+    for key, uri in (
+        ("--tracking-uri", tracking_uri),
+        ("tracking_uri", spec.tracking_uri),
+        ("base.tracking.uri", base_uri),
+    ):
+        if uri:
+            try:
+                return run_tracking.resolve_uri(uri)
+            except ConfigError as exc:
+                raise ConfigError(key, uri, exc.expected) from None
+    return run_tracking.resolve_uri()
+
+
+def open_tracking_store(uri: str) -> None:
+    """Open the MLflow store at ``uri`` once, before anything of the study is written.
+
+    A scheme MLflow has no store for (``foo://``) fails in MLflow's client with a traceback;
+    it is caught here, before the Optuna storage is created, so that a bad URI leaves no study
+    behind.
+
+    Raises:
+        ConfigError: ``tracking_uri``, with the first sentence of MLflow's reason.
+    """
+    from mlflow.exceptions import MlflowException
+
+    try:
+        run_tracking.client(uri)
+    except MlflowException as exc:
+        reason = str(exc).strip().split(". ")[0]
+        raise ConfigError(
+            "tracking_uri", uri, f"an MLflow tracking URI such as sqlite:///mlflow.db ({reason})"
+        ) from None
+
+
+def check_space_matches_study(spec: SweepSpec, study: optuna.Study) -> None:
+    """Refuse a search space that the study's earlier trials make impossible to sample.
+
+    Optuna refuses to record a parameter whose distribution kind (int, float, categorical), log
+    scale or categorical choices differ from those of the same parameter in earlier trials of
+    the study: continuing such a study would fail every new trial in its first ``suggest``. A
+    changed range of an int or float parameter is fine and is not refused.
+
+    Raises:
+        ConfigError: ``space.NAME``, the earlier distribution, and the way out (the earlier
+            distribution, or a new ``study`` name).
+    """
+    from optuna.distributions import check_distribution_compatibility
+
+    earlier: dict[str, Any] = {}
+    for t in study.get_trials(deepcopy=False):
+        for name, dist in t.distributions.items():
+            earlier.setdefault(name, dist)
+    for p in spec.space:
+        old = earlier.get(p.name)
+        if old is None:
+            continue
+        try:
+            check_distribution_compatibility(old, p.distribution())
+        except ValueError as exc:
+            raise ConfigError(
+                f"space.{p.name}",
+                p.written(),
+                f"the distribution of this parameter in the earlier trials of study "
+                f"{spec.study!r}, {old} ({exc}), or a new study name",
+            ) from None
 
 
 def _storage_for(spec: SweepSpec, storage: str | None) -> StorageURL:
@@ -132,6 +202,11 @@ def prepare_study(
     """
     import optuna
 
+    # everything that can refuse the input comes before the storage is created: a bad sampler
+    # or pruner argument or tracking URI leaves no database file and no study behind
+    sampler, pruner = spec.make_sampler(), spec.make_pruner()
+    uri = resolve_tracking_uri(spec, tracking_uri)
+    open_tracking_store(uri)
     parsed = _storage_for(spec, storage)
     st = _make_storage(spec, parsed)
     directions = spec.objective.directions
@@ -145,18 +220,18 @@ def prepare_study(
             raise ConfigError(
                 "objective", directions, f"the directions of study {spec.study!r}: {old}"
             )
+        check_space_matches_study(spec, existing)
     study = optuna.create_study(
         study_name=spec.study,
         storage=st,
-        sampler=spec.make_sampler(),
-        pruner=spec.make_pruner(),
+        sampler=sampler,
+        pruner=pruner,
         directions=directions,
         load_if_exists=True,
     )
     study.set_user_attr("objective_names", spec.objective.names)
     study.set_user_attr("n_trials", spec.n_trials)
     study.set_user_attr("sweep_file", spec.source)
-    uri = resolve_tracking_uri(spec, tracking_uri)
     exp_id, parent = tracking.ensure_parent_run(
         study,
         uri,
@@ -332,6 +407,14 @@ def run_sweep(
     """
     start = time.perf_counter()
     spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout)
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ConfigError("threads", threads, "an integer >= 1 (torch threads per worker)")
+    if objective is None:  # the trials train: every trial's config must load
+        from vaedmp.sweep.objective import check_trial_configs
+
+        check_trial_configs(spec)
     if spec.workers > 1:  # the forkserver imports what a trial needs while the study is prepared
         warm_up(start_method)
     uri = resolve_tracking_uri(spec, tracking_uri)

@@ -17,7 +17,8 @@ Example (``sweeps/humanoid.yaml`` is a complete one, with its base config inline
       train_time: false              # true: 2nd objective, training seconds (no pruning then)
     sampler: {name: tpe, seed: 0}    # tpe | cmaes | gp | grid | random  (+ any sampler kwargs)
     pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 5}  # median | successive_halving | none
-    n_trials: 20                     # total budget of the study (finished trials)
+    n_trials: 20                     # total budget of the study (finished trials); grid:
+                                     # at most the grid's points, by default all of them
     timeout: 1140                    # seconds per worker (null: none)
     workers: 2
     storage: sqlite:///optuna.db
@@ -33,12 +34,12 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
-from vaedmp.errors import ConfigError, DataError
+from vaedmp.errors import ConfigError, DataError, VaedmpError
 from vaedmp.train import yaml_io
 from vaedmp.train.config import check_fields, require, require_at_least
 
@@ -100,6 +101,14 @@ class Param:
         if self.step is not None:
             ok = self.step > 0 and not self.log
             require(ok, f"{key}.step", self.step, "a positive number, not with log")
+            if self.type == "int":  # suggest_int takes int(step): 0.5 would be 0, 1.5 would be 1
+                ok = float(self.step).is_integer()
+                require(ok, f"{key}.step", self.step, "an integer (the parameter is an int)")
+
+    def written(self) -> dict[str, Any]:
+        """The distribution as a sweep file writes it (no name; unset keys left out)."""
+        d = asdict(self)
+        return {k: v for k, v in d.items() if k != "name" and v is not None and v is not False}
 
     def suggest(self, trial: optuna.Trial) -> Any:
         """Ask ``trial`` for a value of this parameter."""
@@ -110,6 +119,29 @@ class Param:
                 self.name, int(self.low), int(self.high), step=int(self.step or 1), log=self.log
             )
         return trial.suggest_float(self.name, self.low, self.high, step=self.step, log=self.log)
+
+    def distribution(self) -> optuna.distributions.BaseDistribution:
+        """The Optuna distribution that :meth:`suggest` asks for."""
+        from optuna.distributions import (
+            CategoricalDistribution,
+            FloatDistribution,
+            IntDistribution,
+        )
+
+        if self.type == "categorical":
+            return CategoricalDistribution(self.choices)  # type: ignore[arg-type]
+        if self.type == "int":
+            return IntDistribution(
+                int(self.low), int(self.high), step=int(self.step or 1), log=self.log
+            )
+        return FloatDistribution(self.low, self.high, step=self.step, log=self.log)  # type: ignore[arg-type]
+
+    def ends(self) -> list[Any]:
+        """The values at the ends of the range (as Optuna samples it, on the step), or the choices."""
+        if self.type == "categorical":
+            return list(self.choices or [])
+        dist = self.distribution()
+        return [dist.low, dist.high]  # type: ignore[attr-defined]
 
     def grid(self) -> list[Any]:
         """All values, for the grid sampler (needs ``choices``, an int range or a float step)."""
@@ -212,10 +244,15 @@ class SweepSpec:
                 sampler,
                 "tpe, grid or random for a multi-objective study",
             )
-        if sampler == "grid":
-            for p in self.space:
-                p.grid()
         require_at_least(self, n_trials=1, workers=1)
+        if sampler == "grid":  # each point once: past the grid Optuna repeats points
+            size = self.grid_size()
+            require(
+                self.n_trials <= size,  # type: ignore[operator]
+                "n_trials",
+                self.n_trials,
+                f"at most {size}, the points of the grid (the grid sampler runs each once)",
+            )
         require(
             self.timeout is None or self.timeout > 0, "timeout", self.timeout, "null or seconds > 0"
         )
@@ -275,12 +312,7 @@ class SweepSpec:
     def to_dict(self) -> dict[str, Any]:
         """The spec as a plain dict (what ``from_dict`` reads; the base config inline)."""
         d = asdict(self)
-        d["space"] = {
-            p["name"]: {
-                k: v for k, v in p.items() if k != "name" and v is not None and v is not False
-            }
-            for p in d["space"]
-        }
+        d["space"] = {p.name: p.written() for p in self.space}
         return d
 
     def with_options(self, **changes: Any) -> SweepSpec:
@@ -347,6 +379,8 @@ def from_dict(
             raw[key] = {"name": "none"} if key == "pruner" else {"name": "tpe"}
         else:
             require(v is None or isinstance(v, dict), key, v, "a name or a mapping with a name")
+    if (raw.get("sampler") or {}).get("name") == "grid" and "n_trials" not in raw:
+        raw["n_trials"] = math.prod(len(p.grid()) for p in space)  # the whole grid
     return SweepSpec(base=base, space=space, objective=Objective(**objective), source=source, **raw)
 
 
@@ -388,8 +422,14 @@ def _space(space_raw: Any) -> list[Param]:
     return space
 
 
-def load_spec(path: str | Path) -> SweepSpec:
+def load_spec(path: str | Path, check: Callable[[SweepSpec], None] | None = None) -> SweepSpec:
     """Read and validate a sweep file.
+
+    Args:
+        path: the sweep file.
+        check: a further check of the validated spec (``vaedmp sweep`` passes
+            :func:`vaedmp.sweep.objective.check_trial_configs`); its ConfigError is reported at
+            the key's line like the file's own.
 
     Raises:
         DataError: an unreadable file or invalid YAML (with the line), or a bad key or value
@@ -398,6 +438,25 @@ def load_spec(path: str | Path) -> SweepSpec:
     path = Path(path)
     raw, text = yaml_io.read_yaml(path, "sweep file")
     try:
-        return from_dict(raw, source=str(path), root=path.parent)
+        spec = from_dict(raw, source=str(path), root=path.parent)
+        if check is not None:
+            check(spec)
+        return spec
     except ConfigError as exc:
         raise DataError(str(exc), path, yaml_io.line_of(text, exc.key)) from exc
+
+
+def located(exc: ConfigError, path: str | Path, given: Collection[str] = ()) -> VaedmpError:
+    """``exc`` as a DataError at the line of its key in the sweep file ``path``.
+
+    For errors found once the study's storage is open (a search space that the study's earlier
+    trials refuse, a sampler argument): the file and line where the key is written. A key the
+    file does not write, or one in ``given`` (set on the command line, e.g. ``storage`` by
+    ``--storage``), gives ``exc`` itself.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return exc
+    line = None if exc.key.split(".")[0] in given else yaml_io.line_of(text, exc.key)
+    return exc if line is None else DataError(str(exc), path, line)

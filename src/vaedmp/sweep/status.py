@@ -48,9 +48,12 @@ def study_status(storage: str | None, study: str) -> dict[str, Any]:
 
     Returns:
         {"study", "directions", "objective_names", "states": {STATE: n}, "n_trials" (budget),
-        "trials": [{number, state, values, params, duration_s, fail_reason, run_id}],
+        "trials": [{number, state, values (the objectives; None but for COMPLETE trials),
+        params, duration_s, last_step, fail_reason, run_id}],
         "best": [{number, values, params, run_id}], "parent_run_id"}
     """
+    from optuna.trial import TrialState
+
     s = load_study(storage, study)
     rows = []
     for t in s.get_trials(deepcopy=False):
@@ -61,7 +64,9 @@ def study_status(storage: str | None, study: str) -> dict[str, Any]:
             {
                 "number": t.number,
                 "state": t.state.name,
-                "values": t.values,
+                # a pruned trial's stored value is its last intermediate, the pruner's monitor
+                # (the MSE of some epoch), not the objective: None, as in the table
+                "values": None if t.state == TrialState.PRUNED else t.values,
                 "params": dict(t.params),
                 "duration_s": duration,
                 "last_step": t.last_step,
@@ -118,9 +123,7 @@ def format_status(status: dict[str, Any]) -> str:
         f"{'#':>4}  {'state':<8}  {'value':>10}  {'epochs':>6}  {'time s':>7}  params / reason",
     ]
     for r in status["trials"]:
-        # a pruned trial's stored value is its last intermediate (the monitored MSE): not shown
-        shown = r["values"] is not None and r["state"] != "PRUNED"
-        value = ", ".join(_fmt(v) for v in r["values"]) if shown else ""
+        value = "" if r["values"] is None else ", ".join(_fmt(v) for v in r["values"])
         epochs = "" if r["last_step"] is None else str(r["last_step"] + 1)
         dur = "" if r["duration_s"] is None else f"{r['duration_s']:.0f}"
         params = " ".join(f"{k}={_fmt(v)}" for k, v in r["params"].items())

@@ -239,6 +239,29 @@ def test_yaml_errors_carry_the_file_and_the_line(tmp_path):
     assert yaml_io.line_of(text, "pruner") is None
 
 
+def test_a_key_written_twice_is_an_error_at_its_second_line(tmp_path):
+    """PyYAML kept the last of two equal keys: the first ``trainer:`` section was lost unsaid."""
+    from vaedmp.train import yaml_io
+
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("name: x\ntrainer:\n  lr: 0.1\nmodel: {family: vae_dmp}\ntrainer:\n  lr: 0.2\n")
+    with pytest.raises(DataError) as err:
+        load_config(dup)
+    assert err.value.line == 5 and "key 'trainer' is written twice" in str(err.value)
+    assert "(first at line 2)" in str(err.value)
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("trainer:\n  lr: 0.1\n  max_epochs: 3\n  lr: 0.2\n")
+    with pytest.raises(DataError) as err:
+        yaml_io.read_yaml(nested)
+    assert err.value.line == 4 and "'lr'" in str(err.value)
+    with pytest.raises(ConfigError, match="written twice"):
+        load_config({"model": {"family": "vae_dmp"}}, ["data.options={a: 1, a: 2}"])
+    # keys merged in with << may be overridden, as YAML means
+    merged = tmp_path / "merged.yaml"
+    merged.write_text("defaults: &d {lr: 0.1, max_epochs: 3}\ntrainer:\n  <<: *d\n  lr: 0.2\n")
+    assert yaml_io.read_yaml(merged)[0]["trainer"] == {"lr": 0.2, "max_epochs": 3}
+
+
 # ---------------------------------------------------------------------------------- merging
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)

@@ -24,11 +24,38 @@ _SCIENTIFIC = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+
 
 
 class Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that also reads unquoted ``1e-3`` and ``5E+2`` as floats."""
+    """``yaml.SafeLoader`` that also reads unquoted ``1e-3`` and ``5E+2`` as floats and refuses
+    a key written twice in one mapping.
+
+    PyYAML keeps the last of two equal keys without a word: a second ``trainer:`` section would
+    silently replace the first, and the line reported for a bad value would be the first one's.
+    Keys merged in with ``<<:`` may be overridden, as YAML means them to be.
+    """
 
     yaml_implicit_resolvers = {
         key: list(value) for key, value in yaml.SafeLoader.yaml_implicit_resolvers.items()
     }
+
+    def construct_mapping(self, node, deep=False):
+        """The mapping of ``node``; a ConstructorError at the second of two equal keys."""
+        if isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                if not isinstance(key, (str, int, float, bool)) and key is not None:
+                    continue  # a complex key: left to PyYAML
+                if key in first:
+                    raise yaml.constructor.ConstructorError(
+                        None,
+                        None,
+                        f"key {key!r} is written twice in one mapping (first at line "
+                        f"{first[key]}); write it once",
+                        key_node.start_mark,
+                    )
+                first[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 Loader.add_implicit_resolver("tag:yaml.org,2002:float", _SCIENTIFIC, list("-+0123456789."))

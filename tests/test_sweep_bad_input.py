@@ -173,3 +173,18 @@ def test_continuing_a_study_with_another_kind_of_parameter_is_refused(tmp_path, 
     assert "config key 'space.model.h'" in err and "IntDistribution" in err
     study = optuna.load_study(study_name="kinds", storage=storage)
     assert len(study.trials) == 3 and study.user_attrs["n_trials"] == 3  # nothing written
+
+
+def test_a_metric_the_runs_do_not_log_stops_the_sweep_after_one_trial(tmp_path, capsys):
+    """A misspelt objective metric: every trial trained to its end, then failed on it."""
+    path = write_sweep(tmp_path, objective={"metric": "val/gen_rmsee"}, n_trials=4)
+    storage = f"sqlite:///{tmp_path / 'stores' / 'optuna.db'}"
+    for attempt in ("first", "rerun"):
+        code, _ = run_cli(tmp_path, path, "--workers", "1")
+        err = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
+        assert code == 2 and len(err) == 1, (attempt, err)
+        assert "config key 'objective.metric' = 'val/gen_rmsee'" in err[0]
+        assert "val/gen_mse" in err[0] and "the sweep stopped after that trial" in err[0]
+        trials = optuna.load_study(study_name="bad", storage=storage).trials
+        # one trial trained and failed; the rerun refused before training another
+        assert [t.state.name for t in trials] == ["FAIL"], attempt

@@ -6,6 +6,11 @@ A trial that raises (NaN loss, an impossible combination such as ``l_sub > n_ste
 its reason as the trial's user attribute ``fail_reason`` and on its FAILED run, then re-raises so
 Optuna marks it FAIL and the sweep goes on. A SIGTERM ends the run with the reason and stops the
 worker (:class:`vaedmp.sweep.recovery.Recovering` fails and retries the trial).
+
+One failure stops the sweep instead: a run without the ``objective.metric`` (misspelt, or one
+the family does not log), which every trial would meet after its whole training. The trial
+records the metric (:data:`UNKNOWN_METRIC_ATTR`), its worker stops, and :func:`check_metric`
+turns it into the sweep's error, also before a later run of the command trains anything.
 """
 
 from __future__ import annotations
@@ -27,6 +32,28 @@ if TYPE_CHECKING:  # pragma: no cover
 # sweeps log neither a Rerun recording nor Lightning's checkpoint per trial, unless the sweep
 # file's overrides turn them back on (model.pt, config.yaml and the figure are always logged)
 SWEEP_DEFAULTS = ("tracking.record=false", "tracking.log_checkpoint=false")
+
+
+#: the trial attribute that records an ``objective.metric`` its run did not log
+UNKNOWN_METRIC_ATTR = "unknown_objective_metric"
+
+
+def check_metric(study: optuna.Study, metric: str) -> None:
+    """Refuse ``metric`` when a trial of ``study`` found it missing from its run's metrics.
+
+    Raises:
+        ConfigError: ``objective.metric``, with the metrics that trial's run logged.
+    """
+    for t in study.get_trials(deepcopy=False):
+        if t.user_attrs.get(UNKNOWN_METRIC_ATTR) == metric:
+            reason = str(t.user_attrs.get("fail_reason", ""))
+            logged = reason.split("one of the run's metrics: ", 1)[-1] if reason else "?"
+            raise ConfigError(
+                "objective.metric",
+                metric,
+                f"one of the metrics the runs log (trial {t.number}'s run: {logged}); the sweep "
+                "stopped after that trial",
+            )
 
 
 def trial_overrides(spec: SweepSpec, params: dict[str, Any]) -> list[str]:
@@ -102,8 +129,8 @@ class TrialObjective:
         """Train the trial's configuration; returns the objective (and the training seconds)."""
         import optuna
 
-        params = {p.name: p.suggest(trial) for p in self.spec.space}
-        try:
+        try:  # a suggest that fails (an earlier trial's other distribution) gets its reason too
+            params = {p.name: p.suggest(trial) for p in self.spec.space}
             return self._train(trial, params)
         except optuna.TrialPruned as exc:
             tracking.record_failed_trial(
@@ -131,6 +158,9 @@ class TrialObjective:
             tracking.record_failed_trial(
                 self.tracking_uri, self.experiment_id, self.parent_run_id, trial, reason
             )
+            if isinstance(exc, ConfigError) and exc.key == "objective.metric":
+                trial.set_user_attr(UNKNOWN_METRIC_ATTR, self.spec.objective.metric)
+                trial.study.stop()  # every trial would train to the end and fail so
             raise
 
     def _train(self, trial: optuna.Trial, params: dict[str, Any]) -> float | tuple[float, float]:

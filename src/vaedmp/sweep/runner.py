@@ -411,6 +411,8 @@ def run_sweep(
         isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
     ):
         raise ConfigError("threads", threads, "an integer >= 1 (torch threads per worker)")
+    from vaedmp.sweep.objective import check_metric
+
     if objective is None:  # the trials train: every trial's config must load
         from vaedmp.sweep.objective import check_trial_configs
 
@@ -420,6 +422,7 @@ def run_sweep(
     uri = resolve_tracking_uri(spec, tracking_uri)
     parsed = _storage_for(spec, storage)
     study, exp_id, parent = prepare_study(spec, storage or spec.storage, uri)
+    check_metric(study, spec.objective.metric)  # an earlier run of this sweep found it missing
     recover(study, uri, spec.heartbeat["max_retry"])  # before the budget is counted
     remaining = remaining_trials(study, spec.n_trials)
     k = max(1, min(spec.workers, remaining)) if remaining else 0
@@ -446,6 +449,7 @@ def run_sweep(
     }
     launches = _run_workers(spec, study, uri, (k, remaining, seed_offset, start_method), common)
     summary = tracking.finalize_parent_run(study, uri)
+    check_metric(study, spec.objective.metric)  # a trial's run lacked it: the workers stopped
     if not summary["terminated"] and verbose:
         log.info(
             "vaedmp sweep: trials still RUNNING elsewhere: the MLflow parent run stays RUNNING"

@@ -24,10 +24,9 @@ _SCIENTIFIC = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+
 
 
 class Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that also reads unquoted ``1e-3`` and ``5E+2`` as floats and refuses
-    a key written twice in one mapping.
+    """``yaml.SafeLoader`` reading ``1e-3`` as a float and refusing a key written twice.
 
-    PyYAML keeps the last of two equal keys without a word: a second ``trainer:`` section would
+    Unquoted ``1e-3`` and ``5E+2`` are floats (YAML 1.2). PyYAML keeps the last of two equal keys without a word: a second ``trainer:`` section would
     silently replace the first, and the line reported for a bad value would be the first one's.
     Keys merged in with ``<<:`` may be overridden, as YAML means them to be.
     """

@@ -52,6 +52,26 @@ def test_progress_lines_count_steps_with_best_elapsed_and_remaining(caplog):
     assert timing(10, 0, 3) == "elapsed 10s, remaining unknown"
 
 
+def _read_all(master: int) -> str:
+    """Everything written to a pseudo-terminal whose other end is closed.
+
+    One ``os.read`` returns what the terminal has passed on so far, which under load can be the
+    first of the two bar lines only; the reads end at EOF (EIO on Linux) or after 5 s of silence.
+    """
+    import select
+
+    chunks = []
+    while select.select([master], [], [], 5.0)[0]:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the slave end is closed and everything was read
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    return b"".join(chunks).decode()
+
+
 def test_progress_draws_a_bar_on_a_terminal_and_logs_nothing(caplog):
     """On a real pseudo-terminal the reporter redraws one bar line; the logger gets no line."""
     caplog.set_level(logging.INFO, logger="vaedmp.progress")
@@ -63,10 +83,13 @@ def test_progress_draws_a_bar_on_a_terminal_and_logs_nothing(caplog):
             assert p.bar  # a TTY and INFO shown
             p.step("experiment a done")
             p.step("experiment b done")
-        text = os.read(master, 4096).decode()
+        os.close(slave)
+        slave = None
+        text = _read_all(master)
     finally:
         os.close(master)
-        os.close(slave)
+        if slave is not None:
+            os.close(slave)
     assert text.count("\r[") == 2 and "[############............] report 1/2 (50%)" in text
     assert "[########################] report 2/2 (100%)" in text and text.endswith("\n")
     assert not [r for r in caplog.records if r.name == "vaedmp.progress"]

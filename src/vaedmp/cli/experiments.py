@@ -147,14 +147,22 @@ def _add_report(sub) -> None:
 
 
 def parse_runs(items: list[str]) -> dict[str, str]:
-    """``["ROLE=ID", "ID"]`` -> ``{"ROLE": "ID", "*": "ID"}`` (a bare id stands for every role)."""
+    """``["ROLE=ID", "ID"]`` -> ``{"ROLE": "ID", "*": "ID"}`` (a bare id stands for every role).
+
+    A role given twice (or two bare ids) is a ConfigError naming ``--run``: which of the two
+    runs the user meant cannot be told (the last one was kept silently). Empty roles and ids
+    are refused by the experiment's own check of its roles.
+    """
+    from vaedmp.errors import ConfigError
+
     runs: dict[str, str] = {}
     for item in items:
         role, sep, rid = item.partition("=")
-        if sep:
-            runs[role] = rid
-        else:
-            runs["*"] = item
+        role, rid = (role.strip(), rid.strip()) if sep else ("*", item.strip())
+        if role in runs:
+            first = runs[role] if role == "*" else f"{role}={runs[role]}"
+            raise ConfigError("--run", item, f"each role once (it was given before as {first})")
+        runs[role] = rid
     return runs
 
 

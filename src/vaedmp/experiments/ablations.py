@@ -149,9 +149,9 @@ def _mean_errors(model, demos) -> tuple[float, float]:
     return float(e["recon"].mean()), float(e["gen"].mean())
 
 
-def job_configs(mode: str) -> dict[str, dict]:
-    """{role: run config} of every run the experiment trains (for checks of shared runs)."""
-    return {role: cfg for cfg, role in _jobs(mode, None, None)[0]}
+def job_configs(mode: str, config: Any = None, tracking_uri: str | None = None) -> dict[str, dict]:
+    """{role: run config} of every run the experiment trains (the roles ``--run`` may name)."""
+    return {role: cfg for cfg, role in _jobs(mode, config, tracking_uri)[0]}
 
 
 @dataclass
@@ -438,7 +438,7 @@ def _figure_and_recording(frame: C.Frame, found: _Found, trained: dict, used: di
     return f, rrd
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """Train every ablation, the held-out run and the latent rows; tables and verdicts."""
     size = SIZES[frame.mode]

@@ -318,20 +318,59 @@ class Frame:
         return finish(result, self.folder, self.tracking_uri)
 
 
+def check_inputs(
+    mode: str,
+    runs: Mapping[str, str] | None,
+    tracking_uri: str | None,
+    configs: Callable[..., Mapping[str, Mapping[str, Any]]],
+    config: Any = None,
+    **options: Any,
+) -> None:
+    """Check an experiment's arguments before its folder, a store or a run is made.
+
+    The mode, the tracking URI (a plain path is refused), the ``-c`` config (its run configs
+    are built: an unreadable file or a bad key fails here) and the runs to reuse
+    (:func:`vaedmp.experiments.training.check_runs`: known roles, existing runs of the role's
+    design). A bad input so fails in one line and writes nothing: no empty result folder, no
+    run trained before a run id that could be checked first turned out wrong.
+
+    Args:
+        mode: ``reduced`` or ``full``.
+        runs: {role: run id} to reuse (``"*"``: every role), or None.
+        tracking_uri: the MLflow store (None: the default).
+        configs: the experiment's ``job_configs(mode, config, tracking_uri, **options)``:
+            {role: run config} of every run it trains in this mode.
+        config: the ``-c`` run config.
+        **options: the experiment's own keyword options (e.g. switching's movement types).
+    """
+    from vaedmp.experiments.training import check_runs
+    from vaedmp.train.tracking import resolve_uri
+
+    check_mode(mode)
+    resolve_uri(tracking_uri)
+    check_runs(runs, configs(mode, config, tracking_uri, **options), tracking_uri)
+
+
 def experiment(
-    name: str, title: str, claim: str
+    name: str,
+    title: str,
+    claim: str,
+    configs: Callable[..., Mapping[str, Mapping[str, Any]]],
 ) -> Callable[[Callable[..., ExperimentResult]], Callable[..., ExperimentResult]]:
     """Make an experiment's ``run()`` from its body ``body(frame, **options)``.
 
     The ``run`` made here takes ``mode="reduced"|"full"``, ``runs=None`` ({role: run id} to
     reuse), ``out_dir="reports"``, ``tracking_uri=None``, ``config=None`` (the ``-c`` run
-    config) and the body's own keyword options; it starts the :class:`Frame` and calls the body,
-    which returns ``frame.finish(...)``.
+    config) and the body's own keyword options; it checks them (:func:`check_inputs`), starts
+    the :class:`Frame` and calls the body, which returns ``frame.finish(...)``.
 
     Args:
         name: the experiment's name (its folder and MLflow experiment ``experiment-<name>``).
         title: the paper's figure(s) it reproduces.
         claim: what the paper reports.
+        configs: the experiment's ``job_configs(mode, config=None, tracking_uri=None,
+            **options)``: {role: run config} of every run it trains, the roles ``runs`` may
+            name.
 
     Returns:
         The decorator.
@@ -347,7 +386,7 @@ def experiment(
             config: Any = None,
             **options: Any,
         ) -> ExperimentResult:
-            check_mode(mode)
+            check_inputs(mode, runs, tracking_uri, configs, config, **options)
             frame = Frame(
                 name=name,
                 title=title,

@@ -163,9 +163,11 @@ class _Setup:
     promp: Any = None  # the ProMP of all the lines (one movement type)
 
 
-def job_configs(mode: str) -> dict[str, dict[str, Any]]:
-    """{role: run config} of the run the experiment trains (for checks of shared runs)."""
-    return {"vae_dmp_kuka": T.kuka_config(NAME, mode)}
+def job_configs(
+    mode: str, config: Any = None, tracking_uri: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """{role: run config} of the run the experiment trains (the role ``--run`` may name)."""
+    return {"vae_dmp_kuka": T.kuka_config(NAME, mode, config=config, tracking_uri=tracking_uri)}
 
 
 def _setup(frame: C.Frame) -> _Setup:
@@ -444,7 +446,7 @@ HEADERS = (
 )
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """Send VAE-DMP (every goal mode) and the joint-space DMP to the test goals p6 and p7."""
     from vaedmp.viz import plots

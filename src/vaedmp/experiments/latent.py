@@ -132,7 +132,7 @@ def _measured(metrics: dict[str, float]) -> str:
     )
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """Encode the demonstrations with VAE-DMP 2D/3D and the VAE 2D; figures, separation."""
     from vaedmp.models.base import predict

@@ -177,9 +177,11 @@ def all_jobs(
     return jobs_for(mode, list(classes), config, tracking_uri)
 
 
-def job_configs(mode: str) -> dict[str, dict[str, Any]]:
-    """{role: run config} of every run the experiment trains (for checks of shared runs)."""
-    return {role: cfg for cfg, role, _ in all_jobs(mode)}
+def job_configs(
+    mode: str, config: Any = None, tracking_uri: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """{role: run config} of every run the experiment trains (the roles ``--run`` may name)."""
+    return {role: cfg for cfg, role, _ in all_jobs(mode, config, tracking_uri)}
 
 
 #: per method -> movement type -> path (recon, gen) -> over seeds (mean, SD over demonstrations)
@@ -361,7 +363,7 @@ def _data_note(demos: Any, config: Any) -> str:
     )
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """Every model of Fig. 4 trained (or loaded) and evaluated per movement type and seed."""
     from vaedmp.data.demos import one_per_class

@@ -70,9 +70,9 @@ GRID_METHODS = (VAE, JOINT)
 GRID_HEADERS = (*HEADERS[:2], "gamma", "damping lambda", *HEADERS[2:])
 
 
-def job_configs(mode: str) -> dict[str, dict]:
+def job_configs(mode: str, config: Any = None, tracking_uri: str | None = None) -> dict[str, dict]:
     """{role: run config} this experiment trains: the KR5 VAE-DMP of ``goal_changing``."""
-    return {"vae_dmp_kuka": T.kuka_config(NAME, mode)}
+    return {"vae_dmp_kuka": T.kuka_config(NAME, mode, config=config, tracking_uri=tracking_uri)}
 
 
 @dataclass
@@ -392,7 +392,7 @@ def _draw(frame: C.Frame, s: _Setup, res: dict[tuple[str, str], dict[str, Any]])
     return figures, recordings
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """The joint-space DMP and VAE-DMP sent to p6 past a sphere, without and with the term."""
     s = _setup(frame)

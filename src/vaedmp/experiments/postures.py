@@ -6,6 +6,8 @@ skeletons, with each grid point's density under the prior.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from vaedmp.experiments import common as C
@@ -114,7 +116,16 @@ def _measured(metrics: dict[str, float]) -> str:
     )
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+def job_configs(
+    mode: str, config: Any = None, tracking_uri: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """{role: run config}: the 2D VAE-DMP on every movement type (the role ``--run`` may name)."""
+    return {
+        "vae_dmp_2d": T.humanoid_config(NAME, mode, 2, config=config, tracking_uri=tracking_uri)
+    }
+
+
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """Decode the latent grid of the 2D VAE-DMP, draw and record the postures, measure them."""
     from vaedmp.data.pose import bones, joint_positions

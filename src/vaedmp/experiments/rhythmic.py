@@ -113,31 +113,45 @@ def measure(x: np.ndarray, demo: np.ndarray, period: int, first: int) -> dict[st
     }
 
 
-def _models(frame: C.Frame) -> tuple[dict[str, Any], Any, dict[str, str], dict[str, Any]]:
-    """The four models, the demonstrations, the run ids and the convergence records."""
-    from vaedmp.models.base import model_input
-    from vaedmp.models.factory import build_model
+def job_configs(
+    mode: str, config: Any = None, tracking_uri: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """{role: run config} of the two runs, on the walking clip (the roles ``--run`` may name).
 
-    size = SIZES[frame.mode]
+    Each role is its model family, 5D; the noise network as wide as the encoder, as for
+    VAE-DMP.
+    """
+    size = SIZES[mode]
     data = {
         "source": "deepmimic",
         "val_fraction": 0.0,
         "n_steps": size["n_steps"],
         "options": {"clips": ["walk"], "windows": size["windows"]},
     }
-    trained, runs, conv = {}, {}, {}
+    configs = {}
     for role in ROLES:
         cfg = T.run_config(
             NAME,
-            frame.mode,
+            mode,
             family=role,
             model={"latent_dim": 5},
             data=data,
-            base=frame.config,
-            tracking_uri=frame.tracking_uri,
+            base=config,
+            tracking_uri=tracking_uri,
         )
-        if "hidden" in cfg["model"]:  # the noise network as wide as the encoder, as for VAE-DMP
+        if "hidden" in cfg["model"]:
             cfg["model"].setdefault("noise_hidden", cfg["model"]["hidden"])
+        configs[role] = cfg
+    return configs
+
+
+def _models(frame: C.Frame) -> tuple[dict[str, Any], Any, dict[str, str], dict[str, Any]]:
+    """The four models, the demonstrations, the run ids and the convergence records."""
+    from vaedmp.models.base import model_input
+    from vaedmp.models.factory import build_model
+
+    trained, runs, conv = {}, {}, {}
+    for role, cfg in job_configs(frame.mode, frame.config, frame.tracking_uri).items():
         tr = T.train_or_load(cfg, role, runs=frame.runs, tracking_uri=frame.tracking_uri)
         trained[role], runs[role], conv[role] = tr, tr.run_id, tr.convergence
     d = trained["vae_dmp_rhythmic"].demos
@@ -247,7 +261,7 @@ def _measured(metrics: dict[str, float]) -> str:
     )
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(frame: C.Frame) -> C.ExperimentResult:
     """Walking as a rhythmic DMP (latent and joint space) against the discrete DMPs."""
     from vaedmp.viz.rhythmic import rhythmic_figure, write_rhythmic_recording

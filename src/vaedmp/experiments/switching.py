@@ -142,7 +142,26 @@ def _measured(metrics: dict[str, float], b: str, end: int, n_steps: int) -> str:
     )
 
 
-@C.experiment(NAME, TITLE, CLAIM)
+def job_configs(
+    mode: str,
+    config: Any = None,
+    tracking_uri: str | None = None,
+    movement_a: str = "walking",
+    movement_b: str = "jogging",
+) -> dict[str, dict[str, Any]]:
+    """{role: run config}: the 5D VAE-DMP on the two movement types (the role ``--run`` may name)."""
+    cfg = T.run_config(
+        NAME,
+        mode,
+        model={"latent_dim": 5},
+        data=T.humanoid_data(mode, [movement_a, movement_b]),
+        base=config,
+        tracking_uri=tracking_uri,
+    )
+    return {"vae_dmp_5d": cfg}
+
+
+@C.experiment(NAME, TITLE, CLAIM, job_configs)
 def run(
     frame: C.Frame, movement_a: str = "walking", movement_b: str = "jogging"
 ) -> C.ExperimentResult:
@@ -151,14 +170,9 @@ def run(
     from vaedmp.models.base import encode_demos
     from vaedmp.viz.experiment_recordings import write_switching_recording
 
-    cfg = T.run_config(
-        NAME,
-        frame.mode,
-        model={"latent_dim": 5},
-        data=T.humanoid_data(frame.mode, [movement_a, movement_b]),
-        base=frame.config,
-        tracking_uri=frame.tracking_uri,
-    )
+    cfg = job_configs(frame.mode, frame.config, frame.tracking_uri, movement_a, movement_b)[
+        "vae_dmp_5d"
+    ]
     tr = T.train_or_load(cfg, "vae_dmp_5d", runs=frame.runs, tracking_uri=frame.tracking_uri)
     d = tr.demos
     start, end = window_for(d.n_steps)

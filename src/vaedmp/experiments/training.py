@@ -65,11 +65,28 @@ def _family_keys(family: str) -> set[str]:
     return set(config_keys(family))
 
 
+def _check_base_model_keys(base_model: Mapping[str, Any]) -> None:
+    """Refuse a ``-c`` model key that no family takes (a typo such as ``hiden``).
+
+    Keys of other families are dropped per trained family (:func:`_model_section`: one ``-c``
+    serves every model); a key of none would be dropped from all of them, silently.
+    """
+    from vaedmp.models.factory import FAMILIES
+
+    known = {"family"}.union(*(_family_keys(f) for f in FAMILIES))
+    for key, value in base_model.items():
+        if key not in known:
+            raise ConfigError(
+                f"model.{key}", value, f"a model key of some family: {', '.join(sorted(known))}"
+            )
+
+
 def _model_section(
     mode: str, family: str, base: Mapping[str, Any], model: Mapping[str, Any] | None
 ) -> dict[str, Any]:
     """The model section: the mode's sizes, then ``base``'s, then the design; foreign keys dropped."""
     keys = _family_keys(family)
+    _check_base_model_keys(base.get("model") or {})
     m: dict[str, Any] = dict(HUMANOID_MODEL[mode])
     m.update({k: v for k, v in (base.get("model") or {}).items() if k not in FIXED_KEYS})
     m.update(model or {})
@@ -252,6 +269,94 @@ def pick_run(runs: Mapping[str, str] | None, role: str) -> str | None:
     if not runs:
         return None
     return runs.get(role) or runs.get("*")
+
+
+def reused_run_config(run_id: str, tracking_uri: str | None = None) -> Any:
+    """The :class:`~vaedmp.train.config.RunConfig` that the run ``run_id`` was trained with.
+
+    Read from the run's logged config alone (no model is loaded), so that :func:`check_runs`
+    can refuse a run before anything trains. ``run_id`` may be a model URI
+    (``models:/NAME/1``), as everywhere a run is taken.
+
+    Raises:
+        VaedmpError: no such store (none is created), run, model or logged config (named).
+    """
+    import tempfile
+
+    from vaedmp.train import tracking
+    from vaedmp.train.artifact import CONFIG_ARTIFACT
+    from vaedmp.train.config import load_config
+
+    uri = tracking.resolve_uri(tracking_uri)
+    cl = tracking.client(uri, create=False)
+    if run_id.startswith("models:/"):
+        from vaedmp.train.mlflow_model import resolve_model_uri
+
+        run_id, _ = resolve_model_uri(cl, run_id)
+    tracking.get_run(cl, run_id)
+    with tempfile.TemporaryDirectory(prefix="vaedmp-reuse-") as tmp:
+        path = tracking.download(run_id, CONFIG_ARTIFACT, uri, tmp)
+        return load_config(path, check_model_keys=False)
+
+
+def _source_key(source: Any) -> str:
+    """A data source in a form two configs can be compared by: a named source, or a real path."""
+    text = str(source)
+    path = Path(text).expanduser()
+    return str(path.resolve()) if path.exists() else text
+
+
+def _design_text(family: str, latent_dim: Any, source: Any) -> str:
+    """``a vae_dmp run with latent_dim 2 on deepmimic``: what a role needs, or what a run is."""
+    dim = "" if latent_dim is None else f" with latent_dim {latent_dim}"
+    return f"a {family} run{dim} on {source}"
+
+
+def check_runs(
+    runs: Mapping[str, str] | None,
+    configs: Mapping[str, Mapping[str, Any]],
+    tracking_uri: str | None = None,
+) -> None:
+    """Refuse, before anything trains, a ``--run`` that the experiment cannot use.
+
+    Every entry of ``runs`` needs a role and a run id (neither empty); a role must be one of
+    ``configs`` ({role: run config} of the experiment in this mode), or ``"*"`` for every
+    role. Each run given for a role must exist in the tracking store and have the role's
+    design: its family, its latent size and its data source. Without this check a mistyped
+    role was silently ignored (and its model trained), and a run of another family or data
+    set was analysed as if it were the role's (or failed with a traceback after the other
+    roles had trained).
+
+    Raises:
+        ConfigError: naming ``--run``, the ``ROLE=ID`` and what was expected.
+        VaedmpError: no such store or run (named, one line).
+    """
+    if not runs:
+        return
+    for role, rid in runs.items():
+        given = rid if role == "*" else f"{role}={rid}"
+        if not role or not rid:
+            raise ConfigError("--run", given, "ROLE=RUN_ID or one RUN_ID, neither empty")
+        if role != "*" and role not in configs:
+            raise ConfigError(
+                "--run", given, f"a role of this experiment in this mode: {', '.join(configs)}"
+            )
+    found: dict[str, Any] = {}
+    for role, cfg in configs.items():
+        rid = pick_run(runs, role)
+        if not rid:
+            continue
+        if rid not in found:
+            found[rid] = reused_run_config(rid, tracking_uri)
+        run_cfg = found[rid]
+        want = (cfg["model"]["family"], cfg["model"].get("latent_dim"), cfg["data"]["source"])
+        got = (run_cfg.family, run_cfg.model.get("latent_dim"), run_cfg.data.source)
+        if want[:2] != got[:2] or _source_key(want[2]) != _source_key(got[2]):
+            raise ConfigError(
+                "--run",
+                f"{role}={rid}",
+                f"{_design_text(*want)} for role {role}; that run is {_design_text(*got)}",
+            )
 
 
 def train_or_load(

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mlflow
+import mlflow.models
 import numpy as np
 import pytest
 import yaml
@@ -212,6 +214,24 @@ def test_dataset_input_and_recording_carry_the_run_hash(fitted, tmp_path):
     assert meta["data_hash"] == [run_hash]
 
 
+def test_pyfunc_predict_refuses_no_demonstrations_and_non_finite_angles(fitted):
+    # (0, T, D) was torch's "cannot reshape tensor of 0 elements" traceback; a NaN angle gave
+    # NaN trajectories without a word
+    run_id, uri = fitted["run_id"], fitted["uri"]
+    with _use_tracking_uri(uri):
+        model = mlflow.pyfunc.load_model(f"runs:/{run_id}/model")
+    x = load_run(run_id, uri).demos.values[:2].astype(np.float64)
+    empty = x[:0]
+    with pytest.raises(VaedmpError, match=r"input of shape \(0, .*N >= 1"):
+        model.predict(empty)
+    bad = x.copy()
+    bad[1, 3, 0] = np.nan
+    for mode in ("generate", "reconstruct"):
+        with pytest.raises(VaedmpError, match=r"input holds NaN or inf \(1 of \d+ values\)"):
+            model.predict(bad, params={"mode": mode})
+    assert np.isfinite(model.predict(x)).all()
+
+
 def test_git_commit_is_none_outside_a_checkout(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert tracking.git_commit() is None
@@ -219,16 +239,25 @@ def test_git_commit_is_none_outside_a_checkout(tmp_path, monkeypatch):
     assert tracking.provenance_tags()["mlflow.user"] == getpass.getuser()
 
 
-def test_relogging_a_resumed_runs_model_keeps_one(fitted, tmp_path):
-    """Last in the file: the registered version's model is replaced here."""
+def test_relogging_a_resumed_runs_model_keeps_one_and_the_registered_one(fitted, tmp_path):
+    """Last in the file: the run's model is logged again here, as a resume does."""
     from vaedmp.train.artifact import MODEL_ARTIFACT
     from vaedmp.train.mlflow_model import log_pyfunc, run_models
 
     run_id, cl = fitted["run_id"], fitted["client"]
+    (registered,) = [m.model_id for m in run_models(cl, cl.get_run(run_id))]
     pt = tracking.download(run_id, MODEL_ARTIFACT, fitted["uri"], tmp_path)
     example = load_run(run_id, fitted["uri"]).demos.values[:1]
-    new_id = log_pyfunc(cl, run_id, pt, example, replace=True)
-    assert [m.model_id for m in run_models(cl, cl.get_run(run_id))] == [new_id]
+    first = log_pyfunc(cl, run_id, pt, example, replace=True)
+    newest = log_pyfunc(cl, run_id, pt, example, replace=True)
+    # the unregistered earlier model goes; the registered version's stays (its deletion broke
+    # models:/vaedmp-tiny/1), and runs:/RUN/model is the newest
+    assert [m.model_id for m in run_models(cl, cl.get_run(run_id))] == [newest, registered]
+    assert first != newest
+    assert load_run(f"models:/{REGISTERED}/1", fitted["uri"]).run_id == run_id
+    with _use_tracking_uri(fitted["uri"]):
+        info = mlflow.models.get_model_info(f"runs:/{run_id}/model")
+    assert info.model_id == newest
 
 
 @pytest.fixture

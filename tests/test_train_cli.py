@@ -394,9 +394,9 @@ def test_resume_of_a_real_fit_from_a_truncated_checkpoint(tmp_path, capsys, tiny
     after = (cl.get_run(run_id).info.status, len(cl.get_metric_history(run_id, "train/loss")))
     assert after == before == ("FINISHED", 2)
     assert _tree(out) == files
-    # the advice works: the epoch checkpoint copied over it resumes
+    # the advice works: the epoch checkpoint copied over it resumes (and trains one epoch more)
     last.write_bytes((last.parent / "epoch1.ckpt").read_bytes())
-    assert _resume(run_id, *common) == 0
+    assert _resume(run_id, *common, "--trainer.max_epochs", "3") == 0
     assert cl.get_run(run_id).info.status == "FINISHED"
 
 
@@ -407,6 +407,13 @@ def test_resume_of_a_real_fit_from_a_truncated_checkpoint(tmp_path, capsys, tiny
         (["--model.alpha=-1"], "model.alpha", "a positive number"),
         (["--model.basis", "fourier"], "model.basis", "one of 'time', 'phase'"),
         (["--data.n_steps=3", "--model.alpha=200"], "data.n_steps", "a stable DMP"),
+        # the first training step refused subsequences shorter than init_frames, after the run
+        # had been created
+        (
+            ["--model.init_velocity", "encoder", "--model.init_frames", "6"],
+            "model.init_frames",
+            "at most data.l_sub = 5 with init_velocity 'encoder'",
+        ),
     ],
 )
 def test_print_config_checks_model_values(tmp_path, capsys, options, key, expected):
@@ -483,3 +490,75 @@ def test_help_model_lists_every_family_and_key(capsys):
     assert row.split()[1:3] == ["float", "0.1"] and "corruption of the encoder input" in row
     assert main(["fit", "--help-model", "transformer"]) == 2
     assert "model.family" in _error_line(capsys.readouterr().err)
+
+
+# ---------------------------------------------------------------------------------- resumes
+def _histories(cl, run_id: str) -> dict[str, list[tuple[int, float]]]:
+    """Every metric of the run with its (step, value) history."""
+    return {
+        key: sorted((m.step, m.value) for m in cl.get_metric_history(run_id, key))
+        for key in cl.get_run(run_id).data.metrics
+    }
+
+
+def test_a_resume_that_cannot_continue_the_run_is_refused_before_it_is_touched(
+    tmp_path, capsys, tiny_demos, mlflow_uri
+):
+    from mlflow.tracking import MlflowClient
+
+    from vaedmp.train.mlflow_model import run_models
+    from vaedmp.train.runs import load_run
+
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    out = tmp_path / "out"
+    common = ["--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"]
+    assert _fit(cfg, *common, "--register", "tiny-reg") == 0
+    run_id = _run_id(mlflow_uri)
+    cl = MlflowClient(tracking_uri=mlflow_uri)
+    (registered,) = [m.model_id for m in run_models(cl, cl.get_run(run_id))]
+    before, files = _histories(cl, run_id), _tree(out)
+    other = tmp_path / "other.yaml"
+    other.write_text(cfg.read_text().replace("l_sub: 5", "l_sub: 4"))
+    capsys.readouterr()
+
+    refused = [
+        # another model shape: the checkpoint failed to load and the FINISHED run ended FAILED
+        (["--model.hidden", "32"], "config key 'model.hidden' = 32: expected the value of"),
+        (["-c", str(other)], "config key 'data.l_sub' = 4: expected the value of"),
+        # nothing left to train: the final metrics were logged again at the same step
+        ([], "config key 'trainer.max_epochs' = 2: expected more than the 2 epochs"),
+    ]
+    for options, expected in refused:
+        assert _resume(run_id, *common, *options) == 2
+        err = _error_line(capsys.readouterr().err)
+        assert expected in err, err
+        assert cl.get_run(run_id).info.status == "FINISHED"
+        assert _histories(cl, run_id) == before and _tree(out) == files
+
+    # training on: each metric once per step, and the registered version keeps its model (the
+    # resume deleted it: models:/tiny-reg/1 was a "Logged model ... not found" traceback)
+    assert _resume(run_id, *common, "--trainer.max_epochs", "3") == 0
+    after = _histories(cl, run_id)
+    assert all(len(h) == len({step for step, _ in h}) for k, h in after.items() if k != "epoch")
+    models = [m.model_id for m in run_models(cl, cl.get_run(run_id))]
+    assert len(models) == 2 and models[1] == registered  # runs:/RUN/model: the newest
+    old = load_run("models:/tiny-reg/1", mlflow_uri).model.state_dict()
+    new = load_run(run_id, mlflow_uri).model.state_dict()
+    assert any(not np.allclose(old[k].numpy(), new[k].numpy()) for k in new)
+
+
+@pytest.mark.parametrize("name", ["team/tiny", "tiny:v2", "tiny@prod", "", " ", ".."])
+def test_a_model_name_the_registry_refuses_is_one_line_before_training(
+    tmp_path, capsys, tiny_demos, mlflow_uri, name
+):
+    # MLflow refused the name after the whole training (the run FINISHED, unregistered)
+    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"))
+    before = _tree(tmp_path)
+    out = str(tmp_path / "out")
+    assert (
+        _fit(cfg, "--tracking-uri", mlflow_uri, "--out-dir", out, "--quiet", "--register", name)
+        == 2
+    )
+    err = _error_line(capsys.readouterr().err)
+    assert f"config key '--register' = {name!r}: expected a model name without" in err
+    assert _tree(tmp_path) == before and not (tmp_path / "mlflow.db").exists()

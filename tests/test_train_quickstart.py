@@ -80,3 +80,23 @@ def test_quickstart_refuses_zero_workers_before_writing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "'workers' = 0" in err and "a positive integer" in err
     assert not (tmp_path / "qs").exists()
+
+
+@pytest.mark.parametrize(
+    ("options", "expected"),
+    [
+        # each run refused max_epochs 0 after the folder and the store were made; in workers
+        # the error came back as a BrokenProcessPool traceback
+        (["--epochs", "0", "--workers", "1"], "config key 'epochs' = 0: expected a positive"),
+        (["--epochs", "-1", "--workers", "2"], "config key 'epochs' = -1: expected a positive"),
+        # MLflow's file-store traceback once the first run started
+        (["--tracking-uri", "runs.db"], "config key '--tracking-uri' = 'runs.db': expected"),
+    ],
+)
+def test_quickstart_refuses_bad_epochs_and_uris_before_writing(tmp_path, capsys, options, expected):
+    from vaedmp.cli import main
+
+    assert main(["quickstart", *options, "--out-dir", str(tmp_path / "qs")]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "qs").exists()

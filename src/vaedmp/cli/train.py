@@ -272,8 +272,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from vaedmp.train.api import train
     from vaedmp.train.evaluate import results_table
 
-    if args.register and not cfg.tracking.enabled:
-        raise VaedmpError("--register needs MLflow tracking (tracking.enabled is false)")
+    if args.register is not None:
+        if not cfg.tracking.enabled:
+            raise VaedmpError("--register needs MLflow tracking (tracking.enabled is false)")
+        from vaedmp.train.mlflow_model import check_model_name
+
+        check_model_name(args.register)  # MLflow would refuse it after the training
     res = train(
         cfg,
         tracking_uri=args.tracking_uri,
@@ -289,7 +293,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         f"run {res.run_id} (experiment {cfg.tracking.experiment or cfg.name}) in {res.tracking_uri}"
     )
     print(f"checkpoint {res.checkpoint_path}")
-    if args.register:
+    if args.register is not None:
         from vaedmp.train.mlflow_model import register
 
         version = register(res.tracking_uri, res.model_id, args.register)

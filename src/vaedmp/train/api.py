@@ -311,6 +311,50 @@ def check_device(t: TrainerConfig) -> None:
         raise ConfigError("trainer.accelerator", "mps", "an Apple MPS device (none here)")
 
 
+def check_resume(cfg: RunConfig, run: Any, uri: str) -> None:
+    """Refuse a resume that cannot continue ``run`` as it was, before the run is touched.
+
+    A resumed run continues its own model on its own data from ``last.ckpt``; only the trainer
+    (more epochs, another learning rate) and tracking settings may change. Another model or data
+    setting (``-c`` of another config, ``--model.hidden 32``) failed to load the checkpoint
+    after the run was set RUNNING, so that a FINISHED run ended FAILED (or, where the shapes
+    happen to fit, trained another model under the run's old params and config.yaml). A
+    FINISHED run that has trained ``trainer.max_epochs`` epochs has nothing left to train: its
+    resume logged the final metrics a second time at the same step and replaced its model.
+
+    Args:
+        cfg: the config of the resume.
+        run: the MLflow run to resume.
+        uri: its tracking URI (its ``config.yaml`` is read from there).
+
+    Raises:
+        ConfigError: a model or data key other than the run's (naming the key, with the run's
+            value), or ``trainer.max_epochs`` not above the epochs a FINISHED run has trained.
+    """
+    from vaedmp.train.runs import run_config
+
+    run_id = run.info.run_id
+    logged, wanted = resolved_dict(run_config(run_id, uri)), resolved_dict(cfg)
+    for section in ("model", "data"):
+        before, now = logged[section], wanted[section]
+        for key in sorted(set(before) | set(now)):
+            if before.get(key) != now.get(key):
+                raise ConfigError(
+                    f"{section}.{key}",
+                    now.get(key),
+                    f"the value of the resumed run {run_id}, {before.get(key)!r}: a resume "
+                    "continues the run's own model on its own data (start a new fit for another)",
+                )
+    epochs = run.data.metrics.get("convergence/epochs")
+    if run.info.status == "FINISHED" and epochs is not None and cfg.trainer.max_epochs <= epochs:
+        raise ConfigError(
+            "trainer.max_epochs",
+            cfg.trainer.max_epochs,
+            f"more than the {int(epochs)} epochs the FINISHED run {run_id} has trained (give "
+            f"--trainer.max_epochs N > {int(epochs)} to train it on)",
+        )
+
+
 def _open_run(
     cfg: RunConfig,
     *,
@@ -343,6 +387,7 @@ def _open_run(
         if not ckpt_path.is_file():
             raise VaedmpError(f"cannot resume run {run_id!r}: no checkpoint {ckpt_path}")
         check_checkpoint(ckpt_path)  # before the run is touched: a bad file changes nothing
+        check_resume(cfg, run, uri)
         cl.update_run(run_id, status="RUNNING")
     else:
         if cl is not None:
@@ -523,6 +568,7 @@ __all__ = [
     "build_model_for",
     "build_module",
     "build_trainer",
+    "check_resume",
     "seed_all",
     "train",
 ]

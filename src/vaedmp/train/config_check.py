@@ -161,13 +161,34 @@ def check_model_values(cfg: RunConfig) -> None:
     check_model_config(cfg.model)
     n_steps = cfg.data.n_steps if cfg.data.n_steps is not None else _PLACEHOLDER_STEPS
     try:
-        factory.build_config(
+        built = factory.build_config(
             cfg.family, n_dims=_PLACEHOLDER_DIMS, n_steps=n_steps, **cfg.model_kwargs
         )
     except ConfigError as exc:
         key = "data.n_steps" if exc.key == "n_steps" else f"model.{exc.key}"
         value = cfg.model.get(exc.key, exc.value)
         raise ConfigError(key, value, exc.expected) from exc
+    _check_init_frames(built, cfg.data.l_sub)
+
+
+def _check_init_frames(model_config: Any, l_sub: int) -> None:
+    """The encoder of the initial velocity reads the first ``init_frames`` frames of each subsequence.
+
+    Training batches are subsequences of ``data.l_sub`` frames, so more frames than that fail
+    the first training step (after the MLflow run was created).
+
+    Raises:
+        ConfigError: ``model.init_frames`` above ``data.l_sub`` with ``init_velocity: encoder``.
+    """
+    if getattr(model_config, "init_velocity", None) != "encoder":
+        return
+    if model_config.init_frames > l_sub:
+        raise ConfigError(
+            "model.init_frames",
+            model_config.init_frames,
+            f"at most data.l_sub = {l_sub} with init_velocity 'encoder' (it reads the first "
+            "init_frames frames of every training subsequence)",
+        )
 
 
 # ---------------------------------------------------------------------------------- model keys

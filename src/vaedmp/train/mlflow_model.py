@@ -31,7 +31,7 @@ from typing import Any
 import mlflow.pyfunc
 import numpy as np
 
-from vaedmp.errors import VaedmpError
+from vaedmp.errors import ConfigError, VaedmpError
 from vaedmp.models.base import DynamicsModel
 from vaedmp.models.base import model_input as as_model_tensor
 from vaedmp.train.artifact import MODEL_ARTIFACT, ModelArtifact, load_model
@@ -71,7 +71,8 @@ class TrajectoryModel(mlflow.pyfunc.PythonModel):
             (N, T, D) float64 radians ((T, D) for a (T, D) input).
 
         Raises:
-            VaedmpError: a bad mode, shape or a generate on a model without dynamics.
+            VaedmpError: a bad mode, shape (no demonstration) or value (NaN, inf), or a
+                generate on a model without dynamics.
         """
         import torch
 
@@ -84,10 +85,15 @@ class TrajectoryModel(mlflow.pyfunc.PythonModel):
         x = np.asarray(model_input, dtype=np.float64)
         single = x.ndim == 2
         x = x[None] if single else x
-        if x.ndim != 3 or x.shape[1:] != (n_steps, n_dims):
+        if x.ndim != 3 or x.shape[1:] != (n_steps, n_dims) or len(x) == 0:
             raise VaedmpError(
                 f"input of shape {np.shape(model_input)}: expected (N, {n_steps}, {n_dims}) "
-                "joint angles in radians"
+                "joint angles in radians, N >= 1"
+            )
+        if not np.isfinite(x).all():  # the network would answer NaN for every such movement
+            raise VaedmpError(
+                f"input holds NaN or inf ({int((~np.isfinite(x)).sum())} of {x.size} values): "
+                "expected finite joint angles in radians"
             )
         if mode == "generate" and not isinstance(model, DynamicsModel):
             raise VaedmpError(
@@ -173,7 +179,9 @@ def log_pyfunc(
         model_pt: the run's ``model.pt``.
         input_example: one demonstration, (1, T, D) radians.
         replace: delete the run's earlier models ``model`` first (a resumed run), so that
-            ``runs:/<run_id>/model`` names one model.
+            ``runs:/<run_id>/model`` names the new one; a model that a registered version
+            names is kept (deleting it broke ``models:/NAME/VERSION``), and ``runs:/`` finds
+            the newest model of the run.
         mode: the default of the ``mode`` param (:func:`default_mode` of the model).
     """
     from mlflow.models import Model
@@ -181,8 +189,10 @@ def log_pyfunc(
 
     run = client.get_run(run_id)
     if replace:
+        registered = registered_model_ids(client, run_id)
         for old in run_models(client, run):
-            client.delete_logged_model(old.model_id)
+            if old.model_id not in registered:
+                client.delete_logged_model(old.model_id)
     logged = client.create_logged_model(
         experiment_id=run.info.experiment_id,
         name=PYFUNC_NAME,
@@ -213,6 +223,19 @@ def run_models(client: Any, run: Any) -> list[Any]:
         filter_string=f"name = '{PYFUNC_NAME}' AND source_run_id = '{run.info.run_id}'",
     )
     return sorted(found, key=lambda m: m.creation_timestamp, reverse=True)
+
+
+def registered_model_ids(client: Any, run_id: str) -> set[str]:
+    """The ids of the run's logged models that a registered model version names."""
+    ids = set()
+    for version in client.search_model_versions(f"run_id = '{run_id}'"):
+        source = str(version.source or "")
+        model_id = getattr(version, "model_id", None) or (
+            source[len("models:/") :] if source.startswith("models:/m-") else None
+        )
+        if model_id:
+            ids.add(model_id)
+    return ids
 
 
 def resolve_model_uri(client: Any, uri: str) -> tuple[str, str]:
@@ -275,6 +298,26 @@ def download_model_pt(client: Any, model_id: str, dst: str | Path) -> Path:
                 tracking_uri=client.tracking_uri,
             )
         )
+
+
+def check_model_name(name: str) -> str:
+    """A name to register models under, checked before any training; returns it.
+
+    MLflow refuses an empty name and one with ``/`` or ``:`` only when it registers, after
+    the training; ``@`` it takes, but ``models:/NAME@ALIAS`` would read it as an alias.
+
+    Raises:
+        ConfigError: (``--register``) a name the registry or a model URI cannot take.
+    """
+    bad = [ch for ch in "/:@" if ch in name]
+    if not name.strip() or bad or name.strip() in (".", ".."):
+        raise ConfigError(
+            "--register",
+            name,
+            "a model name without '/', ':' or '@' (models:/NAME/VERSION and models:/NAME@ALIAS"
+            " must find it)",
+        )
+    return name
 
 
 def register(tracking_uri: str, model_id: str, name: str) -> int:

@@ -127,7 +127,12 @@ def quickstart(
 
     Returns:
         The metrics, run ids and recording, and the report text to print.
+
+    Raises:
+        ConfigError: ``epochs`` or ``workers`` below 1, a ``tracking_uri`` that is a plain
+            path; checked before any folder, store or run is made.
     """
+    from vaedmp.train import tracking
     from vaedmp.train.callbacks import logger_level
     from vaedmp.train.evaluate import results_table
     from vaedmp.train.parallel import default_workers as parallel_workers
@@ -135,10 +140,13 @@ def quickstart(
     n = parallel_workers() if workers is None else int(workers)
     if n < 1:
         raise ConfigError("workers", workers, "a positive integer")
+    n_epochs = DEFAULT_EPOCHS if epochs is None else int(epochs)
+    if n_epochs < 1:  # each run would refuse it, after the store was made (or its worker broke)
+        raise ConfigError("epochs", epochs, "a positive integer (the epoch cap of the networks)")
+    uri = tracking.resolve_uri(tracking_uri) if tracking_uri else None  # a plain path: refused
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    uri = tracking_uri or f"sqlite:///{out / 'mlflow.db'}"
-    n_epochs = DEFAULT_EPOCHS if epochs is None else int(epochs)
+    uri = uri or f"sqlite:///{out / 'mlflow.db'}"
     log.info(
         "quickstart: VAE-DMP, the AE-DMP twin (VAE-DMP without noise), a joint-space DMP and "
         "ProMPs on the DeepMimic humanoid clips (to convergence, at most %d epochs, latent "

@@ -43,6 +43,14 @@ class ConfigError(VaedmpError):
         self.expected = expected
         super().__init__(f"config key {key!r} = {value!r}: expected {expected}")
 
+    def __reduce__(self):
+        """Pickle by the three arguments: a worker process's error reaches its parent whole.
+
+        Exception's own pickling passes the one message back to ``__init__``, which takes three
+        arguments: the parent of a process pool got a ``BrokenProcessPool`` traceback instead.
+        """
+        return (type(self), (self.key, self.value, self.expected))
+
 
 def check_names(key: str, value: Any, example: str) -> list[str] | None:
     """``value`` as a list of names (None stays None), for ``clips``, ``labels`` and the like.

@@ -108,3 +108,21 @@ def test_three_processes_on_a_new_sqlite_store(tmp_path):
         assert sorted(m.step for m in history) == [0, 1, 2]
         who = tracking.download(r.info.run_id, "who.txt", uri, tmp_path / r.info.run_id)
         assert who.read_text() == f"process {r.data.tags['mlflow.runName'].split('-')[1]}"
+
+
+def test_an_empty_tracking_uri_is_refused_not_taken_for_the_default(tmp_path, capsys, monkeypatch):
+    """``--tracking-uri ''`` (an unset shell variable) fell back to ./mlflow.db unsaid."""
+    from vaedmp.cli import main
+    from vaedmp.errors import ConfigError
+
+    monkeypatch.chdir(tmp_path)
+    for empty in ("", "  "):
+        with pytest.raises(ConfigError) as err:
+            tracking.resolve_uri(empty)
+        assert err.value.key == "--tracking-uri"
+    assert tracking.resolve_uri(None).endswith("mlflow.db")  # left out: the default
+    argv = ["experiment", "smoothness", "--mode", "reduced", "--tracking-uri", ""]
+    assert main([*argv, "--out-dir", str(tmp_path / "reports")]) == 2
+    err_lines = capsys.readouterr().err.strip().splitlines()
+    assert len(err_lines) == 1 and "config key '--tracking-uri' = ''" in err_lines[0]
+    assert list(tmp_path.iterdir()) == []  # no store, no report folder

@@ -33,7 +33,18 @@ def resolve_uri(uri: str | None = None) -> str:
     Raises:
         ConfigError: a plain path (``mlflow.db``, ``/tmp/runs``): MLflow would read it as its
             ``file:`` store, which MLflow 3 refuses; the error shows the ``sqlite:///`` URI.
+            An empty ``uri`` (``--tracking-uri ''``, an unset shell variable), which would
+            otherwise fall back to the default store unsaid.
     """
+    if uri is not None and not str(uri).strip():
+        from vaedmp.errors import ConfigError
+
+        raise ConfigError(
+            "--tracking-uri",
+            uri,
+            "a tracking URI such as sqlite:///mlflow.db (leave it out for "
+            "MLFLOW_TRACKING_URI or ./mlflow.db)",
+        )
     if uri:
         return _checked_uri(uri, "--tracking-uri")
     env = os.environ.get("MLFLOW_TRACKING_URI")

@@ -70,6 +70,11 @@ def line_of(path, text):
             "base.model.family",
             "family: vae_dmpp",
         ),
+        (  # a value the model's own checks refuse at one end of the range: those trials failed
+            {"space": {**SPACE, "model.alpha": {"type": "float", "low": -1.0, "high": 25.0}}},
+            "space.model.alpha",
+            "model.alpha:",
+        ),
     ],
 )
 def test_a_trial_config_the_training_config_refuses_is_one_line_and_writes_nothing(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import tiny_run_config
+from conftest import tiny_model, tiny_run_config
 from vaedmp.errors import VaedmpError
 from vaedmp.train.api import train
 from vaedmp.train.callbacks import anneal_c
@@ -212,4 +212,15 @@ def test_an_accelerator_the_machine_lacks_is_refused_before_any_run(
     with pytest.raises(ConfigError) as err:
         train(tiny_config(accelerator=accelerator), tracking_uri=mlflow_uri, demos=tiny_demos)
     assert err.value.key == "trainer.accelerator" and says in str(err.value)
+    assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "outputs").exists()
+
+
+def test_a_model_value_the_family_refuses_fails_before_any_run(mlflow_uri, tmp_path):
+    """``train`` checks the model's values as ``fit`` does: a run was created, then FAILED."""
+    from vaedmp.errors import ConfigError
+
+    cfg = tiny_run_config(model={**tiny_model(), "alpha": -1.0}, source="deepmimic")
+    with pytest.raises(ConfigError) as err:
+        train(cfg, tracking_uri=mlflow_uri)
+    assert err.value.key == "model.alpha"
     assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "outputs").exists()

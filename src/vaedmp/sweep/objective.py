@@ -65,8 +65,9 @@ def check_trial_configs(spec: SweepSpec) -> None:
     """Load the training config of the sweep's trials before anything of the study is written.
 
     Loaded: the base config, then with the file's overrides, then with each parameter at each
-    end of its range (or at each of its choices), one parameter at a time. A key the training
-    config does not have (``model.hiden``, ``modle.h``) or a value it refuses would otherwise
+    end of its range (or at each of its choices), one parameter at a time; each with the
+    model family's own value checks (:func:`vaedmp.train.config.check_model_values`). A key the
+    training config does not have (``model.hiden``, ``modle.h``) or a value it refuses would otherwise
     fail every trial (or every trial with that value), after the study and its MLflow runs were
     created. Combinations are not tried: an impossible one (``data.l_sub`` longer than
     ``data.n_steps``, which the data module finds) fails as its own trial.
@@ -75,10 +76,10 @@ def check_trial_configs(spec: SweepSpec) -> None:
         ConfigError: ``base.KEY`` (a bad base config), ``overrides``, or ``space.NAME`` with the
             value the training config refused and its reason.
     """
-    from vaedmp.train.config import load_config
+    from vaedmp.train.config import check_model_values, load_config
 
     try:
-        load_config(spec.base, list(SWEEP_DEFAULTS))
+        check_model_values(load_config(spec.base, list(SWEEP_DEFAULTS)))
     except ConfigError as exc:
         raise ConfigError(f"base.{exc.key}", exc.value, exc.expected) from None
     try:
@@ -90,7 +91,7 @@ def check_trial_configs(spec: SweepSpec) -> None:
     for p in spec.space:
         for value in p.ends():
             try:
-                load_config(spec.base, trial_overrides(spec, {p.name: value}))
+                check_model_values(load_config(spec.base, trial_overrides(spec, {p.name: value})))
             except ConfigError as exc:
                 raise ConfigError(
                     f"space.{p.name}", value, f"a value the training config accepts ({exc})"

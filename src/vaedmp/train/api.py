@@ -34,6 +34,7 @@ from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, check_checkpo
 from vaedmp.train.config import (
     RunConfig,
     TrainerConfig,
+    check_model_values,
     flatten_config,
     load_config,
     resolved_dict,
@@ -255,6 +256,8 @@ def train(
     """
     cfg = load_config(config, list(overrides))
     check_device(cfg.trainer)
+    if demos is None:  # the model's own value checks, before a run exists (as ``fit`` does)
+        check_model_values(cfg)
     # the run is created before the data is loaded, so that a data error is recorded too
     ctx = _open_run(
         cfg,

@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP) ## create .venv and install the package with its dev and postgres extras
 
-quickstart: $(STAMP) ## train the three quickstart models on the humanoid clips
+quickstart: $(STAMP) ## train the four quickstart models (VAE-DMP, the AE-DMP twin, a joint DMP, a ProMP) on the humanoid clips
 	$(BIN)/vaedmp quickstart
 
 test: $(STAMP) ## run the test suite (without the slow and PostgreSQL tests)

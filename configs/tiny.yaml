@@ -1,4 +1,4 @@
-# Smoke test: a tiny VAE-DMP on two walking clips for two epochs (seconds).
+# Smoke test: a tiny VAE-DMP on three clips (two walking, one jogging) for two epochs (seconds).
 name: tiny
 seed: 0
 model:

@@ -48,7 +48,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_deprecated(p, "--option", "-o", new="--set", dest="options", append=True)
     p.add_argument("--demo", type=int, default=0, help="demonstration index for the pose strip")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the data cache")
-    p.add_argument("--cache-dir", default=None, help="cache folder (default $VAEDMP_CACHE_DIR)")
+    p.add_argument(
+        "--cache-dir",
+        default=None,
+        help="cache folder (default $VAEDMP_CACHE_DIR, else ~/.cache/vaedmp)",
+    )
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser(

@@ -55,10 +55,11 @@ def _add_experiment(sub) -> None:
         "-c",
         "--config",
         help="run config (YAML, e.g. configs/humanoid_5d.yaml) applied to every model the "
-        "experiment trains (VAE-DMP, VAE-DMP single, AE-DMP, VAE): its model sizes (keys a "
+        "experiment trains (VAE-DMP, VAE-DMP single, AE-DMP, the AE-DMP twin, VAE, the rhythmic "
+        "ones): its model sizes (keys a "
         "family does not take are dropped), data and trainer sections replace the mode's "
         "defaults; the experiment keeps its design (family, latent size, movement types, "
-        "seeds). The closed-form joint-space DMP takes its n_basis.",
+        "seeds). The closed-form joint-space DMP and ProMP take its n_basis.",
     )
     p.add_argument(
         "--run",

@@ -43,7 +43,12 @@ def _run_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--n-trials", type=int, default=None, metavar="N", help="total trial budget of the study"
     )
-    p.add_argument("--storage", default=None, metavar="URL", help=STORAGE_HELP)
+    p.add_argument(
+        "--storage",
+        default=None,
+        metavar="URL",
+        help=STORAGE_HELP.replace("(default)", "(default: the file's storage, else this one)"),
+    )
     p.add_argument(
         "--workers",
         type=int,
@@ -62,7 +67,8 @@ def _run_parser(prog: str) -> argparse.ArgumentParser:
         "--tracking-uri",
         default=None,
         metavar="URI",
-        help="MLflow tracking URI (default ./mlflow.db)",
+        help="MLflow tracking URI (default: the file's tracking_uri or base.tracking.uri, else "
+        "$MLFLOW_TRACKING_URI, else sqlite:///./mlflow.db)",
     )
     add_out_dir(p, "outputs", "checkpoint folder of the trials")  # refuses a file
     p.add_argument(

@@ -121,7 +121,11 @@ def _register_fit(subparsers) -> None:
         + ", ".join(MODEL_FAMILIES)
         + ") with type, default and meaning, and exit",
     )
-    p.add_argument("--tracking-uri", help="MLflow tracking URI (default: sqlite:///./mlflow.db)")
+    p.add_argument(
+        "--tracking-uri",
+        help="MLflow tracking URI (default: the config's tracking.uri, else "
+        "$MLFLOW_TRACKING_URI, else sqlite:///./mlflow.db)",
+    )
     p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from last.ckpt")
     p.add_argument(
         "--from-trial",

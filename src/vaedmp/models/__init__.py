@@ -10,6 +10,7 @@ Modules: ``base`` (the interfaces MovementModel and DynamicsModel with the one r
 contract, ``predict``), ``settings`` (the config parts every family composes), ``components``
 (shared networks and the latent-DMP part), ``vae_dmp`` (VAE-DMP), ``ae_dmp`` (AE-DMP, ref. [5]),
 ``ae_dmp_twin`` (VAE-DMP without its noise, an ablation), ``vae`` (plain VAE), ``joint_dmp``
-(joint-space DMP), ``promp`` (one ProMP per movement type), ``factory`` (build_model,
+(joint-space DMP), ``vae_dmp_rhythmic`` and ``joint_dmp_rhythmic`` (the periodic DMP in the
+latent and in joint space), ``promp`` (one ProMP per movement type), ``factory`` (build_model,
 build_config, config_keys).
 """

@@ -347,3 +347,17 @@ def test_a_plain_vaes_model_reconstructs_by_default(train_tiny, tiny_demos, mlfl
     assert out.shape == x.shape
     with pytest.raises(VaedmpError, match="no dynamics"):
         pyfunc.predict(x, params={"mode": "generate"})
+
+
+def test_registering_a_new_version_prints_nothing_of_mlflows_own(fitted, capsys):
+    """MLflow printed "Registered model ... already exists. Creating a new version ..." and
+    "Created version '2' ..." on stderr, beside the command's own line."""
+    from vaedmp.train.mlflow_model import register, resolve_model_uri
+
+    cl = fitted["client"]
+    _, model_id = resolve_model_uri(cl, f"models:/{REGISTERED}/1")
+    capsys.readouterr()
+    version = register(fitted["uri"], model_id, f"{REGISTERED}-again")  # a new name
+    again = register(fitted["uri"], model_id, f"{REGISTERED}-again")  # its version 2
+    assert (version, again) == (1, 2)
+    assert capsys.readouterr().err == ""

@@ -24,6 +24,7 @@ pickled code. Loading therefore needs ``vaedmp`` installed (it is in the model's
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
 from pathlib import Path
 from typing import Any
@@ -339,11 +340,17 @@ def register(tracking_uri: str, model_id: str, name: str) -> int:
 
 @contextlib.contextmanager
 def _quiet_logging():
-    """MLflow's INFO lines (registration, artifact bars) off while the block runs."""
+    """MLflow's INFO lines (registration, artifact bars) off while the block runs.
+
+    The registry's "Registered model 'M' already exists. Creating a new version ..." and
+    "Created version '2' of model 'M'." are printed to stderr, not logged; the command prints
+    its own line for them (``registered model M version 2``).
+    """
     logger = logging.getLogger("mlflow")
     level = logger.level
     logger.setLevel(max(level, logging.WARNING))
     try:
-        yield
+        with contextlib.redirect_stderr(io.StringIO()):
+            yield
     finally:
         logger.setLevel(level)

@@ -240,3 +240,32 @@ def test_the_experiments_fit_one_promp_per_type_or_one_for_all(tiny_demos):
     cfg = T.run_config("x", "reduced", family="promp")
     assert cfg["trainer"]["max_epochs"] == 1 and cfg["trainer"]["grad_clip"] is None
     assert "closed form" in unsupported(cfg)
+
+
+def test_more_types_than_weights_generate_and_switch_like_the_types_alone():
+    # one joint, a label per demonstration: 8 types' mean weights (D K = 5 each) are linearly
+    # dependent, and reading the activations back from the weights by least squares over all
+    # types gave no one-hot: generation (and so the training's validation) failed with "w must
+    # be a convex combination of the ProMP's movement-type mean weights"
+    rng = np.random.default_rng(1)
+    t = np.linspace(0.0, 1.0, 30)
+    x = torch.tensor(
+        np.stack([a * np.sin(2 * np.pi * t + p) for a, p in rng.uniform(0.3, 3.0, (8, 2))]),
+        dtype=torch.float32,
+    )[:, :, None]  # (8, 30, 1)
+    labels = [f"type{i}" for i in range(8)]
+
+    def fitted(rows):
+        m = ProMP(ProMPConfig(n_dims=1, n_steps=30, n_basis=5))
+        m.fit_closed_form(x[rows], labels=[labels[i] for i in rows])
+        return m
+
+    every = fitted(list(range(8)))
+    gen = every.generate(x).x
+    for i in range(8):  # each type's Gaussian is fitted from its own demonstrations alone
+        alone = fitted([i]).generate(x[i : i + 1]).x[0]
+        torch.testing.assert_close(gen[i], alone, atol=1e-5, rtol=0)
+    both = switch_movement(fitted([2, 5]), x[2:3], x[5:6], 6, 12).x
+    torch.testing.assert_close(
+        switch_movement(every, x[2:3], x[5:6], 6, 12).x, both, atol=1e-5, rtol=0
+    )

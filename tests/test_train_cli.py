@@ -146,6 +146,20 @@ def test_fit_validate_test_predict(tmp_path, capsys, tiny_demos, mlflow_uri):
     assert "nope" in capsys.readouterr().err
 
 
+def test_validate_without_a_validation_split_says_why(tmp_path, capsys, tiny_demos, mlflow_uri):
+    # every demonstration its own label: `validate` said "no validation demonstrations
+    # (val_fraction 0)" although val_fraction was 0.34
+    from dataclasses import replace
+
+    own = replace(tiny_demos, labels=[f"m{i}" for i in range(tiny_demos.n_demos)])
+    run_id = _fitted_run(tmp_path, capsys, own, mlflow_uri)
+    for argv in (["validate"], ["predict", "--split", "val", "-o", str(tmp_path / "p.npz")]):
+        assert main([*argv, "--run", run_id, "--tracking-uri", mlflow_uri]) == 2
+        err = _error_line(capsys.readouterr().err)
+        assert "val_fraction 0" not in err and "every movement type" in err, err
+        assert "one demonstration" in err and "split: time" in err, err
+
+
 def _fitted_run(tmp_path, capsys, tiny_demos, uri, **data) -> str:
     """The run id of a 2-epoch tiny fit whose data section has ``data`` on top."""
     cfg_dict = tiny_run_config(
@@ -424,6 +438,33 @@ def test_print_config_checks_model_values(tmp_path, capsys, options, key, expect
     captured = capsys.readouterr()
     err = _error_line(captured.err)
     assert captured.out == "" and f"config key '{key}'" in err and expected in err
+    assert _tree(tmp_path) == before and not (tmp_path / "mlflow.db").exists()
+
+
+@pytest.mark.parametrize(
+    "model",
+    [
+        {"family": "ae_dmp", "latent_dim": 2, "hidden": 8, "hidden2": 8, "n_basis": 5},
+        {"family": "ae_dmp_twin", "latent_dim": 2, "hidden": 8, "h": 2, "n_basis": 5},
+    ],
+    ids=["ae_dmp", "ae_dmp_twin"],
+)
+def test_one_frame_subsequences_for_a_two_frame_family_are_refused_before_the_run(
+    tmp_path, capsys, tiny_demos, model
+):
+    # `fit --data.l_sub 1` with ae_dmp / ae_dmp_twin created an MLflow run, then its first
+    # training step failed with "expected subsequences (B, L >= 2, D) ..." (no config key) and
+    # left a FAILED run; VAE-DMP trains l_sub = 1 by its frame path and is not refused
+    source = write_source(tiny_demos, tmp_path / "d.npz")
+    cfg = tmp_path / "ae.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_run_config(1, model, name="cli", source=str(source))))
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    before = _tree(tmp_path)
+    for extra in (["--print_config"], ["--tracking-uri", uri, "--out-dir", str(tmp_path / "o")]):
+        assert _fit(cfg, "--data.l_sub", "1", "--quiet", *extra) == 2
+        err = _error_line(capsys.readouterr().err)
+        assert "config key 'data.l_sub' = 1" in err and "at least 2" in err, err
+        assert model["family"] in err
     assert _tree(tmp_path) == before and not (tmp_path / "mlflow.db").exists()
 
 

@@ -321,7 +321,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.stage == "validate":
         demos, prefix, steps = dm.demos_val, "val", dm.eval_steps("val")
         if demos is None:
-            raise VaedmpError("this data split has no validation demonstrations (val_fraction 0)")
+            raise VaedmpError(_no_validation_reason(dm))
     else:
         demos, prefix = dm.demos, "test"
     metrics = evaluate(run.model, demos, prefix, steps)
@@ -333,6 +333,22 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         tracking.log_metrics(cl, run.run_id, logged, step=0)
         print(f"logged {len(logged)} metrics ({args.stage}/...) to run {run.run_id}")
     return 0
+
+
+def _no_validation_reason(dm) -> str:
+    """Why a run's data module has no validation demonstrations, for the one-line error.
+
+    ``val_fraction: 0`` is one reason; a split by demonstration where every movement type has
+    one demonstration (each kept for training) is the other, whatever ``val_fraction`` says.
+    """
+    if dm.split != "leave_one_out" and dm.val_fraction == 0:
+        return "this data split has no validation demonstrations (val_fraction 0)"
+    return (
+        f"this data split has no validation demonstrations: every movement type of "
+        f"{dm.demos.name} has one demonstration, which the {dm.split!r} split keeps for "
+        "training; label the demonstrations by movement type (data option labels) or use "
+        "split: time"
+    )
 
 
 def _data_overrides(overrides: list[str], parse) -> list[str]:
@@ -364,7 +380,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if demos is None:
         from vaedmp.errors import VaedmpError
 
-        raise VaedmpError("this data split has no validation demonstrations")
+        raise VaedmpError(_no_validation_reason(dm))
     x, z = _trajectories(run.model, demos, args.mode)
     import io
 

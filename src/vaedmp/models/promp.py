@@ -280,10 +280,18 @@ class ProMP(JointSpaceLatent, DynamicsModel):
         return out.to(z0.dtype)
 
     def _activations(self, w: Tensor) -> Tensor:
-        """(N, S', K, D) weights -> (N, S', L) coefficients of the types' mean weights."""
+        """(N, S', K, D) weights -> (N, S', L) coefficients of the types' mean weights.
+
+        Each row's coefficients are solved over the types whose mean some step of the row
+        equals (a generation is one type's mean, a switch from A to B starts at A's and ends at
+        B's), or over every type where no step equals one. Least squares over every type is
+        ambiguous when the types' mean weights are linearly dependent (more types than the D K
+        weights: one joint and a label per demonstration), and is not the one-hot of the type
+        that gave the weights.
+        """
         wf = w.double().transpose(-1, -2).reshape(*w.shape[:2], -1)  # (N, S', D K) joint-major
         means = self.mean.double()  # (L, D K)
-        c = wf @ torch.linalg.pinv(means)  # (N, S', L)
+        c = torch.stack([_coefficients(row, means) for row in wf])  # (N, S', L)
         resid = (c @ means - wf).norm(dim=-1)
         scale = wf.norm(dim=-1) + means.norm(dim=-1).max()
         if (resid > _COMBINATION_TOL * scale).any():
@@ -394,6 +402,27 @@ class ProMP(JointSpaceLatent, DynamicsModel):
         lib = LibraryProMP(self.config.n_dims, self.config.n_basis)
         mean = self.mean[k].detach().double().cpu().numpy()
         return lib.from_weight_distribution(mean, self.cov[k].detach().double().cpu().numpy())
+
+
+#: relative distance below which a step's weights are taken for one type's mean weights
+_SAME_TOL = 1e-6
+
+
+def _coefficients(wf: Tensor, means: Tensor) -> Tensor:
+    """(S', D K) weights of one row, (L, D K) type means -> (S', L) least-squares coefficients.
+
+    Solved over the types that some step equals (the first such type of each step), else over
+    all L; the other types get 0. See :meth:`ProMP._activations`.
+    """
+    scale = wf.norm(dim=-1, keepdim=True) + means.norm(dim=-1).max()  # (S', 1)
+    dist = torch.cdist(wf, means, compute_mode="donot_use_mm_for_euclid_dist")  # (S', L)
+    same = dist <= _SAME_TOL * scale
+    types = same.int().argmax(-1)[same.any(-1)].unique()  # the first equal type of each step
+    if not types.numel():
+        types = torch.arange(means.shape[0], device=means.device)
+    c = torch.zeros(wf.shape[0], means.shape[0], dtype=wf.dtype, device=wf.device)
+    c[:, types] = wf @ torch.linalg.pinv(means[types])
+    return c
 
 
 def _type_goals(act: Tensor, goals: Tensor) -> Tensor:

@@ -6,8 +6,6 @@ skeletons, with each grid point's density under the prior.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from vaedmp.experiments import common as C
@@ -116,13 +114,7 @@ def _measured(metrics: dict[str, float]) -> str:
     )
 
 
-def job_configs(
-    mode: str, config: Any = None, tracking_uri: str | None = None
-) -> dict[str, dict[str, Any]]:
-    """{role: run config}: the 2D VAE-DMP on every movement type (the role ``--run`` may name)."""
-    return {
-        "vae_dmp_2d": T.humanoid_config(NAME, mode, 2, config=config, tracking_uri=tracking_uri)
-    }
+job_configs = T.humanoid_vae_dmp_2d_jobs(NAME)
 
 
 @C.experiment(NAME, TITLE, CLAIM, job_configs)

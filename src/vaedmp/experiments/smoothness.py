@@ -9,8 +9,6 @@ beside it.
 
 from __future__ import annotations
 
-from typing import Any
-
 from vaedmp.data.demos import one_per_class
 from vaedmp.experiments import common as C
 from vaedmp.experiments import training as T
@@ -51,13 +49,7 @@ def _table(metrics: dict[str, float]) -> str:
     return C.markdown_table(["norm (rad per latent unit)", "min", "max", "mean"], rows)
 
 
-def job_configs(
-    mode: str, config: Any = None, tracking_uri: str | None = None
-) -> dict[str, dict[str, Any]]:
-    """{role: run config}: the 2D VAE-DMP on every movement type (the role ``--run`` may name)."""
-    return {
-        "vae_dmp_2d": T.humanoid_config(NAME, mode, 2, config=config, tracking_uri=tracking_uri)
-    }
+job_configs = T.humanoid_vae_dmp_2d_jobs(NAME)
 
 
 @C.experiment(NAME, TITLE, CLAIM, job_configs)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -512,6 +512,19 @@ def humanoid_vae_dmp_2d(
     """
     cfg = humanoid_config(name, mode, 2, config=config, tracking_uri=tracking_uri)
     return train_or_load(cfg, "vae_dmp_2d", runs=runs, tracking_uri=tracking_uri)
+
+
+def humanoid_vae_dmp_2d_jobs(name: str) -> Callable[..., dict[str, dict[str, Any]]]:
+    """The ``job_configs`` of experiment ``name`` whose one run is :func:`humanoid_vae_dmp_2d`."""
+
+    def job_configs(
+        mode: str, config: Any = None, tracking_uri: str | None = None
+    ) -> dict[str, dict[str, Any]]:
+        """{role: run config}: the 2D VAE-DMP on every movement type (the role ``--run`` names)."""
+        cfg = humanoid_config(name, mode, 2, config=config, tracking_uri=tracking_uri)
+        return {"vae_dmp_2d": cfg}
+
+    return job_configs
 
 
 #: the KR5 VAE-DMP's sizes per mode (full: the paper's d -> 100 -> 2 -> 100 -> d, h = 5,

@@ -116,6 +116,7 @@ def test_an_empty_tracking_uri_is_refused_not_taken_for_the_default(tmp_path, ca
     from vaedmp.errors import ConfigError
 
     monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)  # mlflow.set_tracking_uri sets it
     for empty in ("", "  "):
         with pytest.raises(ConfigError) as err:
             tracking.resolve_uri(empty)

@@ -70,6 +70,8 @@ class AEDMPConfig(LatentDMPSettings):
     #: the initial velocity is always the two-state estimate (read by LatentDMPModel)
     init_velocity: ClassVar[str] = "two_states"
     init_frames: ClassVar[int] = 2
+    #: the DMP path's initial velocity is (z_2 - z_1) / dt of every training subsequence
+    min_l_sub: ClassVar[int] = 2
 
     hidden2: int = 100
     corruption: float = 0.1

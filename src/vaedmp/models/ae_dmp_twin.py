@@ -22,6 +22,7 @@ Shapes: B batch, L subsequence steps, T demonstration steps, D joints, Z latent,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from torch import Tensor
 
@@ -40,6 +41,10 @@ class AEDMPTwinConfig(MLPwSettings):
         frame_weight: weight of the frame path (encode, decode every frame).
         dmp_weight: weight of the DMP path (closed-form latent rollout, decoded).
     """
+
+    #: the DMP path's initial velocity is (z_2 - z_1) / dt of every training subsequence (no
+    #: one-frame path, unlike VAE-DMP's eq. 14)
+    min_l_sub: ClassVar[int] = 2
 
     frame_weight: float = 1.0
     dmp_weight: float = 1.0

@@ -63,6 +63,8 @@ class DMPSettings:
 
     #: the fewest demonstration steps the family accepts
     min_steps: ClassVar[int] = 2
+    #: the shortest training subsequence (data.l_sub) the family trains on
+    min_l_sub: ClassVar[int] = 1
 
     n_dims: int
     n_steps: int

@@ -169,28 +169,26 @@ def check_model_values(cfg: RunConfig) -> None:
         value = cfg.model.get(exc.key, exc.value)
         raise ConfigError(key, value, exc.expected) from exc
     _check_init_frames(built, cfg.data.l_sub)
-    _check_two_frame_subsequences(cfg.family, cfg.data.l_sub)
+    _check_min_l_sub(cfg.family, built, cfg.data.l_sub)
 
 
-#: families whose every training subsequence needs two frames: the initial velocity of their DMP
-#: path is (z_2 - z_1) / dt (VAE-DMP trains l_sub = 1 subsequences by its frame path, eq. 14)
-_TWO_FRAME_FAMILIES = ("ae_dmp", "ae_dmp_twin")
+def _check_min_l_sub(family: str, model_config: Any, l_sub: int) -> None:
+    """Subsequences shorter than the family's ``min_l_sub`` fail its first training step.
 
-
-def _check_two_frame_subsequences(family: str, l_sub: int) -> None:
-    """Subsequences of one frame fail the first training step of a two-frame family.
-
-    It failed after the MLflow run was created, with a message that named no config key.
+    The AE-DMP families take their DMP path's initial velocity from the first two frames of
+    every subsequence; one-frame ones failed after the MLflow run was created, with a message
+    that named no config key.
 
     Raises:
-        ConfigError: ``data.l_sub`` below 2 for a family of :data:`_TWO_FRAME_FAMILIES`.
+        ConfigError: ``data.l_sub`` below the model config's ``min_l_sub``.
     """
-    if family in _TWO_FRAME_FAMILIES and int(l_sub) < 2:
+    need = getattr(model_config, "min_l_sub", 1)
+    if int(l_sub) < need:
         raise ConfigError(
             "data.l_sub",
             l_sub,
-            f"at least 2 for {family} (its DMP path takes the initial velocity from the first "
-            "two frames of every training subsequence)",
+            f"at least {need} for {family} (its DMP path takes the initial velocity from the "
+            "first two frames of every training subsequence)",
         )
 
 

@@ -215,6 +215,41 @@ def test_an_accelerator_the_machine_lacks_is_refused_before_any_run(
     assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "outputs").exists()
 
 
+@pytest.mark.parametrize(
+    "gpus, accelerator, devices, says",
+    [
+        # `fit --trainer.devices 2` on the CPU trained in two processes and left two FINISHED
+        # MLflow runs; now refused by the config itself (test_train_config), these by the machine
+        (0, "auto", -1, "1 or 'auto' on a CPU or MPS device"),
+        (0, "cpu", [0], "1 or 'auto' on a CPU or MPS device"),
+        (2, "cpu", "0,", "1 or 'auto' on a CPU or MPS device"),
+        (2, "auto", "auto", "here it means all 2 GPUs"),
+        (2, "gpu", -1, "here it means all 2 GPUs"),
+        (2, "cuda", [2], "a GPU index below 2"),
+        (1, "gpu", "3,", "a GPU index below 1"),
+    ],
+)
+def test_devices_that_resolve_to_several_or_none_are_refused_before_any_run(
+    tiny_demos, mlflow_uri, tmp_path, monkeypatch, gpus, accelerator, devices, says
+):
+    from vaedmp.errors import ConfigError
+    from vaedmp.train.api import check_device
+    from vaedmp.train.config import load_config
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: gpus > 0)  # the GPUs torch sees
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: gpus)
+    cfg = tiny_config(accelerator=accelerator, devices=devices)
+    with pytest.raises(ConfigError) as err:
+        train(cfg, tracking_uri=mlflow_uri, demos=tiny_demos)
+    assert err.value.key == "trainer.devices" and says in str(err.value), str(err.value)
+    assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "outputs").exists()
+    # what one device is passes: 1 and 'auto' anywhere, one index of a GPU there is
+    on_gpu = gpus > 0 and accelerator != "cpu"
+    for ok in (1, "auto", *([[gpus - 1], f"{gpus - 1},"] if on_gpu else [])):
+        if not (ok == "auto" and on_gpu and gpus > 1):
+            check_device(load_config(tiny_config(accelerator=accelerator, devices=ok)).trainer)
+
+
 def test_a_model_value_the_family_refuses_fails_before_any_run(mlflow_uri, tmp_path):
     """``train`` checks the model's values as ``fit`` does: a run was created, then FAILED."""
     from vaedmp.errors import ConfigError

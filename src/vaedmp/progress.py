@@ -60,6 +60,9 @@ HARMLESS_WARNINGS: tuple[tuple[str, str], ...] = (
     # the closed-form models (joint-space DMP, ProMP) have no optimiser by design
     # (train.module.MovementModule.configure_optimizers returns None for them)
     (r"`LightningModule.configure_optimizers` returned `None`", r"lightning\."),
+    # each run has its own checkpoint folder: it holds the run's lock file from the start
+    # (train.run_lock) and, on a resume, the run's own earlier checkpoints
+    (r"Checkpoint directory .* exists and is not empty", r"lightning\."),
     # MLflow's SQL store configuring its mappers with a loader strategy SQLAlchemy 2.1 deprecates
     # (shown where warnings are on "default", as in the training workers)
     (r"The ``noload`` loader strategy is deprecated", r"mlflow\."),

@@ -66,9 +66,10 @@ def check_trial_configs(spec: SweepSpec) -> None:
 
     Loaded: the base config, then with the file's overrides, then with each parameter at each
     end of its range (or at each of its choices), one parameter at a time; each with the
-    model family's own value checks (:func:`vaedmp.train.config.check_model_values`). A key the
-    training config does not have (``model.hiden``, ``modle.h``) or a value it refuses would otherwise
-    fail every trial (or every trial with that value), after the study and its MLflow runs were
+    model family's own value checks (:func:`vaedmp.train.config.check_model_values`), and the
+    base config's accelerator and devices on this machine
+    (:func:`vaedmp.train.api.check_device`). A key the training config does not have
+    (``model.hiden``, ``modle.h``) or a value it refuses would otherwise fail every trial (or every trial with that value), after the study and its MLflow runs were
     created. Combinations are not tried: an impossible one (``data.l_sub`` longer than
     ``data.n_steps``, which the data module finds) fails as its own trial.
 
@@ -76,10 +77,13 @@ def check_trial_configs(spec: SweepSpec) -> None:
         ConfigError: ``base.KEY`` (a bad base config), ``overrides``, or ``space.NAME`` with the
             value the training config refused and its reason.
     """
+    from vaedmp.train.api import check_device
     from vaedmp.train.config import check_model_values, load_config
 
     try:
-        check_model_values(load_config(spec.base, list(SWEEP_DEFAULTS)))
+        base = load_config(spec.base, list(SWEEP_DEFAULTS))
+        check_model_values(base)
+        check_device(base.trainer)  # this worker's machine: every trial would fail on it
     except ConfigError as exc:
         raise ConfigError(f"base.{exc.key}", exc.value, exc.expected) from None
     try:

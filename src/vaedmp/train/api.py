@@ -3,7 +3,8 @@
 ``train`` is the plain-Python entry point that the CLI, the sweeps, the experiments and the
 quickstart all call. One run: seed everything, build the data module and the model (n_dims / n_steps linked from the
 data), train with Lightning (annealing of eq. 21, NaN/inf guard, ``last.ckpt`` every epoch under
-``<out_dir>/checkpoints/<run_id>/``), evaluate on whole demonstrations in radians, and log to
+``<out_dir>/checkpoints/<run_id>/``, whose ``run.lock`` the run holds while it trains:
+:mod:`vaedmp.train.run_lock`), evaluate on whole demonstrations in radians, and log to
 MLflow: params (the flattened resolved config: every key with its default), per-epoch metrics,
 the same resolved ``config.yaml``, the data set as a dataset input, provenance tags (user, git
 commit), the weights as ``model.pt`` (:mod:`vaedmp.train.artifact`) and as the MLflow Model
@@ -29,14 +30,16 @@ from vaedmp.data.datamodule import MotionDataModule
 from vaedmp.data.demos import Demonstrations, one_per_class
 from vaedmp.errors import ConfigError, VaedmpError
 from vaedmp.models.base import MovementModel
-from vaedmp.train import tracking
+from vaedmp.train import run_lock, tracking
 from vaedmp.train.artifact import CONFIG_ARTIFACT, MODEL_ARTIFACT, check_checkpoint, save_model
 from vaedmp.train.config import (
+    ONE_DEVICE,
     RunConfig,
     TrainerConfig,
     check_model_values,
     flatten_config,
     load_config,
+    named_device_count,
     resolved_dict,
 )
 from vaedmp.train.evaluate import evaluate
@@ -253,6 +256,8 @@ def train(
         VaedmpError: bad config, bad data, a non-finite loss, an unknown run to resume. On any
             exception from fit the MLflow run ends FAILED (KILLED for a pruned trial) with the
             reason in the tag ``vaedmp.failure``, and the exception is re-raised.
+        RunBusyError: ``resume`` of a run that another process is training
+            (:mod:`vaedmp.train.run_lock`); the run is left as it is.
     """
     cfg = load_config(config, list(overrides))
     check_device(cfg.trainer)
@@ -272,46 +277,78 @@ def train(
         demos=demos,
     )
     cl, run_id = ctx.client, ctx.run_id
+    try:  # one process per run: a resume of a run still training stops here, untouched
+        lock = run_lock.hold(ctx.checkpoint_dir, run_id)
+    except BaseException as exc:
+        if cl is not None and not ctx.resumed:
+            with contextlib.suppress(Exception):
+                tracking.terminate(cl, run_id, "FAILED", f"{type(exc).__name__}: {exc}")
+        raise
     threads = torch.get_num_threads()
     try:
-        result = _train_run(ctx)
-    except BaseException as exc:
+        try:
+            if ctx.resumed and cl is not None:
+                cl.update_run(run_id, status="RUNNING")
+            result = _train_run(ctx)
+        except BaseException as exc:
+            if cl is not None:
+                reason = f"{type(exc).__name__}: {exc}"
+                # never hide the original error behind one from ending the run
+                with contextlib.suppress(Exception):
+                    tracking.terminate(cl, run_id, tracking.failure_status(exc), reason)
+            raise
+        finally:
+            torch.set_num_threads(threads)
         if cl is not None:
-            reason = f"{type(exc).__name__}: {exc}"
-            # never hide the original error behind one from ending the run
-            with contextlib.suppress(Exception):
-                tracking.terminate(cl, run_id, tracking.failure_status(exc), reason)
-        raise
+            tracking.terminate(cl, run_id, "FINISHED")
     finally:
-        torch.set_num_threads(threads)
-    if cl is not None:
-        tracking.terminate(cl, run_id, "FINISHED")
+        lock.release()  # after the run has ended: no resume can slip in before FINISHED
     return result
 
 
 def check_device(t: TrainerConfig) -> None:
-    """Refuse an accelerator this machine lacks, before any run is created.
+    """Refuse an accelerator or device this machine lacks, before any run is created.
 
     Lightning would raise its own traceback (``No supported gpu backend found!``) after the
-    MLflow run had started.
+    MLflow run had started, or, for ``devices`` that resolve to several GPUs, start one process
+    per GPU, each opening its own MLflow run (:data:`~vaedmp.train.config.ONE_DEVICE`).
 
     Raises:
         ConfigError: ``trainer.accelerator`` gpu/cuda without a CUDA device visible to torch
-            (a CPU wheel, or no driver), mps without MPS, or more ``trainer.devices`` than GPUs.
+            (a CPU wheel, or no driver), mps without MPS; ``trainer.devices`` "auto" or -1 on
+            a machine with several GPUs, a GPU index it lacks, or anything but 1 / "auto" on a
+            CPU or MPS device.
     """
-    if t.accelerator in ("gpu", "cuda"):
-        n_gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if n_gpus == 0:
-            raise ConfigError(
-                "trainer.accelerator",
-                t.accelerator,
-                f"a CUDA device, and torch {torch.__version__} sees none (a CPU wheel, or no "
-                "driver); use auto or cpu, or install the CUDA wheel as the README says",
-            )
-        if isinstance(t.devices, int) and t.devices > n_gpus:
-            raise ConfigError("trainer.devices", t.devices, f"at most the {n_gpus} GPU(s) here")
+    n_gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if t.accelerator in ("gpu", "cuda") and n_gpus == 0:
+        raise ConfigError(
+            "trainer.accelerator",
+            t.accelerator,
+            f"a CUDA device, and torch {torch.__version__} sees none (a CPU wheel, or no "
+            "driver); use auto or cpu, or install the CUDA wheel as the README says",
+        )
     if t.accelerator == "mps" and not torch.backends.mps.is_available():
         raise ConfigError("trainer.accelerator", "mps", "an Apple MPS device (none here)")
+    on_gpu = n_gpus > 0 and t.accelerator in ("gpu", "cuda", "auto")  # auto picks CUDA first
+    if not on_gpu:
+        if t.devices not in (1, "1", "auto"):
+            raise ConfigError(
+                "trainer.devices",
+                t.devices,
+                "1 or 'auto' on a CPU or MPS device (-1 and device indices name GPUs)",
+            )
+        return
+    if named_device_count(t.devices) is None and n_gpus > 1:  # 'auto' and -1: every GPU
+        raise ConfigError(
+            "trainer.devices", t.devices, f"{ONE_DEVICE} (here it means all {n_gpus} GPUs)"
+        )
+    index = t.devices[0] if isinstance(t.devices, list) else None
+    if isinstance(t.devices, str) and "," in t.devices:
+        index = int(t.devices.split(",")[0])
+    if index is not None and index >= n_gpus:
+        raise ConfigError(
+            "trainer.devices", t.devices, f"a GPU index below {n_gpus} (the GPUs torch sees)"
+        )
 
 
 def check_resume(cfg: RunConfig, run: Any, uri: str) -> None:
@@ -390,8 +427,7 @@ def _open_run(
         if not ckpt_path.is_file():
             raise VaedmpError(f"cannot resume run {run_id!r}: no checkpoint {ckpt_path}")
         check_checkpoint(ckpt_path)  # before the run is touched: a bad file changes nothing
-        check_resume(cfg, run, uri)
-        cl.update_run(run_id, status="RUNNING")
+        check_resume(cfg, run, uri)  # train() sets it RUNNING once it holds the run's lock
     else:
         if cl is not None:
             exp_id = tracking.experiment_id(cl, cfg.tracking.experiment or cfg.name)

@@ -47,6 +47,7 @@ from vaedmp.train.config_check import (
 
 __all__ = [
     "LINKED_MODEL_KEYS",
+    "ONE_DEVICE",
     "SECTIONS",
     "DataConfig",
     "RunConfig",
@@ -61,6 +62,7 @@ __all__ = [
     "load_config",
     "merge_configs",
     "model_help",
+    "named_device_count",
     "parse_override",
     "require",
     "require_at_least",
@@ -119,8 +121,9 @@ class TrainerConfig:
         check_val_every_n_epoch: validation (and the whole-demonstration metrics) frequency.
         accelerator: passed to the Lightning Trainer, as are ``devices``, ``precision`` and
             ``deterministic``.
-        devices: Lightning's devices: a count (>= 1, or -1 for all), ``"auto"``, or a list of
-            device indices (``[0, 1]``, or ``"0,1"``).
+        devices: Lightning's devices, resolving to one device: 1, ``"auto"``, or one device
+            index (``[1]`` or ``"1,"``: GPU 1). Several (2, ``[0, 1]``, or ``"auto"`` / -1 on a
+            machine with several GPUs) are refused (:data:`ONE_DEVICE` says why).
         precision: Lightning's precision (``"32-true"``, ``"bf16-mixed"``, 16, ...).
         deterministic: Lightning's deterministic flag.
         limit_train_batches: Lightning's limit, a batch count (an int) or a fraction (a float in
@@ -191,6 +194,33 @@ class TrainerConfig:
             self.devices,
             "a count >= 1 (or -1: all), 'auto', or a list of device indices such as [0, 1]",
         )
+        count = named_device_count(self.devices)
+        require(count in (None, 1), "trainer.devices", self.devices, ONE_DEVICE)
+
+
+#: what ``trainer.devices`` must resolve to, and why (see :func:`named_device_count`)
+ONE_DEVICE = (
+    "one device (1, 'auto', or one index such as [1]): with several, Lightning starts a process "
+    "per device and each would open its own MLflow run; these models are small, so train "
+    "several runs side by side instead (a sweep's --workers, an experiment's workers)"
+)
+
+
+def named_device_count(devices: int | str | list[int]) -> int | None:
+    """How many devices a valid ``trainer.devices`` value names; None for ``"auto"`` and -1.
+
+    Those two depend on the machine (every GPU, for a GPU accelerator):
+    :func:`vaedmp.train.api.check_device` resolves them before a run starts.
+    """
+    if isinstance(devices, list):
+        return len(devices)
+    if isinstance(devices, str):
+        if devices.strip() in ("auto", "-1"):
+            return None
+        if "," in devices:
+            return len([p for p in devices.split(",") if p.strip()])
+        return int(devices)
+    return None if devices == -1 else devices
 
 
 def _valid_devices(devices: int | str | list[int]) -> bool:

@@ -327,3 +327,20 @@ def test_a_report_run_trains_the_kr5_model_once_for_both_robot_experiments(tmp_p
     )
     assert len(trained) == 1
     assert "obstacle" in (out / "index.md").read_text()
+
+
+def test_goal_changing_trains_its_kr5_model_over_seeds_as_one_ensemble_unit():
+    """Every seed of the table over seeds is the seed-0 model's config but for its seed."""
+    from vaedmp.experiments import goal_changing
+    from vaedmp.experiments.training import ensemble_units
+
+    for mode, seeds in goal_changing.SEEDS.items():
+        configs = goal_changing.job_configs(mode)
+        assert list(configs) == [goal_changing.seed_role(s) for s in seeds]
+        assert [c["seed"] for c in configs.values()] == list(seeds)
+        assert [c["data"]["seed"] for c in configs.values()] == list(seeds)
+        base = configs["vae_dmp_kuka"]
+        for cfg in configs.values():
+            same = {**cfg, "seed": 0, "data": {**cfg["data"], "seed": 0}}
+            assert same == base
+        assert len(ensemble_units([(c, r) for r, c in configs.items()])) == 1

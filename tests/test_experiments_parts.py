@@ -370,3 +370,63 @@ def test_the_cli_names_every_experiment():
     from vaedmp.experiments import EXPERIMENTS
 
     assert tuple(EXPERIMENT_NAMES) == tuple(EXPERIMENTS)
+
+
+def _seed_numbers(task: float, residual: float, reach: float, limits: int = 0) -> dict:
+    """One seed's goal-changing metrics for goal p7 (every VAE-DMP mode alike but the task)."""
+    from vaedmp.experiments.goal_changing import VAE_MODES, metric_key
+
+    m: dict[str, float] = {"p7/decoder_reach_m": reach}
+    for label, _, _ in VAE_MODES:
+        k = metric_key("p7", label)
+        m.update({f"{k}/final_error_m": 0.3, f"{k}/max_dev_m": 0.1})
+        m[f"{k}/limit_violation_steps"] = limits
+    k = metric_key("p7", "VAE-DMP task")
+    m.update({f"{k}/final_error_m": task, f"{k}/goal_residual_m": residual})
+    return m
+
+
+def test_goal_changing_over_seeds_gives_each_seed_and_mean_sd_min_max():
+    from vaedmp.experiments.goal_changing import _seed_metrics, _seed_table
+
+    per_seed = {0: _seed_numbers(0.03, 0.03, 0.029), 1: _seed_numbers(0.06, 0.06, 0.064, 3)}
+    stats = _seed_metrics(per_seed, ["p7"])
+    key = "p7/VAE-DMP/task/final_error_m"
+    assert stats[f"seeds/s1/{key}"] == 0.06 and f"seeds/s0/{key}" not in stats  # seed 0: main
+    assert stats[f"seeds/{key}/mean"] == pytest.approx(0.045)
+    assert stats[f"seeds/{key}/sd"] == pytest.approx(np.std([0.03, 0.06], ddof=1))
+    assert (stats[f"seeds/{key}/min"], stats[f"seeds/{key}/max"]) == (0.03, 0.06)
+    assert stats["seeds/p7/decoder_reach_m/max"] == 0.064
+    table = _seed_table(per_seed, {0: {"epochs": 314, "converged": True}}, ["p7"], stats)
+    rows = [r for r in table.splitlines() if r.startswith("| ")][1:]
+    assert rows[0].startswith("| 0 | p7 | 314 (converged) |") and rows[1].startswith(
+        "| 1 | p7 | - |"
+    )
+    assert rows[1].rstrip(" |").endswith("9")  # 3 limit steps in each of the three modes
+    assert "0.0450 ± 0.0212" in rows[2] and rows[2].startswith("| mean ± SD (2 seeds) | p7 |")
+
+
+@pytest.mark.parametrize(
+    "residuals, says",
+    [
+        (
+            (0.028, 0.05),
+            "it is the seed's decoder that does not reach it",
+        ),  # the search beat the grid
+        ((0.0302, 0.0645), "ends within 0.001 m of the grid's closest"),
+        ((0.05, 0.064), "ends up to 0.021 m beyond the grid's closest"),  # the search falls short
+    ],
+)
+def test_goal_changing_over_seeds_names_the_decoder_or_the_search(residuals, says):
+    from vaedmp.experiments.goal_changing import _seeds_text
+
+    per_seed = {
+        0: _seed_numbers(residuals[0], residuals[0], 0.029),
+        1: _seed_numbers(residuals[1], residuals[1], 0.064),
+    }
+    text = _seeds_text(per_seed, ["p7"])
+    assert text.startswith(" Over 2 seeds of the KR5 VAE-DMP")
+    assert "within 0.01 m for 0 of 2 seeds" in text and "lies 0.029-0.064 m from it" in text
+    assert says in text, text
+    assert ("falls short" in text) == says.startswith("ends up to")
+    assert _seeds_text({0: per_seed[0]}, ["p7"]) == ""  # one seed: nothing over seeds

@@ -48,7 +48,16 @@ CASES = [
     # a run of another family: was analysed as the 2D VAE-DMP (or failed later)
     (["smoothness", "--run", "vae_dmp_2d=RID"], "that run is a joint_dmp run on deepmimic"),
     # a humanoid run for the robot's role: a KeyError traceback
-    (["goal_changing", "--run", "RID"], "on kuka for role vae_dmp_kuka"),
+    (["goal_changing", "--run", "vae_dmp_kuka=RID"], "on kuka for role vae_dmp_kuka"),
+    # one run for every seed's role: each seed would have been analysed as that one run
+    (
+        ["goal_changing", "--run", "RID"],
+        "a run of its own for each role: vae_dmp_kuka, vae_dmp_kuka_s1 would all be this one",
+    ),
+    (
+        ["goal_changing", "--run", "vae_dmp_kuka=RID", "--run", "vae_dmp_kuka_s1=RID"],
+        "a run of its own for each role",
+    ),
     # a store that does not exist: none is created
     (
         ["smoothness", "--run", "vae_dmp_2d=RID", "--tracking-uri", "sqlite:///TMP/none.db"],

@@ -14,12 +14,16 @@ it, started at the best demonstration goal). ``invert`` and ``task`` roll out un
 state has settled (``settle=True``); their unsettled numbers are kept as metrics. The targets
 (set for the full mode): final tool error <= 1 cm, maximum deviation from the line <= half the
 joint-space DMP's, no step outside the joint limits.
+
+Seed 0 draws the figures and the recordings (and is the run the obstacle experiment shares);
+every seed of :data:`SEEDS` is sent to p6 and p7 in every goal mode, with its decoder's reach,
+for the table over seeds: how much of a result is the one trained model's.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,7 +38,16 @@ CLAIM = (
     "straight line, while the joint-space DMP keeps the invariance of each joint separately, "
     "strays from the line and is likely to push joints out of range (Fig. 12)."
 )
-ROLES = ("vae_dmp_kuka",)
+ROLES = ("vae_dmp_kuka", "vae_dmp_kuka_s<seed>")
+#: the KR5 VAE-DMP's seeds per mode (seed 0: the role ``vae_dmp_kuka``, figures, recordings)
+SEEDS = {"reduced": (0, 1), "full": (0, 1, 2, 3, 4)}
+
+
+def seed_role(seed: int) -> str:
+    """The role of the KR5 VAE-DMP of ``seed``: ``vae_dmp_kuka`` (seed 0), ``vae_dmp_kuka_s1``."""
+    return "vae_dmp_kuka" if seed == 0 else f"vae_dmp_kuka_s{seed}"
+
+
 #: the robot's sizes per mode (full: the paper's d -> 100 -> 2 -> 100 -> d, h = 5, l_sub = 10;
 #: trainer as configs/robot.yaml), shared with the obstacle experiment; a -c config replaces them
 SIZES = T.KUKA_SIZES
@@ -161,23 +174,34 @@ class _Setup:
     dmp: Any
     p0: np.ndarray  # (3,) the tool's start
     promp: Any = None  # the ProMP of all the lines (one movement type)
+    seeds: dict[int, T.Trained] = field(default_factory=dict)  # every seed's run (0 included)
 
 
 def job_configs(
     mode: str, config: Any = None, tracking_uri: str | None = None
 ) -> dict[str, dict[str, Any]]:
-    """{role: run config} of the run the experiment trains (the role ``--run`` may name)."""
-    return {"vae_dmp_kuka": T.kuka_config(NAME, mode, config=config, tracking_uri=tracking_uri)}
+    """{role: run config} of the runs the experiment trains (the roles ``--run`` may name)."""
+    return {
+        seed_role(seed): T.kuka_config(
+            NAME, mode, config=config, tracking_uri=tracking_uri, seed=seed
+        )
+        for seed in SEEDS[mode]
+    }
 
 
 def _setup(frame: C.Frame) -> _Setup:
-    """Train (or load) the VAE-DMP on the KR5 lines and fit the joint-space DMP to x^1."""
-    cfg, tr, d1, dmp = T.kuka_trained(
-        NAME, frame.mode, config=frame.config, runs=frame.runs, tracking_uri=frame.tracking_uri
+    """Train (or load) the VAE-DMP of every seed on the KR5 lines; the joint DMP fits x^1."""
+    jobs = job_configs(frame.mode, frame.config, frame.tracking_uri)
+    trained = T.train_all(
+        [(cfg, role) for role, cfg in jobs.items()],
+        runs=frame.runs,
+        tracking_uri=frame.tracking_uri,
     )
+    cfg, tr, d1, dmp = T.kuka_parts(jobs[seed_role(0)], trained[seed_role(0)])
     d = tr.demos
     promp = T.promp_for(d, cfg, per_type=False)  # labels name single lines: one ProMP of all
-    return _Setup(tr, d, d1, dmp, d.extras["ee_path"][0, 0], promp)
+    seeds = {seed: T.with_test_goals(trained[seed_role(seed)]) for seed in SEEDS[frame.mode]}
+    return _Setup(tr, d, d1, dmp, d.extras["ee_path"][0, 0], promp, seeds)
 
 
 #: the latent grid of :func:`decoder_reach`: points per axis, and how far it extends beyond the
@@ -224,7 +248,7 @@ def decoder_reach(model: Any, d: Any, p_goals: np.ndarray) -> np.ndarray | None:
         return dist.min(1).values.double().numpy()
 
 
-def _method_metrics(key: str, g, q: np.ndarray, pm: dict, kw: dict, settle: bool, s, p_goal):
+def _method_metrics(key: str, g, q: np.ndarray, pm: dict, kw: dict, settle: bool, d, p0, p_goal):
     """The metrics of one method's trajectory ``q`` to one goal, under ``key``."""
     keep = ("max_dev_m", "mean_dev_m", "final_error_m", "limit_violation_steps", "max_excess_rad")
     out: dict[str, float] = {f"{key}/{f}": pm[f] for f in keep}
@@ -233,19 +257,34 @@ def _method_metrics(key: str, g, q: np.ndarray, pm: dict, kw: dict, settle: bool
         unit = "m" if kw["goal_mode"] == "task" else "rad"
         out[f"{key}/goal_residual_{unit}"] = float(g.meta["goal_residual"][0])
     if settle:  # the first T steps are the unsettled rollout: what settling adds
-        pp = path_metrics(q[: s.d.n_steps], s.p0, p_goal, s.d.joint_limits)
+        pp = path_metrics(q[: d.n_steps], p0, p_goal, d.joint_limits)
         for f in ("final_error_m", "max_dev_m", "limit_violation_steps"):
             out[f"{key}/unsettled_{f}"] = pp[f]
     return out
 
 
-def _to_goal(s: _Setup, name: str, k: int, metrics: dict, rows: list) -> tuple[dict, dict]:
-    """Every method sent to test goal ``name``: ({label: joints}, {label: tool path})."""
+def _send(model, demos, goal, kw: dict, settle: bool, d, p0, p_goal, key: str):
+    """One method sent to one goal: (its joints (T', 6), its path metrics, its metrics).
+
+    T' > T where the rollout settled past T; the metrics are under ``key``.
+    """
     from vaedmp import generalize as G
 
+    g = G.generate_goal(model, demos, goal, G.GoalOptions(settle=settle, **kw), movement=0)
+    q = g.x[0]
+    pm = path_metrics(q, p0, p_goal, d.joint_limits)
+    return q, pm, _method_metrics(key, g, q, pm, kw, settle, d, p0, p_goal)
+
+
+def _goal_of(d, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Test goal k: (the IK joint solution (6,), the Cartesian point (3,))."""
+    return d.extras["test_joints"][k, -1], d.extras["test_ee_path"][k][-1]
+
+
+def _to_goal(s: _Setup, name: str, k: int, metrics: dict, rows: list) -> tuple[dict, dict]:
+    """Every method sent to test goal ``name``: ({label: joints}, {label: tool path})."""
     d = s.d
-    q_goal = d.extras["test_joints"][k, -1]  # (6,) the IK solution at the new goal
-    p_goal = d.extras["test_ee_path"][k][-1]  # (3,) the new Cartesian goal
+    q_goal, p_goal = _goal_of(d, k)
     runs_of: list[tuple[str, Any, Any, np.ndarray, dict[str, Any]]] = [
         (label, s.tr.model, d, p_goal if mode == "task" else q_goal, {"goal_mode": mode})
         for label, mode, _ in VAE_MODES
@@ -256,10 +295,9 @@ def _to_goal(s: _Setup, name: str, k: int, metrics: dict, rows: list) -> tuple[d
     paths: dict[str, np.ndarray] = {}
     for label, m, demos, goal, kw in runs_of:
         settle = any(lab == label and st for lab, _, st in VAE_MODES)
-        g = G.generate_goal(m, demos, goal, G.GoalOptions(settle=settle, **kw), movement=0)
-        q = g.x[0]  # (T', 6), T' > T where the rollout settled past T
-        pm = path_metrics(q, s.p0, p_goal, d.joint_limits)
-        metrics.update(_method_metrics(metric_key(name, label), g, q, pm, kw, settle, s, p_goal))
+        key = metric_key(name, label)
+        q, pm, out = _send(m, demos, goal, kw, settle, d, s.p0, p_goal, key)
+        metrics.update(out)
         joints_out = [d.joint_names[j] for j, c in enumerate(pm["per_joint"]) if c]
         rows.append(
             [
@@ -418,6 +456,177 @@ def _reach_text(metrics: Mapping[str, float], goals: list[str]) -> str:
     )
 
 
+def _reach_of(model: Any, d: Any, tests: Mapping[str, Any]) -> dict[str, float]:
+    """{``<goal>/decoder_reach_m``: metres} of every test goal (empty beyond a 2D latent)."""
+    ends = np.stack([d.extras["test_ee_path"][v["index"]][-1] for v in tests.values()])
+    reach = decoder_reach(model, d, ends)
+    return {} if reach is None else {f"{g}/decoder_reach_m": float(r) for g, r in zip(tests, reach)}
+
+
+def _vae_metrics(tr: T.Trained, p0: np.ndarray, tests: Mapping[str, Any]) -> dict[str, float]:
+    """One seed's VAE-DMP sent to every test goal in every goal mode, and its decoder's reach.
+
+    The keys are those of seed 0's metrics (``p7/VAE-DMP/task/final_error_m``, ...).
+    """
+    d = tr.demos
+    out: dict[str, float] = {}
+    for name, info in tests.items():
+        q_goal, p_goal = _goal_of(d, info["index"])
+        for label, mode, settle in VAE_MODES:
+            goal = p_goal if mode == "task" else q_goal
+            key = metric_key(name, label)
+            out.update(_send(tr.model, d, goal, {"goal_mode": mode}, settle, d, p0, p_goal, key)[2])
+    out.update(_reach_of(tr.model, d, tests))
+    return out
+
+
+#: how far beyond the decoder's reach a task search may end and still count as finding it (m)
+SEARCH_SLACK_M = 0.002
+#: what the table over seeds shows of each method and goal, and its metric name
+SEED_FIELDS = ("final_error_m", "max_dev_m", "limit_violation_steps")
+
+
+def _seed_metrics(per_seed: Mapping[int, Mapping[str, float]], goals: list[str]) -> dict:
+    """The per-seed numbers (seed 0's are the main metrics) and their mean, SD, min and max.
+
+    ``seeds/s<k>/<key>`` for seeds k > 0; ``seeds/<key>/{mean,sd,min,max}`` over every seed.
+    """
+    keys = [
+        f"{metric_key(g, lab)}/{f}" for g in goals for lab, _, _ in VAE_MODES for f in SEED_FIELDS
+    ]
+    keys += [f"{g}/decoder_reach_m" for g in goals]
+    out: dict[str, float] = {}
+    for seed, m in per_seed.items():
+        if seed != 0:
+            out.update({f"seeds/s{seed}/{k}": float(m[k]) for k in keys if k in m})
+    for k in keys:
+        vals = np.array([m[k] for m in per_seed.values() if k in m], dtype=float)
+        if vals.size:
+            sd = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
+            stats = {"mean": float(vals.mean()), "sd": sd, "min": vals.min(), "max": vals.max()}
+            out.update({f"seeds/{k}/{name}": float(v) for name, v in stats.items()})
+    return out
+
+
+#: the columns of the table over seeds
+SEED_HEADERS = (
+    "seed",
+    "goal",
+    "epochs",
+    *(f"{label} final error (m)" for label, _, _ in VAE_MODES),
+    "decoder reach (m)",
+    "VAE-DMP task max deviation (m)",
+    "steps outside the joint limits (every mode)",
+)
+
+
+def _seed_table(
+    per_seed: Mapping[int, Mapping[str, float]],
+    convergence: Mapping[int, Mapping[str, Any]],
+    goals: list[str],
+    stats: Mapping[str, float],
+) -> str:
+    """The table over seeds: a row per seed and goal, then mean ± SD per goal."""
+
+    def cell(m: Mapping[str, float], key: str, digits: int = 4) -> str:
+        return C.fmt(m[key], digits) if key in m else "-"
+
+    rows = []
+    for seed, m in per_seed.items():
+        conv = convergence.get(seed, {})
+        epochs = f"{conv.get('epochs', '-')}" + (" (converged)" if conv.get("converged") else "")
+        for g in goals:
+            limits = sum(
+                int(m[f"{metric_key(g, lab)}/limit_violation_steps"]) for lab, _, _ in VAE_MODES
+            )
+            rows.append(
+                [
+                    seed,
+                    g,
+                    epochs,
+                    *(cell(m, f"{metric_key(g, lab)}/final_error_m") for lab, _, _ in VAE_MODES),
+                    cell(m, f"{g}/decoder_reach_m"),
+                    cell(m, f"{metric_key(g, 'VAE-DMP task')}/max_dev_m", 3),
+                    limits,
+                ]
+            )
+
+    def mean_sd(key: str, digits: int = 4) -> str:
+        if f"seeds/{key}/mean" not in stats:
+            return "-"
+        return f"{C.fmt(stats[f'seeds/{key}/mean'], digits)} ± {C.fmt(stats[f'seeds/{key}/sd'], digits)}"
+
+    for g in goals:
+        rows.append(
+            [
+                f"mean ± SD ({len(per_seed)} seeds)",
+                g,
+                "",
+                *(mean_sd(f"{metric_key(g, lab)}/final_error_m") for lab, _, _ in VAE_MODES),
+                mean_sd(f"{g}/decoder_reach_m"),
+                mean_sd(f"{metric_key(g, 'VAE-DMP task')}/max_dev_m", 3),
+                "",
+            ]
+        )
+    return C.markdown_table(list(SEED_HEADERS), rows)
+
+
+def _seeds_text(per_seed: Mapping[int, Mapping[str, float]], goals: list[str]) -> str:
+    """The measured paragraph's sentences over seeds: the task mode and the decoder's reach."""
+    n = len(per_seed)
+    if n < 2:
+        return ""
+    parts = []
+    for g in goals:
+        task = [m[f"{metric_key(g, 'VAE-DMP task')}/final_error_m"] for m in per_seed.values()]
+        enc = [m[f"{metric_key(g, VAE_MODES[0][0])}/final_error_m"] for m in per_seed.values()]
+        reach = [
+            m[f"{g}/decoder_reach_m"] for m in per_seed.values() if f"{g}/decoder_reach_m" in m
+        ]
+        text = (
+            f"{g}: VAE-DMP task ends {C.fmt(np.mean(task), 3)} ± {C.fmt(np.std(task, ddof=1), 3)} m "
+            f"from it (range {C.fmt(min(task), 3)}-{C.fmt(max(task), 3)} m; within "
+            f"{TARGET_FINAL_M} m for {sum(v <= TARGET_FINAL_M for v in task)} of {n} seeds), the "
+            f"paper's encode {C.fmt(np.mean(enc), 3)} ± {C.fmt(np.std(enc, ddof=1), 3)} m"
+        )
+        if len(reach) == n:
+            within = sum(r <= TARGET_FINAL_M for r in reach)
+            text += (
+                f"; the closest decoded configuration lies {C.fmt(min(reach), 3)}-"
+                f"{C.fmt(max(reach), 3)} m from it ({within} of {n} seeds within the target)"
+            )
+        parts.append(text)
+    out = f" Over {n} seeds of the KR5 VAE-DMP (the table over seeds): " + "; ".join(parts) + "."
+    gaps = [
+        m[f"{metric_key(g, 'VAE-DMP task')}/goal_residual_m"] - m[f"{g}/decoder_reach_m"]
+        for m in per_seed.values()
+        for g in goals
+        if f"{g}/decoder_reach_m" in m and f"{metric_key(g, 'VAE-DMP task')}/goal_residual_m" in m
+    ]
+    if gaps:
+        worst = max(gaps)
+        decoder = (
+            ": where a goal is missed, it is the seed's decoder that does not reach it (how it "
+            "extrapolates beyond the demonstrations' fan), not the search."
+        )
+        if worst <= 0:
+            out += (
+                " In every seed the task search ends at least as close to each goal as the "
+                "grid's closest decoded configuration within the joint limits" + decoder
+            )
+        elif worst <= SEARCH_SLACK_M:
+            out += (
+                f" In every seed the task search ends within {C.fmt(worst, 3)} m of the grid's "
+                "closest decoded configuration within the joint limits" + decoder
+            )
+        else:
+            out += (
+                f" The task search ends up to {C.fmt(worst, 3)} m beyond the grid's closest "
+                "decoded configuration within the joint limits: there the search too falls short."
+            )
+    return out
+
+
 def _promp_text(metrics: Mapping[str, float], goals: list[str]) -> str:
     """The ProMP baseline's sentence of the measured paragraph (its numbers per goal)."""
     parts = []
@@ -476,20 +685,32 @@ def run(frame: C.Frame) -> C.ExperimentResult:
             "the optimal straight line"
         ] = rrd.name
         figures.update(figs)
-    ends = np.stack([s.d.extras["test_ee_path"][v["index"]][-1] for v in tests.values()])
-    reach = decoder_reach(s.tr.model, s.d, ends)
-    if reach is not None:
-        metrics.update({f"{k}/decoder_reach_m": float(r) for k, r in zip(tests, reach)})
+    metrics.update(_reach_of(s.tr.model, s.d, tests))
+    goals = list(tests)
+    per_seed = {
+        seed: metrics if seed == 0 else _vae_metrics(tr, s.p0, tests)
+        for seed, tr in s.seeds.items()
+    }
+    stats = _seed_metrics(per_seed, goals)
+    metrics.update(stats)
+    tables = {
+        "New goals p6, p7 (forcing term f^1), every goal mode": C.markdown_table(
+            list(HEADERS), rows
+        )
+    }
+    if len(per_seed) > 1:
+        convergence = {seed: tr.convergence for seed, tr in s.seeds.items()}
+        tables["VAE-DMP over seeds: every goal mode and the decoder's reach"] = _seed_table(
+            per_seed, convergence, goals, stats
+        )
     return frame.finish(
-        tables={
-            "New goals p6, p7 (forcing term f^1), every goal mode": C.markdown_table(
-                list(HEADERS), rows
-            )
-        },
+        tables=tables,
         figures=figures,
         metrics=metrics,
-        measured=_measured(metrics, list(tests), frame.mode) + _promp_text(metrics, list(tests)),
-        runs={"vae_dmp_kuka": s.tr.run_id},
+        measured=_measured(metrics, goals, frame.mode)
+        + _seeds_text(per_seed, goals)
+        + _promp_text(metrics, goals),
+        runs={seed_role(seed): tr.run_id for seed, tr in s.seeds.items()},
         recordings=recordings,
         notes=[
             "Data: KR5 straight tool lines by seeded IK (vaedmp.data.kuka), 76 steps.",
@@ -511,5 +732,10 @@ def run(frame: C.Frame) -> C.ExperimentResult:
             f"{REACH_GRID} latent grid ({REACH_MARGIN:g} times the encoded demonstrations' box "
             "beyond it on each side), closest to each goal: a bound on what any latent goal "
             "search can reach with this decoder.",
+            f"Seeds: the VAE-DMP is trained with seeds {', '.join(map(str, SEEDS[frame.mode]))} "
+            "(as one batched ensemble where they differ only in the seed); seed 0 (role "
+            "vae_dmp_kuka) gives the first table, the figures and the recordings, and is the "
+            "run the obstacle experiment shares; every seed is sent to every goal in every "
+            "goal mode for the table over seeds.",
         ],
     )

@@ -322,10 +322,11 @@ def check_runs(
     Every entry of ``runs`` needs a role and a run id (neither empty); a role must be one of
     ``configs`` ({role: run config} of the experiment in this mode), or ``"*"`` for every
     role. Each run given for a role must exist in the tracking store and have the role's
-    design: its family, its latent size and its data source. Without this check a mistyped
-    role was silently ignored (and its model trained), and a run of another family or data
-    set was analysed as if it were the role's (or failed with a traceback after the other
-    roles had trained).
+    design: its family, its latent size and its data source; and no run may stand for two
+    roles (a bare id for the seeds of one model would analyse one run as all of them).
+    Without this check a mistyped role was silently ignored (and its model trained), and a
+    run of another family or data set was analysed as if it were the role's (or failed with a
+    traceback after the other roles had trained).
 
     Raises:
         ConfigError: naming ``--run``, the ``ROLE=ID`` and what was expected.
@@ -340,6 +341,19 @@ def check_runs(
         if role != "*" and role not in configs:
             raise ConfigError(
                 "--run", given, f"a role of this experiment in this mode: {', '.join(configs)}"
+            )
+    roles_of: dict[str, list[str]] = {}
+    for role in configs:
+        rid = pick_run(runs, role)
+        if rid:
+            roles_of.setdefault(rid, []).append(role)
+    for rid, roles in roles_of.items():
+        if len(roles) > 1:  # e.g. the seeds of one model: each would be analysed as this run
+            raise ConfigError(
+                "--run",
+                rid,
+                f"a run of its own for each role: {', '.join(roles)} would all be this one "
+                "(give ROLE=RUN_ID for the roles to reuse; the others train)",
             )
     found: dict[str, Any] = {}
     for role, cfg in configs.items():
@@ -539,7 +553,9 @@ KUKA_SIZES: dict[str, dict[str, dict[str, Any]]] = {
     "full": {
         "model": {"hidden": 100, "h": 5, "n_basis": 50, "noise_hidden": 100},
         "data": {"n_steps": 76, "l_sub": 10, "stride": 1, "batch_size": 32},
-        "trainer": {"max_epochs": 300, "lr": 1e-3, "anneal_epochs": 100},
+        # the cap of configs/robot.yaml: seeds 0-4 converged at epochs 281-408 here; the cap of
+        # 300 stopped four of them first
+        "trainer": {"max_epochs": 600, "lr": 1e-3, "anneal_epochs": 100},
     },
 }
 #: the KR5 VAE-DMP's design (sec. III-B): a 2D latent space, the forcing term scaled by the goal
@@ -547,9 +563,9 @@ KUKA_DESIGN = {"latent_dim": 2, "goal_scaling": "delta"}
 
 
 def kuka_config(
-    name: str, mode: str, *, config: Any = None, tracking_uri: str | None = None
+    name: str, mode: str, *, config: Any = None, tracking_uri: str | None = None, seed: int = 0
 ) -> dict[str, Any]:
-    """The run config of the KR5 VAE-DMP (role ``vae_dmp_kuka``) for experiment ``name``.
+    """The KR5 VAE-DMP's run config for experiment ``name`` (seed 0: role ``vae_dmp_kuka``).
 
     The mode's :data:`KUKA_SIZES` (replaced as a whole by a ``-c`` config), the design
     :data:`KUKA_DESIGN`, the KUKA source with every demonstration in training.
@@ -561,6 +577,7 @@ def kuka_config(
         model={**own.get("model", {}), **KUKA_DESIGN},
         data={"source": "kuka", "val_fraction": 0.0, "options": {}, **own.get("data", {})},
         trainer=own.get("trainer"),
+        seed=seed,
         base=config,
         tracking_uri=tracking_uri,
     )
@@ -583,12 +600,26 @@ def kuka_trained(
     """
     cfg = kuka_config(name, mode, config=config, tracking_uri=tracking_uri)
     tr = train_or_load(cfg, "vae_dmp_kuka", runs=runs, tracking_uri=tracking_uri)
+    return kuka_parts(cfg, tr)
+
+
+def kuka_parts(cfg: Mapping[str, Any], tr: Trained) -> tuple[dict[str, Any], Trained, Any, Any]:
+    """What :func:`kuka_trained` returns, for a KR5 run ``tr`` trained with ``cfg``."""
+    with_test_goals(tr)
+    d1 = tr.demos.subset([0])
+    return dict(cfg), tr, d1, joint_dmp_for(d1, cfg, goal_scaling="delta")
+
+
+def with_test_goals(tr: Trained) -> Trained:
+    """``tr`` with the KR5 test goals (``test_joints``, ``test_ee_path``) in its demonstrations.
+
+    A run of another data set config (``n_steps``) gets them from the KUKA source at its length.
+    """
     d = tr.demos
-    if "test_joints" not in d.extras:  # a run of another data set config: the goals added
+    if "test_joints" not in d.extras:
         from vaedmp.data.sources import load_demonstrations
 
         full = load_demonstrations("kuka", n_steps=d.n_steps)
         d.extras.update({k: full.extras[k] for k in ("test_joints", "test_ee_path")})
         d.meta.setdefault("test_goals", full.meta["test_goals"])
-    d1 = d.subset([0])
-    return cfg, tr, d1, joint_dmp_for(d1, cfg, goal_scaling="delta")
+    return tr

@@ -554,7 +554,8 @@ def _seed_table(
     def mean_sd(key: str, digits: int = 4) -> str:
         if f"seeds/{key}/mean" not in stats:
             return "-"
-        return f"{C.fmt(stats[f'seeds/{key}/mean'], digits)} ± {C.fmt(stats[f'seeds/{key}/sd'], digits)}"
+        mean, sd = stats[f"seeds/{key}/mean"], stats[f"seeds/{key}/sd"]
+        return f"{C.fmt(mean, digits)} ± {C.fmt(sd, digits)}"
 
     for g in goals:
         rows.append(
@@ -584,8 +585,8 @@ def _seeds_text(per_seed: Mapping[int, Mapping[str, float]], goals: list[str]) -
             m[f"{g}/decoder_reach_m"] for m in per_seed.values() if f"{g}/decoder_reach_m" in m
         ]
         text = (
-            f"{g}: VAE-DMP task ends {C.fmt(np.mean(task), 3)} ± {C.fmt(np.std(task, ddof=1), 3)} m "
-            f"from it (range {C.fmt(min(task), 3)}-{C.fmt(max(task), 3)} m; within "
+            f"{g}: VAE-DMP task ends {C.fmt(np.mean(task), 3)} ± "
+            f"{C.fmt(np.std(task, ddof=1), 3)} m from it (range {C.fmt(min(task), 3)}-{C.fmt(max(task), 3)} m; within "
             f"{TARGET_FINAL_M} m for {sum(v <= TARGET_FINAL_M for v in task)} of {n} seeds), the "
             f"paper's encode {C.fmt(np.mean(enc), 3)} ± {C.fmt(np.std(enc, ddof=1), 3)} m"
         )

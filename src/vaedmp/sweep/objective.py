@@ -69,9 +69,10 @@ def check_trial_configs(spec: SweepSpec) -> None:
     model family's own value checks (:func:`vaedmp.train.config.check_model_values`), and the
     base config's accelerator and devices on this machine
     (:func:`vaedmp.train.api.check_device`). A key the training config does not have
-    (``model.hiden``, ``modle.h``) or a value it refuses would otherwise fail every trial (or every trial with that value), after the study and its MLflow runs were
-    created. Combinations are not tried: an impossible one (``data.l_sub`` longer than
-    ``data.n_steps``, which the data module finds) fails as its own trial.
+    (``model.hiden``, ``modle.h``) or a value it refuses would otherwise fail every trial (or
+    every trial with that value), after the study and its MLflow runs were created.
+    Combinations are not tried: an impossible one (``data.l_sub`` longer than ``data.n_steps``,
+    which the data module finds) fails as its own trial.
 
     Raises:
         ConfigError: ``base.KEY`` (a bad base config), ``overrides``, or ``space.NAME`` with the

@@ -75,6 +75,16 @@ def line_of(path, text):
             "space.model.alpha",
             "model.alpha:",
         ),
+        (  # several devices: every trial would have trained in a process (and run) per device
+            {"base": {**BASE, "trainer": {"max_epochs": 1, "devices": 2}}},
+            "base.trainer.devices",
+            "devices: 2",
+        ),
+        (  # a device count the CPU accelerator refuses: Lightning's TypeError in every trial
+            {"base": {**BASE, "trainer": {"max_epochs": 1, "accelerator": "cpu", "devices": -1}}},
+            "base.trainer.devices",
+            "devices: -1",
+        ),
     ],
 )
 def test_a_trial_config_the_training_config_refuses_is_one_line_and_writes_nothing(

@@ -127,3 +127,38 @@ def test_an_empty_tracking_uri_is_refused_not_taken_for_the_default(tmp_path, ca
     err_lines = capsys.readouterr().err.strip().splitlines()
     assert len(err_lines) == 1 and "config key '--tracking-uri' = ''" in err_lines[0]
     assert list(tmp_path.iterdir()) == []  # no store, no report folder
+
+
+def test_workers_finalizing_one_study_at_once_all_set_the_same_new_tag(tmp_path):
+    """Two sweep workers ending one study both tag its best run; MLflow's SQL store looks for
+    the tag, then inserts it, so the second insert failed on the primary key (in CI a stack
+    worker exited 1 with ``UniqueViolation ... optuna.best_trial``; here, with plain
+    ``client.set_tag``, 41 of 160 such calls failed). ``sweep.tracking._set_tag`` sets it again."""
+    import threading
+
+    from mlflow.exceptions import MlflowException
+
+    from vaedmp.sweep.tracking import _set_tag
+    from vaedmp.train import tracking
+
+    cl = tracking.client(f"sqlite:///{tmp_path / 'm.db'}")
+    exp = cl.create_experiment("race")
+    failures: list[str] = []
+    for _ in range(20):
+        rid = cl.create_run(exp).info.run_id
+        start = threading.Barrier(8)
+
+        def tag(i: int, rid=rid, start=start) -> None:
+            start.wait()
+            try:
+                _set_tag(cl, rid, "optuna.best_trial", str(i))
+            except MlflowException as exc:  # what the worker died of
+                failures.append(f"{type(exc).__name__}: {exc}"[:200])
+
+        threads = [threading.Thread(target=tag, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert cl.get_run(rid).data.tags["optuna.best_trial"] in {str(i) for i in range(8)}
+    assert failures == []

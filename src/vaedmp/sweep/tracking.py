@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from typing import TYPE_CHECKING, Any
 
 from vaedmp.train import tracking as run_tracking
@@ -109,7 +110,7 @@ def record_failed_trial(
         for k, v in trial.params.items():
             client.log_param(run_id, k, v)
         client.set_terminated(run_id, status)
-    client.set_tag(run_id, run_tracking.TAG_FAILURE, reason[:5000])
+    _set_tag(client, run_id, run_tracking.TAG_FAILURE, reason[:5000])
     return run_id
 
 
@@ -196,6 +197,34 @@ def best_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [study.best_trial]
 
 
+#: what a SQL tracking store says when two writers insert one tag at once (PostgreSQL through
+#: an ``mlflow server``, SQLite, MySQL)
+_UNIQUE_VIOLATION = (
+    "UniqueViolation",
+    "duplicate key value",
+    "UNIQUE constraint failed",
+    "Duplicate entry",
+)
+
+
+def _set_tag(client, run_id: str, key: str, value: str, attempts: int = 3) -> None:
+    """``client.set_tag``, again where another worker inserted the same tag at the same moment.
+
+    MLflow's SQL store sets a tag by looking for it, then inserting it: two workers finalizing
+    one study at once both insert, and the second fails on the primary key (seen with
+    PostgreSQL behind an ``mlflow server``: the worker exited 1 at the end of its sweep). The
+    tag exists by then, so a second try updates it.
+    """
+    for attempt in range(attempts):
+        try:
+            client.set_tag(run_id, key, value)
+            return
+        except Exception as exc:
+            if attempt == attempts - 1 or not any(m in str(exc) for m in _UNIQUE_VIOLATION):
+                raise
+            time.sleep(0.05 * (attempt + 1))
+
+
 def finalize_parent_run(
     study: optuna.Study, tracking_uri: str, *, terminate: bool = True, status: str = "FINISHED"
 ) -> dict[str, Any]:
@@ -204,7 +233,8 @@ def finalize_parent_run(
     The child runs of failed trials are ended first (:func:`close_failed_trial_runs`). The parent
     run is ended (``status``) only when no trial runs: with trials still RUNNING (another
     command's workers) it stays RUNNING, and its tag ``optuna.n_running`` says how many.
-    Idempotent: every worker and every rerun may call it; the last call wins.
+    Idempotent: every worker and every rerun may call it, also at the same moment (a tag two
+    workers insert at once is set again: :func:`_set_tag`); the last call wins.
 
     Returns:
         a summary {"best_run_ids", "best_value", "figures", "terminated"}.
@@ -230,7 +260,7 @@ def finalize_parent_run(
         if is_best:
             best_run_ids.append(run.info.run_id)
         if is_best or run.data.tags.get(BEST_TAG) == "true":
-            client.set_tag(run.info.run_id, BEST_TAG, "true" if is_best else "false")
+            _set_tag(client, run.info.run_id, BEST_TAG, "true" if is_best else "false")
     states = trial_states(study)
     running = states.get("RUNNING", 0)
     summary: dict[str, Any] = {
@@ -240,14 +270,14 @@ def finalize_parent_run(
         "terminated": terminate and not running,
     }
     for state, count in {"RUNNING": 0, **states}.items():
-        client.set_tag(parent, f"optuna.n_{state.lower()}", str(count))
+        _set_tag(client, parent, f"optuna.n_{state.lower()}", str(count))
     if best:
         top = best[0]
         summary["best_value"] = top.values
-        client.set_tag(parent, "optuna.best_trial_number", ",".join(str(t.number) for t in best))
+        _set_tag(client, parent, "optuna.best_trial_number", ",".join(str(t.number) for t in best))
         if best_run_ids:
-            client.set_tag(parent, "optuna.best_run_id", ",".join(best_run_ids))
-        client.set_tag(parent, "optuna.best_params", json.dumps(top.params, default=str))
+            _set_tag(client, parent, "optuna.best_run_id", ",".join(best_run_ids))
+        _set_tag(client, parent, "optuna.best_params", json.dumps(top.params, default=str))
         n_done = sum(states.get(s, 0) for s in ("COMPLETE", "PRUNED", "FAIL"))
         for name, value in zip(objective_names(study), top.values):
             if math.isfinite(value):

@@ -458,7 +458,7 @@ def _reach_text(metrics: Mapping[str, float], goals: list[str]) -> str:
 
 def _reach_of(model: Any, d: Any, tests: Mapping[str, Any]) -> dict[str, float]:
     """{``<goal>/decoder_reach_m``: metres} of every test goal (empty beyond a 2D latent)."""
-    ends = np.stack([d.extras["test_ee_path"][v["index"]][-1] for v in tests.values()])
+    ends = np.stack([_goal_of(d, v["index"])[1] for v in tests.values()])
     reach = decoder_reach(model, d, ends)
     return {} if reach is None else {f"{g}/decoder_reach_m": float(r) for g, r in zip(tests, reach)}
 
@@ -586,7 +586,8 @@ def _seeds_text(per_seed: Mapping[int, Mapping[str, float]], goals: list[str]) -
         ]
         text = (
             f"{g}: VAE-DMP task ends {C.fmt(np.mean(task), 3)} ± "
-            f"{C.fmt(np.std(task, ddof=1), 3)} m from it (range {C.fmt(min(task), 3)}-{C.fmt(max(task), 3)} m; within "
+            f"{C.fmt(np.std(task, ddof=1), 3)} m from it (range {C.fmt(min(task), 3)}-"
+            f"{C.fmt(max(task), 3)} m; within "
             f"{TARGET_FINAL_M} m for {sum(v <= TARGET_FINAL_M for v in task)} of {n} seeds), the "
             f"paper's encode {C.fmt(np.mean(enc), 3)} ± {C.fmt(np.std(enc, ddof=1), 3)} m"
         )

@@ -27,6 +27,7 @@ BENCHMARKS = [
     ("bench_convergence.py", [], ["--skip-converge", "--no-write"]),
     ("bench_recording.py", [], ["--epochs", "2", "--repeats", "1"]),
     ("bench_sweep.py", [], ["--trials", "2", "--epochs", "2"]),
+    ("bench_sweep_ensemble.py", [], ["--trials", "3", "--epochs", "2", "--no-write"]),
     ("bench_sweep_scale.py", [], ["--quick", "--no-write"]),
     ("bench_learning.py", [], ["--mode", "reduced", "--no-write"]),
 ]

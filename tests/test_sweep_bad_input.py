@@ -203,3 +203,71 @@ def test_a_metric_the_runs_do_not_log_stops_the_sweep_after_one_trial(tmp_path, 
         trials = optuna.load_study(study_name="bad", storage=storage).trials
         # one trial trained and failed; the rerun refused before training another
         assert [t.state.name for t in trials] == ["FAIL"], attempt
+
+
+@pytest.mark.parametrize(
+    ("changes", "written", "expected"),
+    [
+        ({"ensemble": 0}, "ensemble: 0", "an integer >= 1"),
+        (  # the trials of one batched model cannot each have their own training seconds
+            {"ensemble": 2, "objective": {"metric": "val/gen_rmse", "train_time": True}},
+            "ensemble: 2",
+            "objective.train_time",
+        ),
+        (  # a base config an ensemble cannot train: every trial would fail on it
+            {"ensemble": 2, "base": {**BASE, "trainer": {"max_epochs": 1, "max_steps": 5}}},
+            "ensemble: 2",
+            "max_steps is not supported",
+        ),
+    ],
+)
+def test_an_ensemble_the_trials_cannot_have_is_one_line_and_writes_nothing(
+    tmp_path, capsys, changes, written, expected
+):
+    path = write_sweep(tmp_path, **changes)
+    code, files = run_cli(tmp_path, path)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and files == []
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith(f"vaedmp sweep: error: {path}:{line_of(path, written)}: ")
+    assert "config key 'ensemble'" in err and expected in err
+
+
+def test_ensemble_zero_on_the_command_line_names_the_option(tmp_path, capsys):
+    code, files = run_cli(tmp_path, write_sweep(tmp_path), "--ensemble", "0")
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and files == []
+    assert len(err.splitlines()) == 1 and "ensemble" in err and "an integer >= 1" in err
+
+
+def test_an_ensemble_with_a_stand_in_objective_is_refused(tmp_path):
+    from vaedmp.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        run_sweep(
+            mechanics_spec(),
+            storage=f"sqlite:///{tmp_path / 'o.db'}",
+            objective=h_as_int,
+            ensemble=2,
+        )
+    assert info.value.key == "ensemble" and not (tmp_path / "o.db").exists()
+
+
+def test_a_metric_the_batched_runs_do_not_log_stops_the_sweep_after_their_batch(tmp_path, capsys):
+    """As one by one: the batch's trials trained and failed on it, the rerun trains nothing."""
+    path = write_sweep(
+        tmp_path,
+        objective={"metric": "val/gen_rmsee"},
+        n_trials=4,
+        ensemble=2,
+        space={"trainer.lr": {"type": "float", "low": 1e-3, "high": 1e-2}},
+    )
+    storage = f"sqlite:///{tmp_path / 'stores' / 'optuna.db'}"
+    for attempt in ("first", "rerun"):
+        code, _ = run_cli(tmp_path, path, "--workers", "1")
+        err = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
+        assert code == 2 and len(err) == 1, (attempt, err)
+        assert "config key 'objective.metric' = 'val/gen_rmsee'" in err[0]
+        trials = optuna.load_study(study_name="bad", storage=storage).trials
+        assert [t.state.name for t in trials] == ["FAIL", "FAIL"], attempt
+        assert all(t.user_attrs["ensemble_trials"] == [0, 1] for t in trials)

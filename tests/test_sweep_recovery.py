@@ -255,7 +255,7 @@ def test_parent_run_stays_running_while_a_live_worker_runs_a_trial(tmp_path):
 
 
 # ---------------------------------------------------------------------------------- CLI, killed
-def _sweep_file(tmp_path: Path, base: dict, study: str) -> Path:
+def _sweep_file(tmp_path: Path, base: dict, study: str, **changes) -> Path:
     spec = {
         "study": study,
         "base": base,
@@ -268,16 +268,17 @@ def _sweep_file(tmp_path: Path, base: dict, study: str) -> Path:
         "sampler": {"name": "random", "seed": 0},
         "pruner": "none",
         "heartbeat": {"interval": 2, "grace": 600, "max_retry": 2},
+        **changes,
     }
     path = tmp_path / f"{study}.yaml"
     path.write_text(yaml.safe_dump(spec))
     return path
 
 
-def _start(path: Path, storage: str, uri: str, cwd: Path) -> subprocess.Popen:
+def _start(path: Path, storage: str, uri: str, cwd: Path, workers: int = 2) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(SRC)}
     cmd = [sys.executable, "-m", "vaedmp", "sweep", str(path), "--storage", storage]
-    cmd += ["--tracking-uri", uri, "--n-trials", "4", "--workers", "2"]
+    cmd += ["--tracking-uri", uri, "--n-trials", "4", "--workers", str(workers)]
     return subprocess.Popen(
         cmd, cwd=cwd, env=env, start_new_session=True, stderr=subprocess.PIPE, text=True
     )
@@ -315,10 +316,29 @@ def test_killed_sweep_finishes_when_rerun(tmp_path, sweep_base, kind, sig):
     killed_sweep_finishes(tmp_path, sweep_base(max_epochs=6), storage, uri, sig)
 
 
-def killed_sweep_finishes(tmp_path: Path, base: dict, storage: str, uri: str, sig) -> None:
-    """Start the sweep, kill its process group mid-trial with ``sig``, rerun, check the study."""
-    path = _sweep_file(tmp_path, base, "killed")
-    proc = _start(path, storage, uri, tmp_path)
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["kill9", "sigterm"])
+def test_a_killed_batched_sweep_fails_and_retries_its_whole_batch(tmp_path, sweep_base, sig):
+    """``ensemble: 2``: both trials of the batch are RUNNING in one worker when it is killed;
+    SIGTERM fails both (retried), kill -9 leaves both to the rerun's recovery."""
+    storage = f"sqlite:///{tmp_path / 'o.db'}"
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    space = {"trainer.lr": {"type": "float", "low": 1e-3, "high": 1e-2, "log": True}}
+    changes = {"ensemble": 2, "space": space, "workers": 1}
+    killed_sweep_finishes(tmp_path, sweep_base(max_epochs=150), storage, uri, sig, changes)
+
+
+def killed_sweep_finishes(
+    tmp_path: Path, base: dict, storage: str, uri: str, sig, changes: dict | None = None
+) -> None:
+    """Start the sweep, kill its process group mid-trial with ``sig``, rerun, check the study.
+
+    ``changes``: to the sweep file (an ``ensemble`` sweep: the whole batch is checked).
+    """
+    changes = changes or {}
+    path = _sweep_file(tmp_path, base, "killed", **changes)
+    workers = changes.get("workers", 2)
+    proc = _start(path, storage, uri, tmp_path, workers)
     try:
         _wait_mid_trial(proc, storage, uri, "killed")
         os.killpg(proc.pid, sig)
@@ -337,9 +357,20 @@ def killed_sweep_finishes(tmp_path: Path, base: dict, storage: str, uri: str, si
         assert stopped and all(t.state == TrialState.FAIL for t in stopped)
         client = MlflowClient(uri)
         assert client.get_run(study.user_attrs["mlflow_parent_run_id"]).info.status == "KILLED"
+        if changes.get("ensemble"):  # the whole batch, and each trial's run ended KILLED
+            assert [t.number for t in stopped] == [0, 1], table
+            for t in stopped:
+                runs = client.search_runs(
+                    [study.user_attrs["mlflow_experiment_id"]],
+                    filter_string=f"tags.`optuna.trial_number` = '{t.number}'",
+                )
+                assert [r.info.status for r in runs] == ["KILLED"], t.number
     else:
-        assert any(t.state == TrialState.RUNNING for t in study.get_trials())
-    rerun = _start(path, storage, uri, tmp_path)
+        running = [t.number for t in study.get_trials() if t.state == TrialState.RUNNING]
+        assert running
+        if changes.get("ensemble"):
+            assert running == [0, 1]
+    rerun = _start(path, storage, uri, tmp_path, workers)
     _, err = rerun.communicate(timeout=900)
     assert rerun.returncode == 0, err[-3000:]
     assert "4/4 trials done or running, 0 to run" not in err

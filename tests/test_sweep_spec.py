@@ -39,12 +39,29 @@ def test_humanoid_sweep_file_is_valid():
     load_config(spec.base, spec.overrides)  # the base config + overrides validate
 
 
+def test_training_sweep_file_batches_every_trial():
+    """Its space keeps the model's shape, so every trial can train in a worker's ensemble."""
+    from vaedmp.sweep.objective import check_trial_configs, trial_overrides
+    from vaedmp.train.config import load_config
+    from vaedmp.train.ensemble import FREE_KEYS, shape_key
+
+    spec = load_spec(REPO / "sweeps" / "humanoid_training.yaml", check=check_trial_configs)
+    assert spec.ensemble > 1 and spec.pruner["name"] != "none"
+    assert {p.name for p in spec.space} <= set(FREE_KEYS)
+    ends = [
+        load_config(spec.base, trial_overrides(spec, {p.name: v}))
+        for p in spec.space
+        for v in p.ends()
+    ]
+    assert len({shape_key(cfg) for cfg in ends}) == 1
+
+
 def test_yaml_floats_and_defaults():
     spec = from_dict(spec_dict())
     lr = next(p for p in spec.space if p.name == "trainer.lr")
     assert lr.low == pytest.approx(1e-4) and isinstance(lr.low, float)
     assert spec.sampler["name"] == "tpe" and spec.objective.metric == "val/gen_rmse"
-    assert spec.objective.monitor == "val/gen_mse"
+    assert spec.objective.monitor == "val/gen_mse" and spec.ensemble == 1
     assert spec.experiment_name == "sweep-s"
 
 

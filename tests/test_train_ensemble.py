@@ -11,7 +11,7 @@ import torch
 from conftest import tiny_run_config
 from vaedmp.errors import VaedmpError
 from vaedmp.train.callbacks import NonFiniteLossError
-from vaedmp.train.ensemble import shape_key, train_ensemble
+from vaedmp.train.ensemble import shape_key, train_ensemble, train_members
 from vaedmp.train.stacked_optim import StackedAdamW, clip_member_grads
 
 
@@ -120,6 +120,51 @@ def test_a_member_with_a_nan_loss_fails_alone(tiny_demos, mlflow_uri, tmp_path):
     runs = client.search_runs([client.get_experiment_by_name("test").experiment_id])
     status = {r.data.params["seed"]: r.info.status for r in runs}
     assert status == {"0": "FINISHED", "1": "FAILED"}
+
+
+class Stop(Exception):
+    """What a sweep's pruner raises in a member's epoch hook."""
+
+
+def test_a_member_whose_epoch_hook_raises_ends_there_and_the_others_train_on(
+    train_tiny, tiny_demos, mlflow_uri, tmp_path
+):
+    """The hook sees each validation epoch (0-based) with its metrics; raising ends that member
+    alone, which is what the batched sweep's pruning does. The runs nest under one parent."""
+    client = mlflow.MlflowClient(mlflow_uri)
+    exp = client.get_experiment_by_name("test") or client.create_experiment("test")
+    exp_id = exp if isinstance(exp, str) else exp.experiment_id
+    parent = client.create_run(exp_id, run_name="parent").info.run_id
+    seen: list[tuple[int, float]] = []
+
+    def watch(epoch, metrics):
+        seen.append((epoch, metrics["val/loss"]))
+
+    def stop_at_1(epoch, metrics):
+        if epoch == 1:
+            raise Stop(f"stopped at epoch {epoch}")
+
+    configs = [config(0, 4), config(1, 4)]
+    outcomes = train_members(
+        configs,
+        tracking_uri=mlflow_uri,
+        out_dir=tmp_path,
+        demos=tiny_demos,
+        parent_run_id=parent,
+        on_epoch=[watch, stop_at_1],
+    )
+    assert isinstance(outcomes[1], Stop) and str(outcomes[1]) == "stopped at epoch 1"
+    assert [epoch for epoch, _ in seen] == [0, 1, 2, 3]  # every validation epoch, in order
+    # the member that went on is what it would be alone: the stopped one left it untouched
+    alone = train_tiny(configs[0])
+    assert outcomes[0].metrics["val/gen_mse"] == pytest.approx(
+        alone.metrics["val/gen_mse"], rel=1e-3
+    )
+    runs = client.search_runs([exp_id], filter_string=f"tags.mlflow.parentRunId = '{parent}'")
+    status = {r.data.params["seed"]: r.info.status for r in runs}
+    assert status == {"0": "FINISHED", "1": "FAILED"}
+    stopped = next(r for r in runs if r.data.params["seed"] == "1")
+    assert len(client.get_metric_history(stopped.info.run_id, "train/loss")) == 2
 
 
 def test_members_must_share_the_model_shape(tiny_demos, tmp_path):

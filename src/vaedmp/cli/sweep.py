@@ -3,6 +3,7 @@
 Forms::
 
     vaedmp sweep sweeps/humanoid.yaml [--n-trials N] [--storage URL] [--workers K] [--timeout S]
+                                      [--ensemble K]
     vaedmp sweep status STUDY [--storage URL] [--json]
     vaedmp sweep dashboard [--storage URL] [--port 8081] [--host 127.0.0.1]
     vaedmp sweep proxy --storage postgresql://... [--host 127.0.0.1] [--port 13000]
@@ -55,6 +56,14 @@ def _run_parser(prog: str) -> argparse.ArgumentParser:
         default=None,
         metavar="K",
         help="local worker processes (1 thread each)",
+    )
+    p.add_argument(
+        "--ensemble",
+        type=int,
+        default=None,
+        metavar="K",
+        help="each worker trains K trials at a time, as one batched model where their shapes "
+        "agree (they differ only in lr, annealing, loss weights and the like)",
     )
     p.add_argument(
         "--timeout",
@@ -250,9 +259,11 @@ def cmd_run(ns: argparse.Namespace) -> int:
             threads=ns.threads,
             out_dir=ns.out_dir,
             seed_offset=offset,
+            ensemble=ns.ensemble,
         )
     except ConfigError as exc:  # found with the study open: at its line in the file
         options = ("storage", "tracking_uri", "n_trials", "workers", "timeout", "threads")
+        options += ("ensemble",)
         given = [k for k in options if getattr(ns, k) is not None]
         raise located(exc, ns.file, given) from exc
     return 0 if result.best_numbers else 1

@@ -74,9 +74,12 @@ def check_trial_configs(spec: SweepSpec) -> None:
     Combinations are not tried: an impossible one (``data.l_sub`` longer than ``data.n_steps``,
     which the data module finds) fails as its own trial.
 
+    With ``ensemble`` > 1 the base config must be one an ensemble can train
+    (:func:`vaedmp.train.ensemble.unsupported`: a learned family on one CPU, 32-bit).
+
     Raises:
-        ConfigError: ``base.KEY`` (a bad base config), ``overrides``, or ``space.NAME`` with the
-            value the training config refused and its reason.
+        ConfigError: ``base.KEY`` (a bad base config), ``overrides``, ``ensemble``, or
+            ``space.NAME`` with the value the training config refused and its reason.
     """
     from vaedmp.train.api import check_device
     from vaedmp.train.config import check_model_values, load_config
@@ -87,6 +90,12 @@ def check_trial_configs(spec: SweepSpec) -> None:
         check_device(base.trainer)  # this worker's machine: every trial would fail on it
     except ConfigError as exc:
         raise ConfigError(f"base.{exc.key}", exc.value, exc.expected) from None
+    if spec.ensemble > 1:  # the trials train as ensembles: the base config must allow it
+        from vaedmp.train.ensemble import unsupported
+
+        reason = unsupported(base)
+        if reason:
+            raise ConfigError("ensemble", spec.ensemble, f"1 for this base config ({reason})")
     try:
         load_config(spec.base, trial_overrides(spec, {}))
     except ConfigError as exc:
@@ -133,61 +142,23 @@ class TrialObjective:
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
         """Train the trial's configuration; returns the objective (and the training seconds)."""
-        import optuna
-
         try:  # a suggest that fails (an earlier trial's other distribution) gets its reason too
-            params = {p.name: p.suggest(trial) for p in self.spec.space}
-            return self._train(trial, params)
-        except optuna.TrialPruned as exc:
-            tracking.record_failed_trial(
-                self.tracking_uri,
-                self.experiment_id,
-                self.parent_run_id,
-                trial,
-                f"pruned: {exc}",
-                status="KILLED",
-            )
-            raise
-        except (WorkerTerminated, SystemExit):  # SIGTERM: Recovering fails the trial
-            tracking.record_failed_trial(
-                self.tracking_uri,
-                self.experiment_id,
-                self.parent_run_id,
-                trial,
-                "worker stopped by SIGTERM",
-                status="KILLED",
-            )
-            raise
-        except Exception as exc:
-            reason = f"{type(exc).__name__}: {exc}"
-            trial.set_user_attr("fail_reason", reason[:2000])
-            tracking.record_failed_trial(
-                self.tracking_uri, self.experiment_id, self.parent_run_id, trial, reason
-            )
-            if isinstance(exc, ConfigError) and exc.key == "objective.metric":
-                trial.set_user_attr(UNKNOWN_METRIC_ATTR, self.spec.objective.metric)
+            return self.train_one(trial, self.config(trial, self.suggest(trial)))
+        except (Exception, WorkerTerminated, SystemExit) as exc:
+            if self.record(trial, exc):
                 trial.study.stop()  # every trial would train to the end and fail so
             raise
 
-    def _train(self, trial: optuna.Trial, params: dict[str, Any]) -> float | tuple[float, float]:
+    def train_one(self, trial: optuna.Trial, config: Any) -> float | tuple[float, float]:
+        """Train ``config`` as trial ``trial`` through Lightning (its pruning callback too)."""
         from vaedmp.train.api import train
-        from vaedmp.train.config import load_config
 
-        overrides = trial_overrides(self.spec, params)
-        overrides.append(f"tracking.experiment={json.dumps(self.spec.experiment_name)}")
-        overrides.append(f"tracking.uri={json.dumps(self.tracking_uri)}")
-        overrides.append("tracking.enabled=true")
-        if self.threads is not None:
-            overrides.append(f"trainer.num_threads={int(self.threads)}")
-        config = load_config(self.spec.base, overrides)
-        trial.set_user_attr(tracking.CONFIG_ATTR, config.to_dict())
         callbacks = []
         if self.spec.pruner["name"] != "none":
             from optuna_integration import PyTorchLightningPruningCallback
 
-            callbacks.append(
-                PyTorchLightningPruningCallback(trial, monitor=self.spec.objective.monitor)
-            )
+            monitor = self.spec.objective.monitor
+            callbacks.append(PyTorchLightningPruningCallback(trial, monitor=monitor))
         start = time.perf_counter()
         result = train(
             config,
@@ -199,7 +170,35 @@ class TrialObjective:
             progress=False,
             out_dir=self.out_dir,
         )
-        elapsed = time.perf_counter() - start
+        return self.outcome(trial, result, time.perf_counter() - start)
+
+    def suggest(self, trial: optuna.Trial) -> dict[str, Any]:
+        """The trial's parameters, suggested from the sweep's space."""
+        return {p.name: p.suggest(trial) for p in self.spec.space}
+
+    def config(self, trial: optuna.Trial, params: dict[str, Any]) -> Any:
+        """The trial's training config (also kept as its user attribute ``config``)."""
+        from vaedmp.train.config import load_config
+
+        overrides = trial_overrides(self.spec, params)
+        overrides.append(f"tracking.experiment={json.dumps(self.spec.experiment_name)}")
+        overrides.append(f"tracking.uri={json.dumps(self.tracking_uri)}")
+        overrides.append("tracking.enabled=true")
+        if self.threads is not None:
+            overrides.append(f"trainer.num_threads={int(self.threads)}")
+        config = load_config(self.spec.base, overrides)
+        trial.set_user_attr(tracking.CONFIG_ATTR, config.to_dict())
+        return config
+
+    def outcome(
+        self, trial: optuna.Trial, result: Any, elapsed: float
+    ) -> float | tuple[float, float]:
+        """Record a trained trial's run, time and metrics; its objective value(s).
+
+        Raises:
+            ConfigError: the run lacks ``objective.metric``.
+            VaedmpError: the objective is NaN or infinite.
+        """
         trial.set_user_attr(tracking.RUN_ATTR, result.run_id)
         trial.set_user_attr("train_time_s", round(elapsed, 3))
         finite = {k: float(v) for k, v in result.metrics.items() if _is_number(v)}
@@ -210,6 +209,32 @@ class TrialObjective:
         if self.spec.objective.train_time:
             return value, elapsed
         return value
+
+    def record(self, trial: optuna.Trial, exc: BaseException) -> bool:
+        """Record why a trial ended early, on the trial and on its MLflow run.
+
+        Pruned (``TrialPruned``) and stopped by SIGTERM: the run ends KILLED. Anything else: the
+        reason is the trial's ``fail_reason`` and the run ends FAILED.
+
+        Returns:
+            whether the sweep must stop: the run lacked the objective metric (recorded as
+            :data:`UNKNOWN_METRIC_ATTR`), which every later trial would miss too.
+        """
+        import optuna
+
+        ids = (self.tracking_uri, self.experiment_id, self.parent_run_id, trial)
+        if isinstance(exc, optuna.TrialPruned):
+            tracking.record_failed_trial(*ids, f"pruned: {exc}", status="KILLED")
+        elif isinstance(exc, (WorkerTerminated, SystemExit)):  # SIGTERM: Recovering fails it
+            tracking.record_failed_trial(*ids, "worker stopped by SIGTERM", status="KILLED")
+        else:
+            reason = f"{type(exc).__name__}: {exc}"
+            trial.set_user_attr("fail_reason", reason[:2000])
+            tracking.record_failed_trial(*ids, reason)
+            if isinstance(exc, ConfigError) and exc.key == "objective.metric":
+                trial.set_user_attr(UNKNOWN_METRIC_ATTR, self.spec.objective.metric)
+                return True
+        return False
 
 
 def _is_number(v: Any) -> bool:

@@ -64,27 +64,47 @@ class Recovering:
             _SIGTERM.in_trial = True
             if _SIGTERM.pending:
                 raise WorkerTerminated("SIGTERM")
-            trial.set_user_attr(WORKER_ATTR, worker_id())
-            trial.set_user_attr(WORKER_START_ATTR, process_start())
+            stamp(trial)
             fail_dead_trials(trial.study, max_retry=self.max_retry)
             if budget_claimed_before(trial.study, trial.number):
-                reason = "surplus: the study's n_trials were claimed by earlier trials"
-                trial.set_user_attr(SURPLUS_ATTR, True)
-                trial.set_user_attr(FAIL_REASON_ATTR, reason)
+                reason = mark_surplus(trial)
                 trial.study.stop()
                 raise BudgetClaimed(reason)
             return self.func(trial)
         except (WorkerTerminated, SystemExit) as exc:  # SystemExit: Lightning's own on SIGTERM
             _SIGTERM.in_trial = False  # a second SIGTERM waits until the trial is failed
             how = "SIGTERM" if isinstance(exc, WorkerTerminated) else type(exc).__name__
-            reason = f"worker {worker_id()} stopped by {how}"
-            study = trial.study
-            if not study._storage.get_trial(trial._trial_id).user_attrs.get(FAIL_REASON_ATTR):
-                trial.set_user_attr(FAIL_REASON_ATTR, reason)
-            retry_trial(study, study._storage.get_trial(trial._trial_id), self.max_retry)
+            reason = fail_stopped_trial(trial, how, self.max_retry)
             raise TrialInterrupted(reason) from exc
         finally:
             _SIGTERM.in_trial = False
+
+
+def stamp(trial: optuna.Trial) -> None:
+    """Record this worker (``host:pid``) and its process start on ``trial``."""
+    trial.set_user_attr(WORKER_ATTR, worker_id())
+    trial.set_user_attr(WORKER_START_ATTR, process_start())
+
+
+def mark_surplus(trial: optuna.Trial) -> str:
+    """Mark ``trial`` surplus (:func:`budget_claimed_before`); returns the reason it fails with."""
+    reason = "surplus: the study's n_trials were claimed by earlier trials"
+    trial.set_user_attr(SURPLUS_ATTR, True)
+    trial.set_user_attr(FAIL_REASON_ATTR, reason)
+    return reason
+
+
+def fail_stopped_trial(trial: optuna.Trial, how: str, max_retry: int) -> str:
+    """A trial its worker stopped (``how``: SIGTERM): its reason, and its retry enqueued.
+
+    The reason (kept if the trial has one already) is returned; the caller tells the FAIL.
+    """
+    reason = f"worker {worker_id()} stopped by {how}"
+    study = trial.study
+    if not study._storage.get_trial(trial._trial_id).user_attrs.get(FAIL_REASON_ATTR):
+        trial.set_user_attr(FAIL_REASON_ATTR, reason)
+    retry_trial(study, study._storage.get_trial(trial._trial_id), max_retry)
+    return reason
 
 
 class BudgetClaimed(Exception):

@@ -294,12 +294,27 @@ def run_worker(
     quota = None if n_trials is None else min(n_trials, budget)
     if budget <= 0 or quota == 0:
         return 0
+    batched = spec.ensemble > 1
+    if batched and objective is not None:
+        raise ConfigError("ensemble", spec.ensemble, "1 with a stand-in objective")
     if objective is None:
         objective = _train_objective(spec, study, tracking_uri, threads, out_dir)
     before = len(study.get_trials(deepcopy=False))
     stop = StopAtBudget(spec.n_trials, spec.heartbeat["max_retry"], quota=quota)
     restore = sigterm_raises()  # SIGTERM fails the running trial (TrialInterrupted) and stops
     try:
+        if batched:  # K trials at a time, as one batched model where their shapes agree
+            from vaedmp.sweep.batched import run_batched
+
+            run_batched(
+                study,
+                spec,
+                objective,  # type: ignore[arg-type]
+                quota=quota,
+                timeout=timeout if timeout is not None else spec.timeout,
+                progress=progress,
+            )
+            return max(0, len(study.get_trials(deepcopy=False)) - before)
         study.optimize(
             Recovering(objective, spec.heartbeat["max_retry"]),
             n_trials=quota,
@@ -382,6 +397,7 @@ def run_sweep(
     objective: ObjectiveFn | None = None,
     out_dir: str = "outputs",
     seed_offset: int = 0,
+    ensemble: int | None = None,
     verbose: bool = True,
     start_method: str | None = None,
 ) -> SweepResult:
@@ -404,9 +420,13 @@ def run_sweep(
             ``vaedmp.sweep``, INFO).
         start_method: how local workers start: ``forkserver`` (the default on Linux) or
             ``spawn`` (elsewhere); see :mod:`vaedmp.sweep.workers`.
+        ensemble: overrides the file's ``ensemble``: each worker trains this many trials at a
+            time, as one batched model where their shapes agree (:mod:`vaedmp.sweep.batched`).
     """
     start = time.perf_counter()
-    spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout)
+    spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout, ensemble=ensemble)
+    if objective is not None and spec.ensemble > 1:
+        raise ConfigError("ensemble", spec.ensemble, "1 with a stand-in objective")
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
     ):

@@ -21,6 +21,8 @@ Example (``sweeps/humanoid.yaml`` is a complete one, with its base config inline
                                      # at most the grid's points, by default all of them
     timeout: 1140                    # seconds per worker (null: none)
     workers: 2
+    ensemble: 1                      # K > 1: each worker trains K trials at a time as one
+                                     # batched model where their shapes agree
     storage: sqlite:///optuna.db
     heartbeat: {interval: 10, grace: 30, max_retry: 1}
 
@@ -65,6 +67,7 @@ TOP_KEYS = (
     "n_trials",
     "timeout",
     "workers",
+    "ensemble",
     "storage",
     "tracking_uri",
     "heartbeat",
@@ -215,6 +218,7 @@ class SweepSpec:
     n_trials: int = 20
     timeout: float | None = None
     workers: int = 1
+    ensemble: int = 1
     storage: str | None = None
     tracking_uri: str | None = None
     heartbeat: dict[str, int] = field(
@@ -244,7 +248,15 @@ class SweepSpec:
                 sampler,
                 "tpe, grid or random for a multi-objective study",
             )
-        require_at_least(self, n_trials=1, workers=1)
+        require_at_least(self, n_trials=1, workers=1, ensemble=1)
+        if self.ensemble > 1:
+            require(
+                not self.objective.train_time,
+                "ensemble",
+                self.ensemble,
+                "1 with objective.train_time (the trials of one batched model share their "
+                "training seconds)",
+            )
         if sampler == "grid":  # each point once: past the grid Optuna repeats points
             size = self.grid_size()
             require(

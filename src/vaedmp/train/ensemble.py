@@ -34,7 +34,7 @@ import copy
 import json
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -157,6 +157,9 @@ class Member:
     flushed_at: float = field(default_factory=time.perf_counter)
     #: the member's training batches (its own split and seeded order), made once
     loader: Any = None
+    #: called after each validation epoch with (epoch, metrics), 0-based like Lightning's
+    #: ``current_epoch``; an exception it raises (a sweep's ``TrialPruned``) ends the member
+    on_epoch: Callable[[int, dict[str, float]], None] | None = None
 
     @property
     def cfg(self) -> RunConfig:
@@ -200,6 +203,7 @@ def _open_member(
     tags: Mapping[str, str] | None,
     out_dir: Path,
     demos: Any = None,
+    parent_run_id: str | None = None,
 ) -> Member:
     """The MLflow run, data and initial model of one member, as :func:`train` makes them."""
     cfg = load_config(dict(config) if isinstance(config, Mapping) else config)
@@ -210,7 +214,7 @@ def _open_member(
         cfg,
         tracking_uri=tracking_uri,
         resume=None,
-        parent_run_id=None,
+        parent_run_id=parent_run_id,
         run_name=run_name,
         tags=dict(tags or {}),
         out_dir=out_dir,
@@ -403,6 +407,13 @@ def _end_epoch(members, stack: _Stack, epoch: int, means, c: Tensor, steps: int)
         metrics["epoch"] = float(epoch - 1)
         m.last = metrics
         m.log(metrics)
+        if m.on_epoch is not None and any(name.startswith("val/") for name in metrics):
+            try:
+                m.on_epoch(epoch - 1, metrics)
+            except Exception as exc:  # noqa: BLE001 - a pruned trial: it ends, the others go on
+                m.failure = exc
+                m.active = False
+                continue
         if m.plateau is not None:
             value = metrics.get(m.plateau.monitor)
             if value is not None:
@@ -495,31 +506,72 @@ def train_ensemble(
             NaN/inf loss (:class:`NonFiniteLossError`), raised after the other members have
             finished and been logged. Every member's MLflow run ends FINISHED or FAILED.
     """
+    outcomes = train_members(
+        configs,
+        tracking_uri=tracking_uri,
+        run_names=run_names,
+        tags=tags,
+        out_dir=out_dir,
+        threads=threads,
+        demos=demos,
+    )
+    for outcome in outcomes:
+        if isinstance(outcome, BaseException):
+            raise outcome
+    return outcomes  # type: ignore[return-value]
+
+
+def train_members(
+    configs: Sequence[RunConfig | Mapping[str, Any]],
+    *,
+    tracking_uri: str | None = None,
+    run_names: Sequence[str | None] | None = None,
+    tags: Sequence[Mapping[str, str] | None] | None = None,
+    out_dir: str | Path = "outputs",
+    threads: int | None = None,
+    demos: Any = None,
+    parent_run_id: str | None = None,
+    on_epoch: Sequence[Callable[[int, dict[str, float]], None] | None] | None = None,
+) -> list[TrainResult | BaseException]:
+    """:func:`train_ensemble` with an outcome per member: its result, or why it ended early.
+
+    A member whose loss turned NaN/inf, or whose ``on_epoch`` hook raised (a sweep's pruner),
+    ends at that epoch with its MLflow run FAILED (KILLED for a pruned trial); its exception is
+    its outcome, and the others train on. ``parent_run_id`` nests every member's run under one
+    MLflow run (a sweep's parent run); ``on_epoch`` gives a hook per member, called after each of
+    its validation epochs with (0-based epoch, the epoch's metrics).
+
+    Raises:
+        VaedmpError: configs that cannot form an ensemble. An exception outside the members'
+            own training (an interrupt, SIGTERM) ends every unfinished member's run and is raised.
+    """
     if not configs:
         raise VaedmpError("train_ensemble needs at least one config")
     n = len(configs)
     names = list(run_names or [None] * n)
     extra = list(tags or [None] * n)
-    if len(names) != n or len(extra) != n:
-        raise VaedmpError("train_ensemble: run_names and tags need one entry per config")
+    hooks = list(on_epoch or [None] * n)
+    if len(names) != n or len(extra) != n or len(hooks) != n:
+        raise VaedmpError("train_ensemble: run_names, tags and on_epoch need one entry per config")
     previous = torch.get_num_threads()
     members: list[Member] = []
     try:
-        for cfg, name, tag in zip(configs, names, extra):
-            members.append(
-                _open_member(
-                    cfg,
-                    tracking_uri=tracking_uri,
-                    run_name=name,
-                    tags=tag,
-                    out_dir=Path(out_dir),
-                    demos=demos,
-                )
+        for cfg, name, tag, hook in zip(configs, names, extra, hooks):
+            member = _open_member(
+                cfg,
+                tracking_uri=tracking_uri,
+                run_name=name,
+                tags=tag,
+                out_dir=Path(out_dir),
+                demos=demos,
+                parent_run_id=parent_run_id,
             )
+            member.on_epoch = hook
+            members.append(member)
         _check_alike(members)
         torch.set_num_threads(threads or members[0].cfg.trainer.num_threads or previous)
         _fit(members, _Stack(members))
-        results = [_finish(m) for m in members if m.failure is None]
+        outcomes = [m.failure if m.failure is not None else _finish(m) for m in members]
     except BaseException as exc:
         for m in members:
             if not m.finished:
@@ -529,14 +581,12 @@ def train_ensemble(
         raise
     finally:
         torch.set_num_threads(previous)
-    failed = [m for m in members if m.failure is not None]
-    for m in failed:
-        with contextlib.suppress(Exception):
-            m.flush()
-        _fail(m.ctx, m.failure)
-    if failed:
-        raise failed[0].failure
-    return results
+    for m in members:
+        if m.failure is not None:
+            with contextlib.suppress(Exception):
+                m.flush()
+            _fail(m.ctx, m.failure)
+    return outcomes
 
 
-__all__ = ["FREE_KEYS", "shape_key", "train_ensemble", "unsupported"]
+__all__ = ["FREE_KEYS", "shape_key", "train_ensemble", "train_members", "unsupported"]

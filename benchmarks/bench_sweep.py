@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, verdict, write_results
+from common import humanoid_sweep_base, print_table, verdict, write_results
 
 L_SUBS = (20, 30, 40)
 STARTUP_TARGET_S = 3.0
@@ -52,12 +52,7 @@ def spec_for(study: str, epochs: int, trials: int, pruner: str):
     return from_dict(
         {
             "study": study,
-            "base": {
-                "name": "bench",
-                "model": {"family": "vae_dmp", "latent_dim": 4, "hidden": 100, "noise_hidden": 100},
-                "data": {"source": "deepmimic", "n_steps": 70, "l_sub": 20, "batch_size": 64},
-                "trainer": {"max_epochs": epochs},
-            },
+            "base": humanoid_sweep_base(epochs),
             "space": {
                 "data.l_sub": {"type": "int", "low": 20, "high": 40, "step": 10},
                 "model.alpha": {"type": "float", "low": 5.0, "high": 60.0, "log": True},

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, verdict, write_results
+from common import humanoid_sweep_base, print_table, verdict, write_results
 
 SLOWDOWN_TARGET = 1.4  # K trials batched, against one trial
 
@@ -46,12 +46,7 @@ def spec_for(study: str, epochs: int, trials: int, ensemble: int):
     return from_dict(
         {
             "study": study,
-            "base": {
-                "name": "bench",
-                "model": {"family": "vae_dmp", "latent_dim": 4, "hidden": 100, "noise_hidden": 100},
-                "data": {"source": "deepmimic", "n_steps": 70, "l_sub": 20, "batch_size": 64},
-                "trainer": {"max_epochs": epochs},
-            },
+            "base": humanoid_sweep_base(epochs),
             "space": {
                 "trainer.lr": {"type": "float", "low": 3e-4, "high": 1e-2, "log": True},
                 "trainer.anneal_epochs": {"type": "int", "low": 0, "high": 10},

@@ -131,6 +131,16 @@ def machine() -> dict[str, Any]:
     return info
 
 
+def humanoid_sweep_base(epochs: int) -> dict[str, Any]:
+    """The sweep benchmarks' base config: the humanoid VAE-DMP (4-D latent, 100 hidden, 70 steps)."""
+    return {
+        "name": "bench",
+        "model": {"family": "vae_dmp", "latent_dim": 4, "hidden": 100, "noise_hidden": 100},
+        "data": {"source": "deepmimic", "n_steps": 70, "l_sub": 20, "batch_size": 64},
+        "trainer": {"max_epochs": epochs},
+    }
+
+
 def write_results(
     name: str, rows: Sequence[dict[str, Any]], results_dir: Path | str | None = None
 ) -> Path:

@@ -51,6 +51,17 @@ def line_of(path, text):
     return next(i for i, ln in enumerate(path.read_text().splitlines(), 1) if text in ln)
 
 
+def located_error(tmp_path, capsys, changes, written):
+    """Run a sweep file with ``changes``: exit 2, nothing written, one line at ``written``'s line."""
+    path = write_sweep(tmp_path, **changes)
+    code, files = run_cli(tmp_path, path)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and files == []
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith(f"vaedmp sweep: error: {path}:{line_of(path, written)}: ")
+    return err
+
+
 @pytest.mark.parametrize(
     ("changes", "key", "written"),
     [
@@ -90,12 +101,7 @@ def line_of(path, text):
 def test_a_trial_config_the_training_config_refuses_is_one_line_and_writes_nothing(
     tmp_path, capsys, changes, key, written
 ):
-    path = write_sweep(tmp_path, **changes)
-    code, files = run_cli(tmp_path, path)
-    err = capsys.readouterr().err.strip()
-    assert code == 2 and files == []
-    assert len(err.splitlines()) == 1 and "Traceback" not in err
-    assert err.startswith(f"vaedmp sweep: error: {path}:{line_of(path, written)}: ")
+    err = located_error(tmp_path, capsys, changes, written)
     assert f"config key {key!r}" in err
 
 
@@ -224,12 +230,7 @@ def test_a_metric_the_runs_do_not_log_stops_the_sweep_after_one_trial(tmp_path, 
 def test_an_ensemble_the_trials_cannot_have_is_one_line_and_writes_nothing(
     tmp_path, capsys, changes, written, expected
 ):
-    path = write_sweep(tmp_path, **changes)
-    code, files = run_cli(tmp_path, path)
-    err = capsys.readouterr().err.strip()
-    assert code == 2 and files == []
-    assert len(err.splitlines()) == 1 and "Traceback" not in err
-    assert err.startswith(f"vaedmp sweep: error: {path}:{line_of(path, written)}: ")
+    err = located_error(tmp_path, capsys, changes, written)
     assert "config key 'ensemble'" in err and expected in err
 
 

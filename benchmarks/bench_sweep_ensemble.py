@@ -3,7 +3,7 @@
 The humanoid VAE-DMP of ``bench_sweep.py`` (4-D latent, 100 hidden, 70 steps, l_sub 20, batch
 64) on the embedded DeepMimic clips, ``--epochs`` epochs, no pruner; the space is the training
 hyper-parameters that keep the model's shape (learning rate, annealing length, encoder KL
-weight). ``--trials`` parameter sets drawn once from a seeded RNG are enqueued into a fresh study
+weight) and the DMP's alpha. ``--trials`` parameter sets drawn once from a seeded RNG are enqueued into a fresh study
 for each row (``n_trials`` = their number), so both rows train the same trials and nothing else:
 
 1. ``ensemble: 1``: one worker trains them one after another (each through Lightning), the
@@ -15,7 +15,8 @@ Printed: wall time, trials/h, the speed-up, and per trial the relative gap betwe
 values in the two rows. They agree to rounding, which training amplifies the more the higher the
 learning rate: for the trial with the largest gap and the one with the smallest learning rate,
 the same trial is trained alone with 2 threads instead of 1 (which changes only the order of the
-sums) and that gap printed beside it.
+sums) and that gap printed beside it; for the largest gap, both gaps after 2, 4, 8 and all
+epochs show how training amplifies them from rounding.
 
 Target: K trials in <= 1.4x the wall time of one (the seeds' target of ``bench_ensemble.py``),
 i.e. a speed-up >= K / 1.4 over one by one.
@@ -39,7 +40,7 @@ from common import humanoid_sweep_base, print_table, verdict, write_results
 SLOWDOWN_TARGET = 1.4  # K trials batched, against one trial
 
 
-def spec_for(study: str, epochs: int, trials: int, ensemble: int):
+def spec_for(study: str, epochs: int, trials: int, ensemble: int, alpha: bool = True):
     """The sweep: the humanoid VAE-DMP at 70 steps, space lr x anneal_epochs x encoder_kl."""
     from vaedmp.sweep.spec import from_dict
 
@@ -51,6 +52,11 @@ def spec_for(study: str, epochs: int, trials: int, ensemble: int):
                 "trainer.lr": {"type": "float", "low": 3e-4, "high": 1e-2, "log": True},
                 "trainer.anneal_epochs": {"type": "int", "low": 0, "high": 10},
                 "model.encoder_kl": {"type": "float", "low": 0.0, "high": 1.0},
+                **(
+                    {"model.alpha": {"type": "float", "low": 10.0, "high": 60.0, "log": True}}
+                    if alpha
+                    else {}
+                ),
             },
             "n_trials": trials,
             "sampler": {"name": "random", "seed": 0},
@@ -60,13 +66,13 @@ def spec_for(study: str, epochs: int, trials: int, ensemble: int):
     )
 
 
-def fixed_trials(n: int, seed: int = 0) -> list[dict[str, Any]]:
-    """``n`` parameter sets: lr log-uniform, anneal_epochs and encoder_kl uniform (seeded)."""
+def fixed_trials(n: int, seed: int = 0, alpha: bool = True) -> list[dict[str, Any]]:
+    """``n`` parameter sets: lr and alpha log-uniform, anneal_epochs and encoder_kl uniform."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
     lr = np.exp(rng.uniform(np.log(3e-4), np.log(1e-2), n))
-    return [
+    sets = [
         {
             "trainer.lr": float(f"{lr[i]:.3g}"),
             "trainer.anneal_epochs": int(rng.integers(0, 11)),
@@ -74,6 +80,10 @@ def fixed_trials(n: int, seed: int = 0) -> list[dict[str, Any]]:
         }
         for i in range(n)
     ]
+    alphas = np.exp(np.random.default_rng(seed + 1).uniform(np.log(10.0), np.log(60.0), n))
+    for params, a in zip(sets, alphas if alpha else []):
+        params["model.alpha"] = float(f"{a:.3g}")
+    return sets
 
 
 def run_enqueued(out: Path, name: str, spec, trials: list[dict]) -> dict:
@@ -117,7 +127,7 @@ def rounding_check(trials: list[dict], gaps: dict[int, float], epochs: int) -> l
     worst = max(gaps, key=gaps.get)
     calm = min(range(len(trials)), key=lambda i: trials[i]["trainer.lr"])
     rows = []
-    base = spec_for("check", epochs, 1, 1).base
+    base = spec_for("check", epochs, 1, 1, "model.alpha" in trials[0]).base
     for i in dict.fromkeys((worst, calm)):
         values = []
         for threads in (1, 2):
@@ -138,12 +148,52 @@ def rounding_check(trials: list[dict], gaps: dict[int, float], epochs: int) -> l
     return rows
 
 
+def gap_growth(trials: list[dict], worst: int, k: int, epochs: int) -> list[dict]:
+    """How the largest gap grows with the epochs trained: batched (with its batch's other
+    trials) vs alone, beside alone with 2 threads vs 1. Rounding starts both near 1e-8; the
+    training of a high learning rate amplifies it by orders of magnitude within a few epochs.
+    """
+    from vaedmp.train.api import train
+    from vaedmp.train.config import load_config
+    from vaedmp.train.ensemble import train_ensemble
+
+    batch = list(range(worst // k * k, min(worst // k * k + k, len(trials))))
+    base = spec_for("growth", epochs, 1, 1).base
+
+    def cfg(i: int, e: int, threads: int = 1):
+        over = [f"{key}={v}" for key, v in trials[i].items()]
+        over += ["tracking.enabled=false", f"trainer.num_threads={threads}"]
+        return load_config(base, [*over, f"trainer.max_epochs={e}"])
+
+    rows = []
+    for e in sorted({e for e in (2, 4, 8) if e < epochs} | {epochs}):
+        with tempfile.TemporaryDirectory() as tmp:
+            alone = train(cfg(worst, e), progress=False, out_dir=tmp).metrics["val/gen_mse"]
+            two = train(cfg(worst, e, 2), progress=False, out_dir=tmp).metrics["val/gen_mse"]
+            members = train_ensemble([cfg(i, e) for i in batch], out_dir=tmp, threads=1)
+        batched = members[batch.index(worst)].metrics["val/gen_mse"]
+        rows.append(
+            {
+                "epochs": e,
+                "gap batched vs alone": abs(batched - alone) / alone,
+                "gap alone, 2 threads vs 1": abs(two - alone) / alone,
+            }
+        )
+    print_table(rows, f"trial {worst} (batch {batch}): relative gap of val/gen_mse by epochs")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=12)
     ap.add_argument("--ensemble", type=int, default=3, help="K: trials per batched model")
     ap.add_argument("--epochs", type=int, default=15)
     ap.add_argument("--out", default=None, help="keep the stores here (default: a temp folder)")
+    ap.add_argument(
+        "--no-alpha",
+        action="store_true",
+        help="keep alpha at the base's 25 (every member then steps eq. 8 with the fused floats)",
+    )
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
 
@@ -155,13 +205,14 @@ def main() -> None:
     torch.set_num_threads(1)
     preload()
     load_demonstrations("deepmimic", n_steps=70)  # the data cache, paid once per sweep command
-    trials = fixed_trials(args.trials)
+    alpha = not args.no_alpha
+    trials = fixed_trials(args.trials, alpha=alpha)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out or tmp)
         out.mkdir(parents=True, exist_ok=True)
         n = len(trials)
-        one = run_enqueued(out, "k1", spec_for("k1", args.epochs, n, 1), trials)
-        many = run_enqueued(out, "kk", spec_for("kk", args.epochs, n, args.ensemble), trials)
+        one = run_enqueued(out, "k1", spec_for("k1", args.epochs, n, 1, alpha), trials)
+        many = run_enqueued(out, "kk", spec_for("kk", args.epochs, n, args.ensemble, alpha), trials)
     gaps = {i: abs(many["values"][i] - v) / abs(v) for i, v in one["values"].items()}
     print_table(
         [
@@ -171,6 +222,7 @@ def main() -> None:
         "objective (val/gen_rmse, rad) per trial",
     )
     rounding = rounding_check(trials, gaps, args.epochs)
+    growth = gap_growth(trials, max(gaps, key=gaps.get), args.ensemble, args.epochs)
     speedup = one["wall_s"] / many["wall_s"]
     rows = [
         {
@@ -192,7 +244,12 @@ def main() -> None:
     if not args.no_write:
         write_results(
             "sweep_ensemble",
-            [*rows, *rounding, {"speedup": round(speedup, 3), "value_gaps": list(gaps.values())}],
+            [
+                *rows,
+                *rounding,
+                *growth,
+                {"speedup": round(speedup, 3), "value_gaps": list(gaps.values())},
+            ],
         )
     target = args.ensemble / SLOWDOWN_TARGET
     verdict(

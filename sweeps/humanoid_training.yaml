@@ -1,8 +1,8 @@
 # The training hyper-parameters of VAE-DMP 5D on the embedded DeepMimic humanoid clips, with the
-# model fixed (d' = 5, h = 10, alpha = 25, l_sub = 20): learning rate, weight decay, T_a of
-# eq. 21 and the encoder's KL weight. None of them changes the model's shape, so each worker
-# trains 4 trials at a time as one batched model (ensemble: 4); each trial keeps its own MLflow
-# child run, pruning and objective value.
+# model's shape fixed (d' = 5, h = 10, l_sub = 20): learning rate, weight decay, T_a of eq. 21,
+# the encoder's KL weight and the DMP's alpha. None of them changes the model's shape, so each
+# worker trains 4 trials at a time as one batched model (ensemble: 4); each trial keeps its own
+# MLflow child run, pruning and objective value.
 #   vaedmp sweep sweeps/humanoid_training.yaml --workers 2
 study: humanoid-vaedmp-training
 experiment: sweep-humanoid-training
@@ -22,6 +22,7 @@ space:
   trainer.weight_decay: {type: float, low: 1.0e-6, high: 1.0e-2, log: true}
   trainer.anneal_epochs: {type: int, low: 0, high: 30, step: 10}
   model.encoder_kl: {type: float, low: 0.0, high: 1.0}
+  model.alpha: {type: float, low: 10.0, high: 60.0, log: true}   # beta = alpha / 4 follows
 
 objective:
   metric: val/gen_rmse      # generation error in radians (sqrt of val/gen_mse, rad^2)

@@ -53,8 +53,12 @@ def by_number(study):
             "trainer.lr": {"type": "float", "low": 1e-3, "high": 1e-2, "log": True},
             "model.latent_dim": {"choices": [2, 3]},
         },
+        {  # VAE-DMP's alpha does not: each member steps eq. (8) with its own
+            "trainer.lr": {"type": "float", "low": 1e-3, "high": 1e-2, "log": True},
+            "model.alpha": {"type": "float", "low": 10.0, "high": 30.0},
+        },
     ],
-    ids=["one-shape", "two-shapes"],
+    ids=["one-shape", "two-shapes", "alpha"],
 )
 def test_batched_trials_give_their_one_by_one_values_and_keep_their_own_runs(
     tmp_path, sweep_base, space
@@ -69,7 +73,7 @@ def test_batched_trials_give_their_one_by_one_values_and_keep_their_own_runs(
         assert t.params == one[n].params  # the same sampler draws, in the same order
         assert t.value == pytest.approx(one[n].value, rel=1e-4), n
     groups = {n: t.user_attrs.get("ensemble_trials") for n, t in many.items()}
-    if space is None:
+    if space is None or "model.alpha" in space:
         assert groups == {0: [0, 1, 2], 1: [0, 1, 2], 2: [0, 1, 2], 3: [3, 4], 4: [3, 4]}
     else:  # asked 3 then 2; within a batch, the trials of one latent size train together
         sizes = {n: t.params["model.latent_dim"] for n, t in many.items()}

@@ -47,7 +47,7 @@ def test_training_sweep_file_batches_every_trial():
 
     spec = load_spec(REPO / "sweeps" / "humanoid_training.yaml", check=check_trial_configs)
     assert spec.ensemble > 1 and spec.pruner["name"] != "none"
-    assert {p.name for p in spec.space} <= set(FREE_KEYS)
+    assert {p.name for p in spec.space} <= {*FREE_KEYS, "model.alpha"}  # alpha: VAE-DMP's
     ends = [
         load_config(spec.base, trial_overrides(spec, {p.name: v}))
         for p in spec.space

@@ -87,6 +87,33 @@ def test_members_may_differ_in_the_loss_weights_and_scales(
     assert float(together[2].model.mlp_w.w_scale) == 1.0 == float(together[2].model.eps_scale)
 
 
+def test_vae_dmp_members_may_differ_in_alpha(train_tiny, tiny_demos, mlflow_uri, tmp_path):
+    """A sweep over the DMP's alpha batches its VAE-DMP trials: each member steps eq. (8) with
+    its own alpha (and beta = alpha / 4, and w_scale = alpha beta), as its run alone does."""
+    configs = []
+    for seed, alpha in ((0, 8.0), (1, 4.0)):
+        cfg = config(seed, 3)
+        cfg["model"]["alpha"] = alpha
+        configs.append(cfg)
+    assert shape_key(configs[0]) == shape_key(configs[1])
+    alone = [train_tiny(cfg) for cfg in configs]
+    together = train_ensemble(configs, tracking_uri=mlflow_uri, out_dir=tmp_path, demos=tiny_demos)
+    for one, member in zip(alone, together):
+        for name, value in params(one.model).items():
+            torch.testing.assert_close(
+                params(member.model)[name], value, rtol=2e-4, atol=2e-5, msg=name
+            )
+        for key in ("train/loss", "val/recon_mse", "val/gen_mse"):
+            assert member.metrics[key] == pytest.approx(one.metrics[key], rel=1e-3), key
+    assert [r.model.dmp.alpha for r in together] == [8.0, 4.0]
+    # the twin's loss rolls out in closed form (operators cached by alpha): alpha is its shape
+    twin = [
+        dict(c, model={"family": "ae_dmp_twin", "latent_dim": 2, "hidden": 8, "alpha": a})
+        for c, a in zip(configs, (8.0, 4.0))
+    ]
+    assert shape_key(twin[0]) != shape_key(twin[1])
+
+
 def test_members_are_their_own_mlflow_runs(tiny_demos, mlflow_uri, tmp_path):
     results = train_ensemble(
         [config(0, 2), config(1, 2)],

@@ -63,7 +63,7 @@ def _run_parser(prog: str) -> argparse.ArgumentParser:
         default=None,
         metavar="K",
         help="each worker trains K trials at a time, as one batched model where their shapes "
-        "agree (they differ only in lr, annealing, loss weights and the like)",
+        "agree (they differ only in lr, annealing, loss weights, VAE-DMP's alpha and the like)",
     )
     p.add_argument(
         "--timeout",

@@ -35,6 +35,7 @@ Shapes: B batch, T steps, Z dims (latent or joint), K basis functions.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Literal, get_args
@@ -95,6 +96,19 @@ class DMPConfig:
     def beta_(self) -> float:
         """beta, with the critical-damping default beta = alpha / 4."""
         return self.alpha / 4.0 if self.beta is None else float(self.beta)
+
+
+def with_alpha(cfg: DMPConfig, alpha: Tensor) -> DMPConfig:
+    """A copy of ``cfg`` whose alpha (and beta = alpha / 4 where beta is not set) is a tensor.
+
+    The batched ensembles use it to give each member its own alpha inside one ``vmap``: alpha is
+    then a 0-dim tensor per member. Not checked again (each member's own config was). Only
+    :func:`transition_step` (the step of eq. 8 the VAE-DMP loss runs) computes with it; the
+    closed forms cache their operators by the value of alpha and need a number.
+    """
+    out = copy.copy(cfg)
+    object.__setattr__(out, "alpha", alpha)
+    return out
 
 
 # ---------------------------------------------------------------------------- basis (eq. 2-3)
@@ -338,8 +352,18 @@ def transition_step(
     tau^2 z_ddot = alpha beta (z_goal - z) - alpha tau z_dot + f + eps, written as fused
     multiply-adds: six tensor operations instead of twelve (the training loops of VAE-DMP run it
     once per subsequence step, forwards and backwards; per-operation overhead dominates there).
+    With ``cfg`` from :func:`with_alpha` (alpha a 0-dim tensor) it computes the same with tensor
+    products.
     """
     a, tau = cfg.alpha, cfg.tau
+    if isinstance(a, Tensor):  # one alpha per ensemble member (with_alpha): 0-dim tensor factors
+        ab, atau = (a * cfg.beta_).to(f.dtype), (a * -tau).to(f.dtype)
+        acc = torch.addcmul(f, ab, z_goal - z)  # f + alpha beta (g - z)
+        acc = torch.addcmul(acc, atau, z_dot)  # - alpha tau z_dot
+        if eps is not None:
+            acc = acc + eps
+        z_dot = torch.add(z_dot, acc, alpha=dt / tau**2)
+        return torch.add(z, z_dot, alpha=dt), z_dot
     acc = torch.add(f, z_goal - z, alpha=a * cfg.beta_)  # f + alpha beta (g - z)
     acc = torch.add(acc, z_dot, alpha=-a * tau)  # - alpha tau z_dot
     if eps is not None:

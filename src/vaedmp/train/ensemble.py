@@ -18,8 +18,9 @@ tolerance (``tests/test_train_ensemble.py``).
 
 What members may differ in: :data:`FREE_KEYS` (seed, learning rate, weight decay, annealing,
 clipping, epochs, the plateau settings, and the loss weights and scales the models keep as
-buffers: ``encoder_kl``, ``w_scale``, ``eps_scale``); everything else -- family, model sizes,
-DMP constants, data -- must be equal (:func:`shape_key`). Ensembles train on the CPU, in 32-bit
+buffers: ``encoder_kl``, ``w_scale``, ``eps_scale``), and for VAE-DMP the DMP's ``alpha``
+(:data:`ALPHA_FREE_FAMILIES`: each member computes eq. 8 with its own); everything else --
+family, model sizes, the other DMP constants, data -- must be equal (:func:`shape_key`). Ensembles train on the CPU, in 32-bit
 precision, without ``limit_*_batches`` or ``max_steps`` (:func:`unsupported`); they write no
 ``last.ckpt`` (an interrupted ensemble is trained again; the experiments rerun unfinished
 runs anyway), so their runs cannot be continued with ``--resume``.
@@ -43,6 +44,7 @@ import torch
 from torch import Tensor, nn
 
 from vaedmp.data.batch import Batch
+from vaedmp.dmp import core
 from vaedmp.errors import VaedmpError
 from vaedmp.train import tracking
 from vaedmp.train.api import (
@@ -86,6 +88,10 @@ FREE_KEYS = (
     "model.w_scale",
     "model.eps_scale",
 )
+#: the families whose members may also differ in ``model.alpha``: their training loss runs the
+#: DMP step by step (eq. 8), which takes one alpha per member (:func:`vaedmp.dmp.core.with_alpha`);
+#: the others' losses use the closed forms, whose operators are cached by the value of alpha
+ALPHA_FREE_FAMILIES = ("vae_dmp",)
 #: keys that say nothing about the training itself (names, tracking)
 _IGNORED = ("name", "tracking")
 #: a member's epoch metrics go to MLflow at most this often (and always before its run ends)
@@ -95,11 +101,13 @@ FLUSH_SECONDS = 5.0
 def shape_key(config: RunConfig | Mapping[str, Any]) -> str:
     """What members of one ensemble share: the resolved config without :data:`FREE_KEYS`.
 
-    Two configs with the same key train as one batched model.
+    For the :data:`ALPHA_FREE_FAMILIES` ``model.alpha`` is left out too. Two configs with the
+    same key train as one batched model.
     """
     cfg = load_config(dict(config) if isinstance(config, Mapping) else config)
     d = cfg.to_dict()
-    for key in (*FREE_KEYS, *_IGNORED):
+    free = (*FREE_KEYS, "model.alpha") if cfg.family in ALPHA_FREE_FAMILIES else FREE_KEYS
+    for key in (*free, *_IGNORED):
         section, _, name = key.rpartition(".")
         (d.get(section) or {} if section else d).pop(name, None)
     return json.dumps(d, sort_keys=True, default=str)
@@ -256,7 +264,8 @@ def _check_alike(members: Sequence[Member]) -> None:
     keys = {shape_key(m.cfg) for m in members}
     if len(keys) > 1:
         raise VaedmpError(
-            "ensemble members must differ only in " + ", ".join(FREE_KEYS) + "; "
+            "ensemble members must differ only in " + ", ".join(FREE_KEYS) + " (and "
+            f"model.alpha for {', '.join(ALPHA_FREE_FAMILIES)}); "
             f"{members[0].cfg.name!r} and others differ elsewhere"
         )
     lengths = {len(m.dm.train_dataloader()) for m in members}
@@ -286,10 +295,21 @@ class _Stack:
             for name, _ in self.call.named_buffers()
         }
         self.tables = torch.stack([m.dm.values for m in members])  # (K, N, T, D)
-        self._loss = torch.func.vmap(self._one, in_dims=(0, 0, 0, 0, 0))
+        # one alpha per member where they differ (ALPHA_FREE_FAMILIES); else member 0's float,
+        # so that an ensemble of seeds computes exactly as its runs alone
+        alphas = [float(m.model.dmp.alpha) for m in members if hasattr(m.model, "dmp")]
+        self.alpha = torch.tensor(alphas, dtype=torch.float64) if len(set(alphas)) > 1 else None
 
-    def _one(self, params, buffers, fields, c, noise):
-        return torch.func.functional_call(self.call, (params, buffers), (fields, c, noise))
+    def _one(self, params, buffers, fields, c, noise, alpha):
+        if alpha is None:
+            return torch.func.functional_call(self.call, (params, buffers), (fields, c, noise))
+        model = self.call.model
+        dmp = model.dmp
+        model.dmp = core.with_alpha(dmp, alpha)  # this member's alpha, a 0-dim tensor
+        try:
+            return torch.func.functional_call(self.call, (params, buffers), (fields, c, noise))
+        finally:
+            model.dmp = dmp
 
     def loss(self, batches: Sequence[Batch], c: Tensor, training: bool):
         """(K,) losses and {term: (K,)} of every member on its own batch and noise draws."""
@@ -304,7 +324,9 @@ class _Stack:
         }
         fields["table"] = self.tables
         noise = {k: torch.stack([n[k] for n in noises]) for k in noises[0]}
-        return self._loss(self.params, self.buffers, fields, c, noise)
+        dims = (0, 0, 0, 0, 0, None if self.alpha is None else 0)
+        loss = torch.func.vmap(self._one, in_dims=dims)
+        return loss(self.params, self.buffers, fields, c, noise, self.alpha)
 
     @torch.no_grad()
     def keep(self, rows: Sequence[int]) -> None:
@@ -316,6 +338,8 @@ class _Stack:
         }
         self.buffers = {name: b[idx] for name, b in self.buffers.items()}
         self.tables = self.tables[idx]
+        if self.alpha is not None:
+            self.alpha = self.alpha[idx]
 
     @torch.no_grad()
     def export(self, k: int, model: nn.Module) -> nn.Module:
@@ -589,4 +613,11 @@ def train_members(
     return outcomes
 
 
-__all__ = ["FREE_KEYS", "shape_key", "train_ensemble", "train_members", "unsupported"]
+__all__ = [
+    "ALPHA_FREE_FAMILIES",
+    "FREE_KEYS",
+    "shape_key",
+    "train_ensemble",
+    "train_members",
+    "unsupported",
+]

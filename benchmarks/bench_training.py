@@ -5,7 +5,9 @@
    project imports; a test checks that its loss equals the project model's), its own loop;
 2. the project's model in a minimal plain-torch loop (same optimiser and clipping);
 3. the project's model under the Lightning Trainer exactly as ``train()`` configures it
-   (annealing, NaN guard, last.ckpt every epoch; no MLflow).
+   (annealing, NaN guard, last.ckpt every epoch; no MLflow);
+4. a diagnosis, no target: the same Trainer without the checkpoint of every epoch, to show
+   what share of Lightning's overhead that checkpoint is.
 
 Targets: project plain loop <= 1.2x the reference; Lightning <= 1.1x the project's plain loop.
 With CUDA present, the same three are timed on the GPU too.
@@ -28,6 +30,10 @@ from reference_vae_dmp import ReferenceVAEDMP
 from reference_vae_dmp import train_step as reference_step
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+#: the diagnostic row: Lightning as train() runs it, without the checkpoint of every epoch
+NO_CHECKPOINT = "Lightning, no epoch checkpoint"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,15 +144,21 @@ def _measure(cfg, dm, batches, steps: int, epochs: int, device: str) -> list[dic
     plain = (time.perf_counter() - t0) / n
 
     lightning = _lightning(cfg, dm, epochs, device) / steps
+    bare = _lightning(cfg, dm, epochs, device, checkpoint=False) / steps
     return [
         {"device": device, "loop": "reference (plain torch)", "ms/step": 1e3 * reference},
         {"device": device, "loop": "project plain loop", "ms/step": 1e3 * plain},
         {"device": device, "loop": "Lightning (train())", "ms/step": 1e3 * lightning},
+        {"device": device, "loop": NO_CHECKPOINT, "ms/step": 1e3 * bare},
     ]
 
 
-def _lightning(cfg, dm, epochs: int, device: str) -> float:
-    """Seconds per epoch of the project's model under train()'s Lightning Trainer."""
+def _lightning(cfg, dm, epochs: int, device: str, checkpoint: bool = True) -> float:
+    """Seconds per epoch of the project's model under train()'s Lightning Trainer.
+
+    ``checkpoint=False`` leaves out train()'s checkpoint of every epoch (a diagnosis: what the
+    checkpoint costs of Lightning's overhead; train() always writes it).
+    """
     import dataclasses
 
     import torch
@@ -162,7 +174,11 @@ def _lightning(cfg, dm, epochs: int, device: str) -> float:
     module.demos_val = None
     with tempfile.TemporaryDirectory() as tmp:
         trainer, _ = build_trainer(
-            cfg, logger=False, checkpoint_dir=Path(tmp), progress=False, epoch_line=False
+            cfg,
+            logger=False,
+            checkpoint_dir=Path(tmp) if checkpoint else None,
+            progress=False,
+            epoch_line=False,
         )
         t0 = time.perf_counter()
         with lightning_output(progress=False):

@@ -3,8 +3,9 @@
 The humanoid VAE-DMP of ``bench_sweep.py`` (4-D latent, 100 hidden, 70 steps, l_sub 20, batch
 64) on the embedded DeepMimic clips, ``--epochs`` epochs, no pruner; the space is the training
 hyper-parameters that keep the model's shape (learning rate, annealing length, encoder KL
-weight) and the DMP's alpha. ``--trials`` parameter sets drawn once from a seeded RNG are enqueued into a fresh study
-for each row (``n_trials`` = their number), so both rows train the same trials and nothing else:
+weight) and the DMP's alpha. ``--trials`` parameter sets drawn once from seeded RNGs are
+enqueued into a fresh study for each row (``n_trials`` = their number), so both rows train the
+same trials and nothing else:
 
 1. ``ensemble: 1``: one worker trains them one after another (each through Lightning), the
    reference measured in this run;

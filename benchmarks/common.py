@@ -132,7 +132,7 @@ def machine() -> dict[str, Any]:
 
 
 def humanoid_sweep_base(epochs: int) -> dict[str, Any]:
-    """The sweep benchmarks' base config: the humanoid VAE-DMP (4-D latent, 100 hidden, 70 steps)."""
+    """The sweep benchmarks' base config: humanoid VAE-DMP, 4-D latent, 100 hidden, 70 steps."""
     return {
         "name": "bench",
         "model": {"family": "vae_dmp", "latent_dim": 4, "hidden": 100, "noise_hidden": 100},

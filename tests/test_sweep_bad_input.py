@@ -52,7 +52,7 @@ def line_of(path, text):
 
 
 def located_error(tmp_path, capsys, changes, written):
-    """Run a sweep file with ``changes``: exit 2, nothing written, one line at ``written``'s line."""
+    """Run a sweep file with ``changes``: exit 2, nothing written, one line at ``written``."""
     path = write_sweep(tmp_path, **changes)
     code, files = run_cli(tmp_path, path)
     err = capsys.readouterr().err.strip()
@@ -196,19 +196,36 @@ def test_continuing_a_study_with_another_kind_of_parameter_is_refused(tmp_path, 
     assert len(study.trials) == 3 and study.user_attrs["n_trials"] == 3  # nothing written
 
 
-def test_a_metric_the_runs_do_not_log_stops_the_sweep_after_one_trial(tmp_path, capsys):
-    """A misspelt objective metric: every trial trained to its end, then failed on it."""
-    path = write_sweep(tmp_path, objective={"metric": "val/gen_rmsee"}, n_trials=4)
+@pytest.mark.parametrize(
+    ("changes", "states"),
+    [
+        ({}, ["FAIL"]),  # one by one: the sweep stops after the first trial
+        (  # batched: after the first batch, both of its trials trained and failed
+            {"ensemble": 2, "space": {"trainer.lr": {"type": "float", "low": 1e-3, "high": 1e-2}}},
+            ["FAIL", "FAIL"],
+        ),
+    ],
+    ids=["one-by-one", "batched"],
+)
+def test_a_metric_the_runs_do_not_log_stops_the_sweep_after_the_first_trials(
+    tmp_path, capsys, changes, states
+):
+    """A misspelt objective metric: the trials trained to their end, then failed on it; the
+    rerun refuses before training another."""
+    path = write_sweep(tmp_path, objective={"metric": "val/gen_rmsee"}, n_trials=4, **changes)
     storage = f"sqlite:///{tmp_path / 'stores' / 'optuna.db'}"
     for attempt in ("first", "rerun"):
         code, _ = run_cli(tmp_path, path, "--workers", "1")
         err = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
         assert code == 2 and len(err) == 1, (attempt, err)
         assert "config key 'objective.metric' = 'val/gen_rmsee'" in err[0]
-        assert "val/gen_mse" in err[0] and "the sweep stopped after that trial" in err[0]
+        assert "val/gen_mse" in err[0]
         trials = optuna.load_study(study_name="bad", storage=storage).trials
-        # one trial trained and failed; the rerun refused before training another
-        assert [t.state.name for t in trials] == ["FAIL"], attempt
+        assert [t.state.name for t in trials] == states, attempt
+        if len(states) > 1:
+            assert all(t.user_attrs["ensemble_trials"] == [0, 1] for t in trials)
+        else:
+            assert "the sweep stopped after that trial" in err[0]
 
 
 @pytest.mark.parametrize(
@@ -252,23 +269,3 @@ def test_an_ensemble_with_a_stand_in_objective_is_refused(tmp_path):
             ensemble=2,
         )
     assert info.value.key == "ensemble" and not (tmp_path / "o.db").exists()
-
-
-def test_a_metric_the_batched_runs_do_not_log_stops_the_sweep_after_their_batch(tmp_path, capsys):
-    """As one by one: the batch's trials trained and failed on it, the rerun trains nothing."""
-    path = write_sweep(
-        tmp_path,
-        objective={"metric": "val/gen_rmsee"},
-        n_trials=4,
-        ensemble=2,
-        space={"trainer.lr": {"type": "float", "low": 1e-3, "high": 1e-2}},
-    )
-    storage = f"sqlite:///{tmp_path / 'stores' / 'optuna.db'}"
-    for attempt in ("first", "rerun"):
-        code, _ = run_cli(tmp_path, path, "--workers", "1")
-        err = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
-        assert code == 2 and len(err) == 1, (attempt, err)
-        assert "config key 'objective.metric' = 'val/gen_rmsee'" in err[0]
-        trials = optuna.load_study(study_name="bad", storage=storage).trials
-        assert [t.state.name for t in trials] == ["FAIL", "FAIL"], attempt
-        assert all(t.user_attrs["ensemble_trials"] == [0, 1] for t in trials)

@@ -4,11 +4,11 @@ A worker of such a sweep asks the study for up to K trials at once, builds their
 configs, and trains the trials whose configs share a shape (:func:`vaedmp.train.ensemble.shape_key`:
 they differ only in learning rate, weight decay, annealing, clipping, epochs, the plateau
 settings, the loss weights ``encoder_kl``, ``w_scale``, ``eps_scale`` or, for VAE-DMP,
-alpha) as one ensemble (:func:`vaedmp.train.ensemble.train_members`). A trial alone in its shape trains as in a
-sweep without ensembles, through Lightning. Each trial keeps everything a one-by-one trial has:
-its own MLflow child run under the sweep's parent run, its pruning (the pruner sees each of its
-validation epochs and can end it while the others train on), its objective value, and its
-outcome told to the study as soon as its group has trained.
+alpha) as one ensemble (:func:`vaedmp.train.ensemble.train_members`). A trial alone in its
+shape trains as in a sweep without ensembles, through Lightning. Each trial keeps everything a
+one-by-one trial has: its own MLflow child run under the sweep's parent run, its pruning (the
+pruner sees each of its validation epochs and can end it while the others train on), its
+objective value, and its outcome told to the study as soon as its group has trained.
 
 Faults are those of the one-trial path (:mod:`vaedmp.sweep.recovery`), for all K at once:
 every asked trial is stamped with this worker and has its own heartbeat thread (RDB storages),

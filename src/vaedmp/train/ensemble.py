@@ -20,10 +20,11 @@ What members may differ in: :data:`FREE_KEYS` (seed, learning rate, weight decay
 clipping, epochs, the plateau settings, and the loss weights and scales the models keep as
 buffers: ``encoder_kl``, ``w_scale``, ``eps_scale``), and for VAE-DMP the DMP's ``alpha``
 (:data:`ALPHA_FREE_FAMILIES`: each member computes eq. 8 with its own); everything else --
-family, model sizes, the other DMP constants, data -- must be equal (:func:`shape_key`). Ensembles train on the CPU, in 32-bit
-precision, without ``limit_*_batches`` or ``max_steps`` (:func:`unsupported`); they write no
-``last.ckpt`` (an interrupted ensemble is trained again; the experiments rerun unfinished
-runs anyway), so their runs cannot be continued with ``--resume``.
+family, model sizes, the other DMP constants, data -- must be equal (:func:`shape_key`).
+Ensembles train on the CPU, in 32-bit precision, without ``limit_*_batches`` or
+``max_steps`` (:func:`unsupported`); they write no ``last.ckpt`` (an interrupted ensemble is
+trained again; the experiments rerun unfinished runs anyway), so their runs cannot be continued
+with ``--resume``.
 
 Shapes: K members, B batch, L steps, D joints, N demonstrations of the data set.
 """

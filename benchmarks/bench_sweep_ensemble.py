@@ -128,7 +128,7 @@ def rounding_check(trials: list[dict], gaps: dict[int, float], epochs: int) -> l
     worst = max(gaps, key=gaps.get)
     calm = min(range(len(trials)), key=lambda i: trials[i]["trainer.lr"])
     rows = []
-    base = spec_for("check", epochs, 1, 1, "model.alpha" in trials[0]).base
+    base = spec_for("check", epochs, 1, 1).base
     for i in dict.fromkeys((worst, calm)):
         values = []
         for threads in (1, 2):

@@ -262,8 +262,15 @@ def cmd_run(ns: argparse.Namespace) -> int:
             ensemble=ns.ensemble,
         )
     except ConfigError as exc:  # found with the study open: at its line in the file
-        options = ("storage", "tracking_uri", "n_trials", "workers", "timeout", "threads")
-        options += ("ensemble",)
+        options = (
+            "storage",
+            "tracking_uri",
+            "n_trials",
+            "workers",
+            "timeout",
+            "threads",
+            "ensemble",
+        )
         given = [k for k in options if getattr(ns, k) is not None]
         raise located(exc, ns.file, given) from exc
     return 0 if result.best_numbers else 1

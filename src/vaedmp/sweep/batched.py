@@ -59,11 +59,8 @@ def run_batched(
     quota: int | None,
     timeout: float | None,
     progress: Callable[..., None] | None = None,
-) -> int:
+) -> None:
     """Run trials ``spec.ensemble`` at a time until the budget, ``quota`` or ``timeout`` ends.
-
-    Returns:
-        the number of trials this worker asked for (surplus ones included).
 
     Raises:
         TrialInterrupted: SIGTERM (every untold trial of the batch failed and retried).
@@ -93,7 +90,6 @@ def run_batched(
         if stop:
             break
     raise_kept_sigterm()
-    return ran
 
 
 def _run_batch(

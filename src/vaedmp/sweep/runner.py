@@ -294,16 +294,15 @@ def run_worker(
     quota = None if n_trials is None else min(n_trials, budget)
     if budget <= 0 or quota == 0:
         return 0
-    batched = spec.ensemble > 1
-    if batched and objective is not None:
-        raise ConfigError("ensemble", spec.ensemble, "1 with a stand-in objective")
+    _refuse_batched_stand_in(spec, objective)
     if objective is None:
         objective = _train_objective(spec, study, tracking_uri, threads, out_dir)
     before = len(study.get_trials(deepcopy=False))
     stop = StopAtBudget(spec.n_trials, spec.heartbeat["max_retry"], quota=quota)
     restore = sigterm_raises()  # SIGTERM fails the running trial (TrialInterrupted) and stops
+    timeout = timeout if timeout is not None else spec.timeout
     try:
-        if batched:  # K trials at a time, as one batched model where their shapes agree
+        if spec.ensemble > 1:  # K trials at a time, as one batched model where shapes agree
             from vaedmp.sweep.batched import run_batched
 
             run_batched(
@@ -311,23 +310,29 @@ def run_worker(
                 spec,
                 objective,  # type: ignore[arg-type]
                 quota=quota,
-                timeout=timeout if timeout is not None else spec.timeout,
+                timeout=timeout,
                 progress=progress,
             )
-            return max(0, len(study.get_trials(deepcopy=False)) - before)
-        study.optimize(
-            Recovering(objective, spec.heartbeat["max_retry"]),
-            n_trials=quota,
-            timeout=timeout if timeout is not None else spec.timeout,
-            catch=(Exception,),
-            callbacks=[*([progress] if progress else []), stop],
-            gc_after_trial=True,
-            show_progress_bar=False,
-        )
-        raise_kept_sigterm()  # a SIGTERM between trials: the worker stops as terminated
+        else:
+            study.optimize(
+                Recovering(objective, spec.heartbeat["max_retry"]),
+                n_trials=quota,
+                timeout=timeout,
+                catch=(Exception,),
+                callbacks=[*([progress] if progress else []), stop],
+                gc_after_trial=True,
+                show_progress_bar=False,
+            )
+            raise_kept_sigterm()  # a SIGTERM between trials: the worker stops as terminated
     finally:
         restore()
     return max(0, len(study.get_trials(deepcopy=False)) - before)
+
+
+def _refuse_batched_stand_in(spec: SweepSpec, objective: ObjectiveFn | None) -> None:
+    """A stand-in objective trains nothing to batch: ``ensemble`` must then be 1."""
+    if objective is not None and spec.ensemble > 1:
+        raise ConfigError("ensemble", spec.ensemble, "1 with a stand-in objective")
 
 
 def _load_worker_study(spec: SweepSpec, parsed: StorageURL, worker_index: int) -> optuna.Study:
@@ -425,8 +430,7 @@ def run_sweep(
     """
     start = time.perf_counter()
     spec = spec.with_options(n_trials=n_trials, workers=workers, timeout=timeout, ensemble=ensemble)
-    if objective is not None and spec.ensemble > 1:
-        raise ConfigError("ensemble", spec.ensemble, "1 with a stand-in objective")
+    _refuse_batched_stand_in(spec, objective)
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
     ):

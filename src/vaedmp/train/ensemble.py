@@ -300,6 +300,8 @@ class _Stack:
         # so that an ensemble of seeds computes exactly as its runs alone
         alphas = [float(m.model.dmp.alpha) for m in members if hasattr(m.model, "dmp")]
         self.alpha = torch.tensor(alphas, dtype=torch.float64) if len(set(alphas)) > 1 else None
+        dims = (0, 0, 0, 0, 0, None if self.alpha is None else 0)
+        self._loss = torch.func.vmap(self._one, in_dims=dims)
 
     def _one(self, params, buffers, fields, c, noise, alpha):
         if alpha is None:
@@ -325,9 +327,7 @@ class _Stack:
         }
         fields["table"] = self.tables
         noise = {k: torch.stack([n[k] for n in noises]) for k in noises[0]}
-        dims = (0, 0, 0, 0, 0, None if self.alpha is None else 0)
-        loss = torch.func.vmap(self._one, in_dims=dims)
-        return loss(self.params, self.buffers, fields, c, noise, self.alpha)
+        return self._loss(self.params, self.buffers, fields, c, noise, self.alpha)
 
     @torch.no_grad()
     def keep(self, rows: Sequence[int]) -> None:

@@ -51,13 +51,15 @@ SIZES = {
         "l_sub": (1, 3, 8),
         "grid": 16,
     },
-    # full: the baseline, every ablation and the held-out run over the learning experiment's
-    # two seeds (their spread is the yardstick of every effect); the ablations that change only
-    # a loss weight, a scale or the annealing train as one ensemble (train.ensemble.FREE_KEYS)
+    # full: the baseline, every ablation and the held-out run over three seeds (their spread is
+    # the yardstick of every effect; with two, the annealing and identity-g verdicts moved with
+    # the CPU's rounding). Seeds 0 and 1 of the baseline and of VAE-DMP 2D are the learning
+    # experiment's runs in a report run; the ablations that change only a loss weight, a scale
+    # or the annealing train as one ensemble (train.ensemble.FREE_KEYS)
     "full": {
-        "baseline_seeds": (0, 1),
-        "seeds": (0, 1),
-        "latent_seeds": (0, 1),
+        "baseline_seeds": (0, 1, 2),
+        "seeds": (0, 1, 2),
+        "latent_seeds": (0, 1, 2),
         "l_sub": (1, 5, 20),
         "grid": 120,
     },

@@ -324,18 +324,26 @@ def _training_verdicts(found: _Found, size: dict) -> list[str]:
     lsubs = list(size["l_sub"])
     shortest = f"lsub{min(lsubs)}"
     gap_b, gap_n = found.gap("baseline"), found.gap("no_anneal")
+    per_seed = ""
+    if len(gap_n) > 1 or len(gap_b) > 1:
+        per_seed = (
+            f" (per seed {', '.join(C.fmt(g, 3) for g in gap_n)} without, "
+            f"{', '.join(C.fmt(g, 3) for g in gap_b)} with)"
+        )
     return [
         f"Annealing: without it (T_a = 0) VAE-DMP reaches {found.changed('no_anneal')}, and the "
         f"ratio gen/recon (how much of the movement the inferred noise carries; generation sets "
-        f"eps = 0) is {C.ms_text(gap_n, 3)} vs {C.ms_text(gap_b, 3)} with annealing: "
+        f"eps = 0) is {C.ms_text(gap_n, 3)} vs {C.ms_text(gap_b, 3)} with annealing{per_seed}: "
         + (
             "**reproduced**: without annealing generation is worse and the noise carries more."
             if found.effect("no_anneal") == "worse"
             else "**partly reproduced**: without annealing the inferred noise carries more of the "
-            "movement (the short cut the paper describes), but generation is not worse here."
+            f"movement (the short cut the paper describes; {C.effect_bar_text(gap_n, gap_b)}), "
+            "but generation is not worse here."
             if C.clearly_greater(gap_n, gap_b)
-            else "**not reproduced**: the measured reason is that eps does not short-cut the "
-            "forcing term here even without annealing (gen/recon stays near 1), so there is "
+            else "**not reproduced**: the measured reason is that eps does not measurably "
+            "short-cut the forcing term here even without annealing: gen/recon stays near 1 "
+            f"({C.effect_bar_text(gap_n, gap_b)}), and generation is not worse, so there is "
             "nothing for annealing to prevent."
         ),
         f"Subsequence length: l_sub = {min(lsubs)} gives {found.changed(shortest)} (the latent "

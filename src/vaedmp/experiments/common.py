@@ -169,19 +169,41 @@ def ms_text(values: Sequence[float], digits: int = 4) -> str:
     return pm(*mean_sd(values), digits)
 
 
-def clearly_greater(a: Sequence[float], b: Sequence[float], margin: float = 0.05) -> bool:
-    """Whether mean(a) exceeds mean(b) by more than a different seed would undo.
+def effect_bar(
+    a: Sequence[float], b: Sequence[float], margin: float = 0.05
+) -> tuple[float, float, float]:
+    """(mean(a) - mean(b), the seeds' spread, ``margin`` of |mean(b)|).
 
-    That is by more than the seeds' spread (SD of a + SD of b) and by more than ``margin`` of
-    |mean(b)|. A side with one seed takes the other side's SD as its own (the same seed-to-seed
-    noise).
+    What :func:`clearly_greater` compares. The spread is SD of a + SD of b; a side with one seed takes the other side's SD as its own
+    (the same seed-to-seed noise).
     """
     (ma, sa), (mb, sb) = mean_sd(a), mean_sd(b)
     if len(a) < 2:
         sa = sb
     if len(b) < 2:
         sb = sa
-    return ma - mb > max(sa + sb, margin * abs(mb))
+    return ma - mb, sa + sb, margin * abs(mb)
+
+
+def clearly_greater(a: Sequence[float], b: Sequence[float], margin: float = 0.05) -> bool:
+    """Whether mean(a) exceeds mean(b) by more than a different seed would undo.
+
+    That is by more than the seeds' spread (SD of a + SD of b) and by more than ``margin`` of
+    |mean(b)| (:func:`effect_bar`).
+    """
+    diff, spread, floor = effect_bar(a, b, margin)
+    return diff > max(spread, floor)
+
+
+def effect_bar_text(
+    a: Sequence[float], b: Sequence[float], margin: float = 0.05, digits: int = 3
+) -> str:
+    """The numbers behind :func:`clearly_greater`, for a verdict's measured reason."""
+    diff, spread, floor = effect_bar(a, b, margin)
+    return (
+        f"the difference {fmt(diff, digits)} against the seeds' spread {fmt(spread, digits)} "
+        f"and {100 * margin:g} % of the reference, {fmt(floor, digits)}; an effect must exceed both"
+    )
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:

@@ -14,7 +14,9 @@ learning experiment's VAE-DMP 5D, whose runs a report run reuses):
   error;
 
 and, for the latent-space claims, the silhouette of the movement types (VAE-DMP 2D vs VAE 2D,
-Fig. 6) and the range of ||dx/dz|| (Fig. 8) per seed, with the paper's figure beside them.
+Fig. 6) and the range of ||dx/dz|| (Fig. 8) per seed, with the paper's figure beside them; the
+range also for VAE-DMP 2D with the identity in place of the transition g and for the VAE 2D,
+which locate where a range wider than the paper's comes from.
 Rows are mean +- SD over seeds where there are several; each claim ends with a verdict and the
 measured reason.
 """
@@ -38,7 +40,14 @@ CLAIM = (
     "latent space of VAE-DMP is more meaningful than the VAE's (Fig. 6) and smooth, "
     "||dx/dz|| varying between 4.7 and 7.4 (Fig. 8)."
 )
-ROLES = ("vae_dmp_5d_s<seed>", "<ablation>_s<seed>", "heldout_s<seed>", "vae_dmp_2d[_s<seed>]")
+ROLES = (
+    "vae_dmp_5d_s<seed>",
+    "<ablation>_s<seed>",
+    "heldout_s<seed>",
+    "vae_dmp_2d[_s<seed>]",
+    "vae_2d[_s<seed>]",
+    "vae_dmp_2d_gid[_s<seed>]",
+)
 
 #: the paper's Fig. 8 range of ||dx/dz|| and its ratio
 PAPER_DXDZ = (4.7, 7.4)
@@ -141,6 +150,19 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
                 NAME, mode, 2, family=family, seed=seed, config=config, tracking_uri=tracking_uri
             )
             add(cfg, f"{family}_2d{suffix}", f"{family}_2d")
+        # Fig. 8 with the identity in place of g: the residual transition reshapes the latent
+        # space the decoder reads, so it is the first suspect of a wider ||dx/dz|| range
+        cfg = T.run_config(
+            NAME,
+            mode,
+            family="vae_dmp",
+            model={"latent_dim": 2, "transition": "identity"},
+            data=data,
+            seed=seed,
+            base=config,
+            tracking_uri=tracking_uri,
+        )
+        add(cfg, f"vae_dmp_2d_gid{suffix}", "vae_dmp_2d_gid")
     return jobs, kinds
 
 
@@ -170,6 +192,8 @@ class _Found:
     spacing: dict[str, list[float]] = field(default_factory=dict)
     #: per latent seed, the ||dx/dz|| ratios of :func:`~vaedmp.experiments.measures.dxdz_ratios`
     dx: list[dict[str, float]] = field(default_factory=list)
+    #: per latent seed, the grid ratio of VAE-DMP 2D with g = identity and of the VAE 2D
+    dx_other: dict[str, list[float]] = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
 
     def gen_of(self, key: str) -> list[float]:
@@ -202,7 +226,7 @@ def _ablation_table(found: _Found, trained: dict, kinds: dict[str, str], mode: s
     per_kind = found.per_kind
     for role, tr in trained.items():
         kind = kinds[role]
-        if kind in ("heldout", "vae_dmp_2d", "vae_2d"):
+        if kind in ("heldout", "vae_dmp_2d", "vae_2d", "vae_dmp_2d_gid"):
             continue
         r, g = _mean_errors(tr.model, tr.demos)
         per_kind.setdefault(kind, {"recon": [], "gen": []})
@@ -289,8 +313,14 @@ def _latent_table(found: _Found, trained: dict, size: dict) -> str:
         tr = trained[f"vae_dmp_2d{suffix}"]
         found.dx.append(dxdz_ratios(tr.model, tr.demos, size["grid"]))
         row += [C.fmt(found.dx[-1][k], 3) for k in ("grid_ratio", "unit_disk_ratio", "demo_ratio")]
+        for other in OTHER_DX:
+            tr = trained[f"{other}{suffix}"]
+            ratio = dxdz_ratios(tr.model, tr.demos, size["grid"])["grid_ratio"]
+            found.dx_other.setdefault(other, []).append(ratio)
+            row.append(C.fmt(ratio, 3))
         rows.append(row)
-    rows.append(["paper", "-", "-", "-", "-", f"{PAPER_DXDZ[1] / PAPER_DXDZ[0]:.2f}", "-", "-"])
+    paper = f"{PAPER_DXDZ[1] / PAPER_DXDZ[0]:.2f}"
+    rows.append(["paper", "-", "-", "-", "-", paper, "-", "-", "-", "-"])
     found.metrics.update(
         {
             "silhouette/vae_dmp_2d": C.mean_sd(found.sil["vae_dmp_2d"])[0],
@@ -298,6 +328,7 @@ def _latent_table(found: _Found, trained: dict, size: dict) -> str:
             "spacing_cv/vae_dmp_2d": C.mean_sd(found.spacing["vae_dmp_2d"])[0],
             "spacing_cv/vae_2d": C.mean_sd(found.spacing["vae_2d"])[0],
             **{f"dxdz/{k}": C.mean_sd([d[k] for d in found.dx])[0] for k in DX_RATIOS},
+            **{f"dxdz/grid_ratio_{k}": C.mean_sd(v)[0] for k, v in found.dx_other.items()},
         }
     )
     return C.markdown_table(
@@ -310,6 +341,8 @@ def _latent_table(found: _Found, trained: dict, size: dict) -> str:
             "‖dx/dz‖ max/min, grid",
             "max/min within ‖z‖ ≤ 1",
             "max/min on the demonstrations",
+            "max/min, grid, VAE-DMP 2D with g = identity",
+            "max/min, grid, VAE 2D",
         ],
         rows,
     )
@@ -317,6 +350,8 @@ def _latent_table(found: _Found, trained: dict, size: dict) -> str:
 
 #: the ||dx/dz|| ratios of the latent rows (metrics ``dxdz/<ratio>``)
 DX_RATIOS = ("grid_ratio", "unit_disk_ratio", "demo_ratio")
+#: the models whose grid ratio stands beside VAE-DMP 2D's (metrics ``dxdz/grid_ratio_<model>``)
+OTHER_DX = ("vae_dmp_2d_gid", "vae_2d")
 
 
 def _training_verdicts(found: _Found, size: dict) -> list[str]:
@@ -397,8 +432,44 @@ def _latent_verdicts(found: _Found, size: dict) -> list[str]:
                 if demo_r[0] <= 2 * paper_ratio
                 else "on the demonstrations too."
             )
-        ),
+        )
+        + (" " + _dxdz_reason(found, paper_ratio) if found.dx_other else ""),
     ]
+
+
+def _span(values: list[float]) -> str:
+    """``lo-hi`` of per-seed values (the value alone with one seed)."""
+    lo, hi = min(values), max(values)
+    return C.fmt(lo, 2) if len(values) < 2 else f"{C.fmt(lo, 2)}-{C.fmt(hi, 2)}"
+
+
+def _dxdz_reason(found: _Found, paper_ratio: float) -> str:
+    """Where the grid's ||dx/dz|| range comes from: the transition g, the latent DMP, or neither."""
+    grid = [d["grid_ratio"] for d in found.dx]
+    gid, vae = found.dx_other["vae_dmp_2d_gid"], found.dx_other["vae_2d"]
+    text = (
+        f"Where the range comes from: with the identity in place of the transition g the grid "
+        f"ratio is {C.ms_text(gid, 3)} (seeds {_span(gid)}; with g {_span(grid)}), and the plain "
+        f"VAE 2D, which has no latent DMP, gives {C.ms_text(vae, 3)}. "
+    )
+    if C.clearly_greater(grid, gid):
+        text += f"The residual g widens the range ({C.effect_bar_text(grid, gid)}). "
+    else:
+        text += f"The residual g does not measurably widen it ({C.effect_bar_text(grid, gid)}). "
+    text += (
+        "Without g the ratio is within twice the paper's"
+        if C.mean_sd(gid)[0] <= 2 * paper_ratio
+        else "Without g the ratio is still more than twice the paper's"
+    )
+    if C.clearly_greater(gid, vae):
+        return text + ", and wider than the VAE's: the latent DMP widens it."
+    if C.clearly_greater(vae, gid):
+        return text + ", and narrower than the VAE's: the latent DMP does not widen it."
+    return (
+        text + ", and as wide as the VAE's: the latent DMP does not make the gap to the paper; "
+        "a plain VAE's decoder varies as much on these data (the embedded DeepMimic clips, not "
+        "the paper's CMU recordings)."
+    )
 
 
 def _design_verdicts(found: _Found) -> list[str]:

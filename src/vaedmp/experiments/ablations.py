@@ -555,10 +555,11 @@ def run(frame: C.Frame) -> C.ExperimentResult:
         notes=[
             f"{len(size['seeds'])} seed(s) per ablation and for the held-out run, "
             f"{len(size['baseline_seeds'])} for the baseline (the learning experiment's VAE-DMP "
-            f"5D, reused by a report run), {len(size['latent_seeds'])} for the latent rows (the "
-            "learning experiment's 2D VAE-DMP and the latent experiment's VAE 2D at seed 0). An "
-            "effect counts where the difference exceeds the seeds' spread (a one-seed row is "
-            "given the baseline's SD) and 5 % of the baseline.",
+            f"5D), {len(size['latent_seeds'])} for the latent rows (VAE-DMP 2D and VAE 2D as in "
+            "the learning and latent experiments, and VAE-DMP 2D with g = identity). A report "
+            "run reuses the seeds those experiments trained; the others train here. An effect "
+            "counts where the difference exceeds the seeds' spread (a one-seed row is given the "
+            "baseline's SD) and 5 % of the reference (the baseline, or the model compared with).",
             "Step CV: the coefficient of variation of the step lengths along each encoded "
             "trajectory (lower = more even spacing).",
             "l_sub = 1 trains eq. (14) alone: the l > 1 path that trains the latent DMP, MLP_w "

@@ -174,8 +174,8 @@ def effect_bar(
 ) -> tuple[float, float, float]:
     """(mean(a) - mean(b), the seeds' spread, ``margin`` of |mean(b)|).
 
-    What :func:`clearly_greater` compares. The spread is SD of a + SD of b; a side with one seed takes the other side's SD as its own
-    (the same seed-to-seed noise).
+    What :func:`clearly_greater` compares. The spread is SD of a + SD of b; a side with one
+    seed takes the other side's SD as its own (the same seed-to-seed noise).
     """
     (ma, sa), (mb, sb) = mean_sd(a), mean_sd(b)
     if len(a) < 2:

@@ -360,12 +360,9 @@ def transition_step(
         ab, atau = (a * cfg.beta_).to(f.dtype), (a * -tau).to(f.dtype)
         acc = torch.addcmul(f, ab, z_goal - z)  # f + alpha beta (g - z)
         acc = torch.addcmul(acc, atau, z_dot)  # - alpha tau z_dot
-        if eps is not None:
-            acc = acc + eps
-        z_dot = torch.add(z_dot, acc, alpha=dt / tau**2)
-        return torch.add(z, z_dot, alpha=dt), z_dot
-    acc = torch.add(f, z_goal - z, alpha=a * cfg.beta_)  # f + alpha beta (g - z)
-    acc = torch.add(acc, z_dot, alpha=-a * tau)  # - alpha tau z_dot
+    else:
+        acc = torch.add(f, z_goal - z, alpha=a * cfg.beta_)  # f + alpha beta (g - z)
+        acc = torch.add(acc, z_dot, alpha=-a * tau)  # - alpha tau z_dot
     if eps is not None:
         acc = acc + eps
     z_dot = torch.add(z_dot, acc, alpha=dt / tau**2)

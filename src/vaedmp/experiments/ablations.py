@@ -152,15 +152,14 @@ def _jobs(mode: str, config: Any, tracking_uri: str | None):
             add(cfg, f"{family}_2d{suffix}", f"{family}_2d")
         # Fig. 8 with the identity in place of g: the residual transition reshapes the latent
         # space the decoder reads, so it is the first suspect of a wider ||dx/dz|| range
-        cfg = T.run_config(
+        cfg = T.humanoid_config(
             NAME,
             mode,
-            family="vae_dmp",
-            model={"latent_dim": 2, "transition": "identity"},
-            data=data,
+            2,
             seed=seed,
-            base=config,
+            config=config,
             tracking_uri=tracking_uri,
+            model={"transition": "identity"},
         )
         add(cfg, f"vae_dmp_2d_gid{suffix}", "vae_dmp_2d_gid")
     return jobs, kinds

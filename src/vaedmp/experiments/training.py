@@ -197,18 +197,20 @@ def humanoid_config(
     seed: int = 0,
     config: Any = None,
     tracking_uri: str | None = None,
+    model: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The run config of a model on every humanoid movement type at ``latent_dim``.
 
     The one config behind the runs that experiments share in a report run: the learning
     experiment's VAE-DMP 2D/3D/5D, the latent experiment's VAE-DMP and VAE, the models that
-    smoothness and postures analyse and the ablations' baseline and latent rows.
+    smoothness and postures analyse and the ablations' baseline and latent rows. ``model``
+    overrides more model settings (an ablation of one of them).
     """
     return run_config(
         name,
         mode,
         family=family,
-        model={"latent_dim": latent_dim},
+        model={"latent_dim": latent_dim, **(model or {})},
         data=humanoid_data(mode),
         seed=seed,
         base=config,

@@ -1,23 +1,27 @@
 """Training speed: epochs of the paper's humanoid set-up (configs/humanoid_5d.yaml: VAE-DMP
-5D, 200 hidden, K = 50, l_sub = 10, batch 64), three ways over the same batches:
+5D, 200 hidden, K = 50, l_sub = 10, batch 64), over the same batches:
 
 1. the independent reference: a from-scratch plain-torch VAE-DMP (``reference_vae_dmp.py``, no
    project imports; a test checks that its loss equals the project model's), its own loop;
 2. the project's model in a minimal plain-torch loop (same optimiser and clipping);
 3. the project's model under the Lightning Trainer exactly as ``train()`` configures it
-   (annealing, NaN guard, last.ckpt every epoch; no MLflow);
-4. a diagnosis, no target: the same Trainer without the checkpoint of every epoch, to show
-   what share of Lightning's overhead that checkpoint is.
+   (annealing, NaN guard, its checkpoints at ``trainer.checkpoint_every_s``; no MLflow);
+4. a diagnosis, no target: the same Trainer without checkpoints, to show what share of
+   Lightning's overhead they are.
+
+The four loops run in ``--rounds`` rounds, alternated, and each figure is the median of its
+rounds: one pass of each moved by several per cent between runs on a quiet machine.
 
 Targets: project plain loop <= 1.2x the reference; Lightning <= 1.1x the project's plain loop.
 With CUDA present, the same three are timed on the GPU too.
 
-    .venv/bin/python benchmarks/bench_training.py [--epochs 3] [--config configs/humanoid_5d.yaml]
+    .venv/bin/python benchmarks/bench_training.py [--epochs 10] [--rounds 3] [--config ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import tempfile
 import time
@@ -32,14 +36,15 @@ from reference_vae_dmp import train_step as reference_step
 ROOT = Path(__file__).resolve().parents[1]
 
 
-#: the diagnostic row: Lightning as train() runs it, without the checkpoint of every epoch
-NO_CHECKPOINT = "Lightning, no epoch checkpoint"
+#: the diagnostic row: Lightning as train() runs it, without checkpoints
+NO_CHECKPOINT = "Lightning, no checkpoints"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "humanoid_5d.yaml"))
-    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of the four loops, alternated")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--device", default="auto", help="cpu, cuda, or auto (both if CUDA is there)")
@@ -65,11 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         devices = ["cuda"] if args.device == "cuda" else ["cpu", "cuda"]
     rows: list[dict] = []
     for device in devices:
-        rows += _measure(cfg, dm, batches, steps, args.epochs, device)
+        rows += _measure(cfg, dm, batches, steps, args.epochs, device, args.rounds)
     print_table(
         rows,
         f"training epoch, {Path(args.config).stem}, {args.epochs} epochs, "
-        f"{torch.get_num_threads()} threads",
+        f"{torch.get_num_threads()} threads, medians of {args.rounds} alternated rounds",
     )
     for device in devices:
         t = {r["loop"]: r["ms/step"] for r in rows if r["device"] == device}
@@ -94,17 +99,42 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def _measure(cfg, dm, batches, steps: int, epochs: int, device: str) -> list[dict]:
-    """ms/step of the reference, the project's plain loop and Lightning on ``device``."""
+def _measure(cfg, dm, batches, steps: int, epochs: int, device: str, rounds: int) -> list[dict]:
+    """ms/step of the four loops on ``device``: medians of ``rounds`` rounds, the loops alternated."""
+    loops = {
+        "reference (plain torch)": lambda: _reference(cfg, dm, batches, steps, device),
+        "project plain loop": lambda: _plain(cfg, dm, batches, steps, device),
+        "Lightning (train())": lambda: _lightning(cfg, dm, epochs, device) / steps,
+        NO_CHECKPOINT: lambda: _lightning(cfg, dm, epochs, device, checkpoint=False) / steps,
+    }
+    times: dict[str, list[float]] = {name: [] for name in loops}
+    for _ in range(rounds):
+        for name, loop in loops.items():
+            times[name].append(1e3 * loop())
+    return [
+        {
+            "device": device,
+            "loop": name,
+            "ms/step": statistics.median(ts),
+            "rounds": " / ".join(f"{t:.3g}" for t in ts),
+        }
+        for name, ts in times.items()
+    ]
+
+
+def _anneal(cfg, n: int, steps: int) -> list[float]:
+    t = cfg.trainer
+    return [min(1.0, 0.01 + (i // steps) / max(t.anneal_epochs, 1)) for i in range(n)]
+
+
+def _reference(cfg, dm, batches, steps: int, device: str) -> float:
+    """Seconds per step of the independent reference over ``batches``."""
     import torch
 
     from vaedmp.train.api import build_model_for
 
     t = cfg.trainer
-    n = len(batches)
-    anneal = [min(1.0, 0.01 + (i // steps) / max(t.anneal_epochs, 1)) for i in range(n)]
     on_device = [b.to(device) for b in batches]
-
     torch.manual_seed(cfg.seed)
     model = build_model_for(cfg, dm).to(device)
     ref = ReferenceVAEDMP(
@@ -119,18 +149,29 @@ def _measure(cfg, dm, batches, steps: int, epochs: int, device: str) -> list[dic
     ref.load_project_state(model.state_dict())
     opt = torch.optim.AdamW(ref.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     plain_dicts = [b.__dict__ for b in on_device]
+    anneal = _anneal(cfg, len(batches), steps)
     _sync(device)
     t0 = time.perf_counter()
     for b, c in zip(plain_dicts, anneal):
         reference_step(ref, opt, b, c, t.grad_clip or 1e9)
     _sync(device)
-    reference = (time.perf_counter() - t0) / n
+    return (time.perf_counter() - t0) / len(batches)
 
-    # the project's model in a plain loop: the same init, batches, loss, optimiser and clipping
+
+def _plain(cfg, dm, batches, steps: int, device: str) -> float:
+    """Seconds per step of the project's model in a plain loop: the same init, batches, loss,
+    optimiser and clipping as the reference."""
+    import torch
+
+    from vaedmp.train.api import build_model_for
+
+    t = cfg.trainer
+    on_device = [b.to(device) for b in batches]
     torch.manual_seed(cfg.seed)
     model = build_model_for(cfg, dm).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     model.train()
+    anneal = _anneal(cfg, len(batches), steps)
     _sync(device)
     t0 = time.perf_counter()
     for b, c in zip(on_device, anneal):
@@ -141,23 +182,14 @@ def _measure(cfg, dm, batches, steps: int, epochs: int, device: str) -> list[dic
             torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
         opt.step()
     _sync(device)
-    plain = (time.perf_counter() - t0) / n
-
-    lightning = _lightning(cfg, dm, epochs, device) / steps
-    bare = _lightning(cfg, dm, epochs, device, checkpoint=False) / steps
-    return [
-        {"device": device, "loop": "reference (plain torch)", "ms/step": 1e3 * reference},
-        {"device": device, "loop": "project plain loop", "ms/step": 1e3 * plain},
-        {"device": device, "loop": "Lightning (train())", "ms/step": 1e3 * lightning},
-        {"device": device, "loop": NO_CHECKPOINT, "ms/step": 1e3 * bare},
-    ]
+    return (time.perf_counter() - t0) / len(batches)
 
 
 def _lightning(cfg, dm, epochs: int, device: str, checkpoint: bool = True) -> float:
     """Seconds per epoch of the project's model under train()'s Lightning Trainer.
 
-    ``checkpoint=False`` leaves out train()'s checkpoint of every epoch (a diagnosis: what the
-    checkpoint costs of Lightning's overhead; train() always writes it).
+    ``checkpoint=False`` leaves out train()'s checkpoints (a diagnosis: what they cost of
+    Lightning's overhead; train() always writes them).
     """
     import dataclasses
 

@@ -22,7 +22,7 @@ from common import VERDICT_PREFIX  # noqa: E402
 BENCHMARKS = [
     ("bench_rollout.py", [], ["--repeats", "10"]),
     ("bench_joint_dmp.py", [], ["--n", "20", "--repeats", "2"]),
-    ("bench_training.py", [], ["--epochs", "1", "--no-write"]),
+    ("bench_training.py", [], ["--epochs", "1", "--rounds", "1", "--no-write"]),
     ("bench_ensemble.py", [], ["--epochs", "1", "--members", "2", "--no-write"]),
     ("bench_convergence.py", [], ["--skip-converge", "--no-write"]),
     ("bench_recording.py", [], ["--epochs", "2", "--repeats", "1"]),

@@ -142,6 +142,58 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(
     )
 
 
+class _LastCheckpointAtEpochStart(pl.Callback):
+    """The epoch in last.ckpt at the start of every epoch (None: no file yet); raises at
+    the start of epoch ``fail_at``."""
+
+    def __init__(self, fail_at: int | None = None):
+        self.seen: list[int | None] = []
+        self.fail_at = fail_at
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        last = Path(trainer.checkpoint_callback.dirpath) / "last.ckpt"
+        self.seen.append(torch.load(last, weights_only=False)["epoch"] if last.is_file() else None)
+        if trainer.current_epoch == self.fail_at:
+            raise RuntimeError(f"stopped at the start of epoch {self.fail_at}")
+
+
+@pytest.mark.parametrize(("every_s", "seen"), [(0, [None, 0, 1, 2, 3]), (1000, [None, 0, 0, 0, 0])])
+def test_checkpoints_are_written_at_most_every_checkpoint_every_s(train_tiny, every_s, seen):
+    """The first epoch is written, then one at most every checkpoint_every_s seconds; the last
+    epoch always is, when the fit ends."""
+    watch = _LastCheckpointAtEpochStart()
+    res = train_tiny(tiny_config(epochs=5, checkpoint_every_s=every_s), callbacks=[watch])
+    assert watch.seen == seen
+    assert torch.load(res.checkpoint_path, weights_only=False)["epoch"] == 4
+    folder = res.checkpoint_path.parent
+    assert sorted(p.name for p in folder.glob("*.ckpt")) == ["epoch4.ckpt", "last.ckpt"]
+
+
+def test_an_error_writes_the_last_finished_epoch_and_the_resume_continues_it_exactly(
+    train_tiny, tiny_demos, mlflow_uri, tmp_path
+):
+    """An epoch that was only kept in memory is written when the fit stops with an error, and
+    resuming from it gives the weights of an uninterrupted run."""
+    cfg = tiny_config(epochs=5, checkpoint_every_s=1000)
+    watch = _LastCheckpointAtEpochStart(fail_at=3)
+    with pytest.raises(RuntimeError, match="stopped at the start of epoch 3"):
+        train_tiny(cfg, callbacks=[watch])
+    assert watch.seen == [None, 0, 0, 0]  # epochs 1 and 2 were in memory only
+    cl = _client(mlflow_uri)
+    (run,) = cl.search_runs([cl.get_experiment_by_name("test").experiment_id])
+    folder = tmp_path / "checkpoints" / run.info.run_id
+    assert sorted(p.name for p in folder.glob("*.ckpt")) == ["epoch2.ckpt", "last.ckpt"]
+    assert torch.load(folder / "last.ckpt", weights_only=False)["epoch"] == 2
+    res = train_tiny(cfg, resume=run.info.run_id)
+    steps = [m.step for m in cl.get_metric_history(res.run_id, "train/loss")]
+    assert len(steps) == len(set(steps)) == 5
+    whole = tiny_config(epochs=5)
+    whole["tracking"]["enabled"] = False
+    ref = train(whole, demos=tiny_demos, out_dir=tmp_path / "ref", progress=False)
+    sa, sb = res.model.state_dict(), ref.model.state_dict()
+    assert all(torch.allclose(sa[k], sb[k], atol=1e-6) for k in sa)
+
+
 class TrialPruned(Exception):
     """Named like optuna.TrialPruned (checked by class name)."""
 

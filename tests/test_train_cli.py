@@ -17,6 +17,7 @@ import yaml
 from conftest import tiny_run_config
 from vaedmp.cli import main
 from vaedmp.cli.train import split_dotted
+from vaedmp.train.api import train
 
 
 def write_source(demos, path: Path) -> Path:
@@ -30,9 +31,10 @@ def write_source(demos, path: Path) -> Path:
     return path
 
 
-def write_config(tmp_path: Path, source: Path, epochs: int = 2) -> Path:
+def write_config(tmp_path: Path, source: Path, epochs: int = 2, **trainer) -> Path:
     path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(tiny_run_config(epochs, name="cli", source=str(source))))
+    cfg = tiny_run_config(epochs, name="cli", source=str(source), **trainer)
+    path.write_text(yaml.safe_dump(cfg))
     return path
 
 
@@ -259,9 +261,10 @@ def _run_id(uri: str) -> str:
 def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
     # the kill comes as soon as the checkpoint of epoch 1 exists (so epoch 0 is logged and
     # last.ckpt, written atomically, is there), and the run has far more epochs than can pass
-    # between two polls: it cannot finish first
+    # between two polls: it cannot finish first. Every epoch is written (checkpoint_every_s 0).
     epochs = 30
-    cfg = write_config(tmp_path, write_source(tiny_demos, tmp_path / "d.npz"), epochs=epochs)
+    source = write_source(tiny_demos, tmp_path / "d.npz")
+    cfg = write_config(tmp_path, source, epochs=epochs, checkpoint_every_s=0)
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
@@ -320,6 +323,93 @@ def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
 
     ckpt = torch.load(out / "checkpoints" / run_id / "last.ckpt", weights_only=False)
     assert ckpt["epoch"] == epochs - 1
+
+
+@pytest.mark.slow  # a kill-and-resume fault test: a real fit killed between two checkpoints
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["kill-9", "sigterm"])
+def test_a_run_killed_between_checkpoints_trains_the_lost_epochs_again_logged_once(
+    tmp_path, tiny_demos, mlflow_uri, sig
+):
+    """With checkpoints at most every checkpoint_every_s seconds, a kill -9 loses the epochs
+    since the last one: the resume trains them again, to the weights of an uninterrupted run,
+    and MLflow keeps one value per epoch (the first), not a second one from the resume. A
+    SIGTERM loses none: the last finished epoch is written before the process ends."""
+    epochs = 30
+    source = write_source(tiny_demos, tmp_path / "d.npz")
+    cfg = write_config(tmp_path, source, epochs=epochs, checkpoint_every_s=1000)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(  # not --quiet: the epoch lines on stderr say how far it got
+        _fit_cmd("-c", str(cfg), "--tracking-uri", mlflow_uri, "--out-dir", str(out)),
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if f"epoch 6/{epochs}" in line:
+                break
+        finished = proc.poll() is not None
+        if not finished:
+            os.killpg(proc.pid, sig)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    assert not finished, "the run finished before it could be stopped"
+    import torch
+    from mlflow.tracking import MlflowClient
+
+    run_id = _run_id(mlflow_uri)
+    folder = out / "checkpoints" / run_id
+    cl = MlflowClient(tracking_uri=mlflow_uri)
+    before = {m.step: m.value for m in cl.get_metric_history(run_id, "train/loss")}
+    assert len(before) >= 5  # epochs 1 to 5 were logged
+    written = torch.load(folder / "last.ckpt", weights_only=False)["epoch"]
+    if sig == signal.SIGKILL:  # epochs 1 to 5 are lost from the checkpoints
+        assert proc.returncode == -signal.SIGKILL
+        assert cl.get_run(run_id).info.status == "RUNNING"
+        assert sorted(p.name for p in folder.glob("*.ckpt")) == ["epoch0.ckpt", "last.ckpt"]
+        assert written == 0
+    else:  # the last finished epoch is on disk; the exit code says SIGTERM (it was 0)
+        assert proc.returncode == 143
+        assert cl.get_run(run_id).info.status == "KILLED"
+        assert written >= len(before) - 1
+        assert sorted(p.name for p in folder.glob("*.ckpt")) == [
+            f"epoch{written}.ckpt",
+            "last.ckpt",
+        ]
+
+    done = subprocess.run(
+        _fit_cmd(
+            "--resume", run_id, "--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"
+        ),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert cl.get_run(run_id).info.status == "FINISHED"
+    hist = cl.get_metric_history(run_id, "train/loss")
+    steps = [m.step for m in hist]
+    assert len(steps) == len(set(steps)) and epochs - 1 <= len(steps) <= epochs
+    assert {m.step: m.value for m in hist if m.step in before} == before
+    last = torch.load(folder / "last.ckpt", weights_only=False)
+    assert last["epoch"] == epochs - 1
+    # the epochs trained again gave what the uninterrupted run gives
+    whole = tiny_run_config(epochs, name="cli", source=str(source))
+    whole["tracking"]["enabled"] = False
+    ref = train(whole, out_dir=tmp_path / "ref", progress=False)
+    state = {k.removeprefix("model."): v for k, v in last["state_dict"].items()}
+    for k, v in ref.model.state_dict().items():
+        assert torch.allclose(state[k], v, atol=1e-6), k
 
 
 @pytest.mark.parametrize("command", ["fit", "validate", "test", "predict", "quickstart"])
@@ -580,7 +670,9 @@ def test_a_resume_that_cannot_continue_the_run_is_refused_before_it_is_touched(
     # resume deleted it: models:/tiny-reg/1 was a "Logged model ... not found" traceback)
     assert _resume(run_id, *common, "--trainer.max_epochs", "3") == 0
     after = _histories(cl, run_id)
-    assert all(len(h) == len({step for step, _ in h}) for k, h in after.items() if k != "epoch")
+    assert all(len(h) == len({step for step, _ in h}) for k, h in after.items() if k != "epoch"), {
+        k: h for k, h in after.items() if len(h) != len({s for s, _ in h})
+    }
     models = [m.model_id for m in run_models(cl, cl.get_run(run_id))]
     assert len(models) == 2 and models[1] == registered  # runs:/RUN/model: the newest
     old = load_run("models:/tiny-reg/1", mlflow_uri).model.state_dict()

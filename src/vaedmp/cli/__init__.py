@@ -113,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"vaedmp {args.command}: interrupted", file=sys.stderr)
         return 130
+    except SystemExit as exc:  # Lightning's on a SIGTERM is a SystemExit without a code: 0
+        if type(exc).__name__ != "SIGTERMException":
+            raise
+        print(f"vaedmp {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except BrokenPipeError:  # `vaedmp data show ... | head`: the reader went away
         import os
 

@@ -2,9 +2,10 @@
 
 ``train`` is the plain-Python entry point that the CLI, the sweeps, the experiments and the
 quickstart all call. One run: seed everything, build the data module and the model (n_dims / n_steps linked from the
-data), train with Lightning (annealing of eq. 21, NaN/inf guard, ``last.ckpt`` every epoch under
+data), train with Lightning (annealing of eq. 21, NaN/inf guard, checkpoints in
 ``<out_dir>/checkpoints/<run_id>/``, whose ``run.lock`` the run holds while it trains:
-:mod:`vaedmp.train.run_lock`), evaluate on whole demonstrations in radians, and log to
+:mod:`vaedmp.train.run_lock`; ``last.ckpt`` is written at the end of an epoch at most every
+``trainer.checkpoint_every_s`` seconds, and when the fit ends), evaluate on whole demonstrations in radians, and log to
 MLflow: params (the flattened resolved config: every key with its default), per-epoch metrics,
 the same resolved ``config.yaml``, the data set as a dataset input, provenance tags (user, git
 commit), the weights as ``model.pt`` (:mod:`vaedmp.train.artifact`) and as the MLflow Model
@@ -167,7 +168,7 @@ def build_trainer(
     if epoch_line:
         cbs.append(EpochLine(every=max(1, t.max_epochs // 20), label=label))
     if checkpoint_dir is not None:
-        cbs.append(EpochCheckpoint(str(checkpoint_dir)))
+        cbs.append(EpochCheckpoint(str(checkpoint_dir), t.checkpoint_every_s))
     cbs.extend(callbacks)
     limits = {}
     if t.limit_train_batches is not None:
@@ -465,7 +466,10 @@ def _train_run(ctx: RunContext) -> TrainResult:
 
         if not ctx.resumed:
             _log_run_start(ctx, dm)
-        logger = RunOwnedMLFlowLogger(tracking_uri=ctx.tracking_uri, run_id=ctx.run_id)
+        logged = _last_logged_step(cl, ctx.run_id) if ctx.resumed else None
+        logger = RunOwnedMLFlowLogger(
+            tracking_uri=ctx.tracking_uri, run_id=ctx.run_id, logged_through=logged
+        )
 
     from vaedmp.train.callbacks import convergence_record, lightning_output, plateau_callback
 
@@ -511,6 +515,12 @@ def _train_run(ctx: RunContext) -> TrainResult:
         convergence=convergence,
         model_id=model_id,
     )
+
+
+def _last_logged_step(cl, run_id: str) -> int | None:
+    """The last step of the run's per-epoch metrics (Lightning logs ``epoch`` with each of them)."""
+    steps = [m.step for m in cl.get_metric_history(run_id, "epoch")]
+    return max(steps) if steps else None
 
 
 def _log_run_start(ctx: RunContext, dm: MotionDataModule) -> None:

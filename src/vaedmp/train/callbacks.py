@@ -7,15 +7,20 @@ and :func:`lightning_output` (warning filters and logger levels for the duration
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
+import os
+import shutil
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 import lightning.pytorch as pl
+import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 
@@ -73,8 +78,8 @@ def anneal_c(t_a: int, anneal_epochs: int) -> float:
 class AnnealingCallback(pl.Callback):
     """The annealing of eq. (21): ``pl_module.c`` set at the start of every training epoch.
 
-    c comes from t_a, the number of epochs already trained; it is logged as ``train/anneal_c``
-    and t_a is saved in checkpoints.
+    c comes from t_a, the number of epochs already trained; the module logs it as
+    ``train/anneal_c`` with its epoch means, and t_a is saved in checkpoints.
     """
 
     def __init__(self, anneal_epochs: int):
@@ -91,8 +96,7 @@ class AnnealingCallback(pl.Callback):
         pl_module.c = self.c
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        """Log this epoch's weight and count the epoch."""
-        pl_module.log("train/anneal_c", self.c, on_step=False, on_epoch=True)
+        """Count the epoch."""
         self.t_a += 1
 
     def state_dict(self) -> dict[str, Any]:
@@ -344,14 +348,22 @@ class EpochLine(pl.Callback):
 
 
 class EpochCheckpoint(ModelCheckpoint):
-    """``epoch<N>.ckpt`` and ``last.ckpt`` every epoch, serialised once.
+    """``epoch<N>.ckpt`` and ``last.ckpt`` at the end of an epoch, at most every ``every_s`` seconds.
 
-    Lightning's ``save_last=True`` serialises the whole training state twice per epoch; here the
+    When it writes: at the end of the first epoch (of a run, and of a resumed one), then at the
+    end of the first epoch that finishes ``every_s`` seconds or more after the last write (0:
+    every epoch). The end of every other epoch is kept in memory (:meth:`_snapshot`, a copy of
+    the state a write would have stored, about 2 ms for the humanoid model), and written when the
+    fit ends, normally or by an exception (a NaN loss, Ctrl-C, a SIGTERM): so the last finished
+    epoch is always on disk then, and a resume continues from it exactly. Only a kill -9 or a
+    power loss loses epochs, at most ``every_s`` seconds of them: the resume trains them again,
+    to the same numbers. Writing every epoch cost the humanoid model 12 ms an epoch of 24 steps
+    of 6.3 ms (8 %), and 2.4 MB of disk writes six times a second.
+
+    Lightning's ``save_last=True`` serialises the whole training state twice per write; here the
     epoch file is written once and ``last.ckpt`` is an atomic byte copy of it (a temporary file
     renamed over the old one), so the two stay independent files: a damaged ``last.ckpt`` can
-    be replaced by a sound epoch file (the resume error says so). The copy costs a few
-    milliseconds where the second serialisation cost about as much as the first (30 ms for the
-    humanoid model, a tenth of an epoch of 24 steps).
+    be replaced by a sound epoch file (the resume error says so).
 
     The folder belongs to one run (``train.run_lock``), so a file already there is always
     overwritten (``enable_version_counter=False``). With Lightning's version counter, a run
@@ -360,7 +372,7 @@ class EpochCheckpoint(ModelCheckpoint):
     at epoch 0, where the next resume would have started.
     """
 
-    def __init__(self, dirpath: str):
+    def __init__(self, dirpath: str, every_s: float = 0.0):
         super().__init__(
             dirpath=dirpath,
             filename="epoch{epoch}",
@@ -371,13 +383,71 @@ class EpochCheckpoint(ModelCheckpoint):
             save_on_train_epoch_end=True,
             enable_version_counter=False,
         )
+        self.every_s = float(every_s)
+        self._written_at: float | None = None  # monotonic time of the last write in this fit
+        self._pending: tuple[dict[str, Any], str, int] | None = None  # (state, file, step)
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Write this epoch's checkpoint if it is due, else keep it in memory."""
+        if self._should_skip_saving_checkpoint(trainer):
+            return
+        due = self._written_at is None or time.monotonic() - self._written_at >= self.every_s
+        if due:
+            self._pending = None
+            super().on_train_epoch_end(trainer, pl_module)
+            self._written_at = time.monotonic()
+        else:
+            self._pending = self._snapshot(trainer)
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Write the last finished epoch if it is only in memory."""
+        self._write_pending(trainer)
+        super().on_train_end(trainer, pl_module)
+
+    def on_exception(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException
+    ) -> None:
+        """Write the last finished epoch if it is only in memory (the error itself propagates)."""
+        try:
+            self._write_pending(trainer)
+        except OSError as exc:  # a full disk: the fit's own error matters more than this one
+            warnings.warn(
+                f"the last finished epoch's checkpoint was not written: {exc}", stacklevel=1
+            )
+
+    def _snapshot(self, trainer: pl.Trainer) -> tuple[dict[str, Any], str, int]:
+        """The checkpoint this epoch's write would store, copied (the training goes on)."""
+        step = trainer.global_step
+        path = self.format_checkpoint_name({"epoch": trainer.current_epoch, "step": step})
+        state = _copied(trainer._checkpoint_connector.dump_checkpoint(self.save_weights_only))
+        # as a write would have recorded it: this file is the latest, last.ckpt its copy
+        mine = state.get("callbacks", {}).get(self.state_key)
+        if mine is not None:
+            mine.update(best_model_path=path, last_model_path=self._last_path())
+        return state, path, step
+
+    def _last_path(self) -> str:
+        return self.format_checkpoint_name({}, self.CHECKPOINT_NAME_LAST)
+
+    def _write_pending(self, trainer: pl.Trainer) -> None:
+        """Write the epoch :meth:`_snapshot` kept, as a due write would have written it."""
+        if self._pending is None:
+            return
+        state, path, step = self._pending
+        self._pending = None
+        trainer.strategy.save_checkpoint(state, path)
+        previous = self.best_model_path
+        self.best_model_path = self._last_checkpoint_saved = path
+        self._last_global_step_saved = step
+        last = self.last_model_path = self._last_path()
+        self._link_checkpoint(trainer, path, last)
+        if previous and os.path.abspath(previous) != os.path.abspath(path):
+            self._remove_checkpoint(trainer, previous)
+        self._written_at = time.monotonic()
 
     @staticmethod
     def _link_checkpoint(trainer: pl.Trainer, filepath: str, linkpath: str) -> None:
         """Copy ``filepath`` to ``linkpath`` atomically (Lightning would symlink it)."""
-        import os
-        import shutil
-
         if trainer.is_global_zero and os.path.abspath(filepath) != os.path.abspath(linkpath):
             tmp = f"{linkpath}.tmp"
             shutil.copyfile(filepath, tmp)
@@ -385,11 +455,40 @@ class EpochCheckpoint(ModelCheckpoint):
         trainer.strategy.barrier()
 
 
+def _copied(obj: Any) -> Any:
+    """A copy of a checkpoint's nested dicts, lists and tuples whose tensors are cloned."""
+    if isinstance(obj, (int, float, str, bytes, bool, type(None))):
+        return obj
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().clone()
+    if isinstance(obj, dict):
+        out = copy.copy(obj)
+        for k, v in obj.items():
+            out[k] = _copied(v)
+        return out
+    if type(obj) in (list, tuple):
+        return type(obj)(_copied(v) for v in obj)
+    return copy.deepcopy(obj)
+
+
 class RunOwnedMLFlowLogger(MLFlowLogger):
     """Lightning's MLFlowLogger for a run that :func:`train` created and terminates itself.
 
     :func:`train` ends the run (FINISHED, FAILED or KILLED) after the artifacts are logged.
+    A resumed run passes ``logged_through``, the last step its metrics reached before the
+    interruption: the epochs after its checkpoint are trained again (to the same numbers) and
+    not logged twice.
     """
+
+    def __init__(self, *args: Any, logged_through: int | None = None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.logged_through = logged_through
+
+    def log_metrics(self, metrics: dict[str, float], step: int | None = None) -> None:
+        """Log, unless the run has these metrics at ``step`` already (see ``logged_through``)."""
+        if self.logged_through is not None and step is not None and step <= self.logged_through:
+            return
+        super().log_metrics(metrics, step)
 
     def finalize(self, status: str = "success") -> None:
         """Leave the run open: :func:`train` sets its status."""

@@ -139,6 +139,11 @@ class TrainerConfig:
             else the training loss), ``"train/loss"`` or ``"val/loss"``.
         min_epochs: no convergence decision before this epoch (nor before the annealing of
             eq. 21 has ended and two windows have passed after it).
+        checkpoint_every_s: ``last.ckpt`` (and ``epoch<N>.ckpt``) is written at the end of the
+            first epoch, then at the end of the first epoch that finishes this many seconds or
+            more after the last write, and always when the fit ends (done, stopped by an error,
+            Ctrl-C or SIGTERM); 0: every epoch. Only a kill -9 loses epochs, at most this many
+            seconds of them (see :class:`vaedmp.train.callbacks.EpochCheckpoint`).
         num_threads: torch CPU threads during training (None: leave torch's setting). The default
             1 is the fastest for these small models: measured on 2 cores with other processes
             busy, a VAE-DMP step took 8 ms with 1 thread and 1.5 s with 2 (thread sync latency
@@ -162,6 +167,7 @@ class TrainerConfig:
     plateau_patience: int = 10
     plateau_monitor: PlateauMonitor = "auto"
     min_epochs: int = 0
+    checkpoint_every_s: float = 10.0
     num_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -179,6 +185,8 @@ class TrainerConfig:
         )
         require(self.lr > 0, "trainer.lr", self.lr, "a positive number")
         require(self.weight_decay >= 0, "trainer.weight_decay", self.weight_decay, "a number >= 0")
+        every = self.checkpoint_every_s
+        require(every >= 0, "trainer.checkpoint_every_s", every, "a number of seconds >= 0")
         grad_clip, tol = self.grad_clip, self.plateau_tol
         require(grad_clip is None or grad_clip >= 0, "trainer.grad_clip", grad_clip, "null or >= 0")
         require(tol is None or tol > 0, "trainer.plateau_tol", tol, "null or a number > 0")

@@ -84,6 +84,7 @@ FREE_KEYS = (
     "trainer.plateau_tol",
     "trainer.plateau_patience",
     "trainer.plateau_monitor",
+    "trainer.checkpoint_every_s",  # ensembles write no checkpoints
     # loss weights and scales the models keep as buffers (components.register_scalar)
     "model.encoder_kl",
     "model.w_scale",

@@ -7,7 +7,8 @@ paths on whole validation demonstrations in original units (``val/recon_mse``, `
 per movement type ``val/recon_mse/<class>``). Models fitted in closed form (``trainable =
 False``, the joint-space DMP) are fitted in ``on_fit_start`` and take no optimiser step.
 
-Logging is per epoch only (``on_step=False``): per-step logging costs ~0.4 ms a step.
+Logging is per epoch only: per-step logging costs ~0.4 ms a step, and the training epoch's
+metrics go to the loggers in one call (:meth:`MovementModule.log_epoch`).
 """
 
 from __future__ import annotations
@@ -108,8 +109,23 @@ class MovementModule(pl.LightningModule):
         self._sums["train"] = {}
 
     def on_train_epoch_end(self) -> None:
-        """Log the epoch means of the training loss and its terms."""
-        self.log_dict(self.epoch_means("train"), on_step=False, on_epoch=True)
+        """Log the epoch means of the training loss and its terms, and the annealing weight c."""
+        self.log_epoch({**self.epoch_means("train"), "train/anneal_c": float(self.c)})
+
+    def log_epoch(self, metrics: dict[str, float]) -> None:
+        """Log epoch metrics as ``self.log_dict(metrics, on_epoch=True)`` would, without its cost.
+
+        They go to ``trainer.callback_metrics`` and, in one call, to the loggers, as float32
+        values at the step Lightning gives epoch metrics (the epoch's last batch) and with its
+        ``epoch`` key. Lightning's result collection took about 0.5 ms a key (13 keys: 6.5 ms
+        an epoch, 4 % of the humanoid model's).
+        """
+        trainer = self.trainer
+        values = {k: torch.tensor(v, dtype=torch.float32) for k, v in metrics.items()}
+        trainer.callback_metrics.update(values)
+        step = trainer.fit_loop.epoch_loop._batches_that_stepped - 1
+        row = {**values, "epoch": trainer.current_epoch}
+        trainer._logger_connector.log_metrics(row, step=step)  # Lightning's path to the loggers
 
     def on_validation_epoch_start(self) -> None:
         """Reset the validation sums."""

@@ -6,11 +6,14 @@
 2. the project's model in a minimal plain-torch loop (same optimiser and clipping);
 3. the project's model under the Lightning Trainer exactly as ``train()`` configures it
    (annealing, NaN guard, its checkpoints at ``trainer.checkpoint_every_s``; no MLflow);
-4. a diagnosis, no target: the same Trainer without checkpoints, to show what share of
-   Lightning's overhead they are.
+4. diagnoses, no target: the same Trainer without checkpoints, and writing one at the end of
+   every epoch (``trainer.checkpoint_every_s = 0``, what train() did before the default of 10 s).
 
-The four loops run in ``--rounds`` rounds, alternated, and each figure is the median of its
-rounds: one pass of each moved by several per cent between runs on a quiet machine.
+The loops run in ``--rounds`` rounds, alternated, and each table figure is the median of its
+rounds: one pass of each moved by several per cent between runs on a quiet machine. A ratio is
+taken round by round (a loop against the one run just before it in the same round) and the
+verdicts use the median of those ratios, which a drift of the machine's speed from round to
+round (the host's other load) does not move; the ratio of the medians is printed beside it.
 
 Targets: project plain loop <= 1.2x the reference; Lightning <= 1.1x the project's plain loop.
 With CUDA present, the same three are timed on the GPU too.
@@ -36,8 +39,10 @@ from reference_vae_dmp import train_step as reference_step
 ROOT = Path(__file__).resolve().parents[1]
 
 
-#: the diagnostic row: Lightning as train() runs it, without checkpoints
+#: the diagnostic rows: Lightning as train() runs it, without checkpoints, and writing one at
+#: the end of every epoch (``trainer.checkpoint_every_s = 0``, what train() did before)
 NO_CHECKPOINT = "Lightning, no checkpoints"
+EVERY_EPOCH = "Lightning, a checkpoint every epoch"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,8 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.device in ("cuda", "auto") and torch.cuda.is_available():
         devices = ["cuda"] if args.device == "cuda" else ["cpu", "cuda"]
     rows: list[dict] = []
+    paired: dict[str, dict[str, list[float]]] = {}
     for device in devices:
-        rows += _measure(cfg, dm, batches, steps, args.epochs, device, args.rounds)
+        device_rows, paired[device] = _measure(
+            cfg, dm, batches, steps, args.epochs, device, args.rounds
+        )
+        rows += device_rows
     print_table(
         rows,
         f"training epoch, {Path(args.config).stem}, {args.epochs} epochs, "
@@ -78,10 +87,23 @@ def main(argv: list[str] | None = None) -> int:
     )
     for device in devices:
         t = {r["loop"]: r["ms/step"] for r in rows if r["device"] == device}
-        ratio_ref = t["project plain loop"] / t["reference (plain torch)"]
-        ratio_pl = t["Lightning (train())"] / t["project plain loop"]
-        verdict(f"training_vs_reference_{device}", f"{ratio_ref:.2f}x", "<= 1.2x", ratio_ref <= 1.2)
-        verdict(f"training_lightning_{device}", f"{ratio_pl:.2f}x", "<= 1.1x", ratio_pl <= 1.1)
+        ref = _paired(paired[device], "project plain loop", "reference (plain torch)")
+        pl = _paired(paired[device], "Lightning (train())", "project plain loop")
+        for name, (num, den) in {
+            "plain loop / reference": ("project plain loop", "reference (plain torch)"),
+            "Lightning / plain loop": ("Lightning (train())", "project plain loop"),
+            "no checkpoints / plain loop": (NO_CHECKPOINT, "project plain loop"),
+            "every epoch / plain loop": (EVERY_EPOCH, "project plain loop"),
+        }.items():
+            per_round = _ratios(paired[device], num, den)
+            print(
+                f"{device} {name}: {t[num] / t[den]:.3f}x (ratio of the medians), "
+                f"{statistics.median(per_round):.3f}x (median of the rounds: "
+                + " / ".join(f"{r:.3f}" for r in per_round)
+                + ")"
+            )
+        verdict(f"training_vs_reference_{device}", f"{ref:.2f}x", "<= 1.2x", ref <= 1.2)
+        verdict(f"training_lightning_{device}", f"{pl:.2f}x", "<= 1.1x", pl <= 1.1)
     if not args.no_write:
         write_results("training", rows)
     return 0
@@ -99,19 +121,33 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def _measure(cfg, dm, batches, steps: int, epochs: int, device: str, rounds: int) -> list[dict]:
-    """ms/step of the four loops on ``device``: medians of ``rounds`` rounds, the loops alternated."""
+def _ratios(times: dict[str, list[float]], num: str, den: str) -> list[float]:
+    """Round by round, the time of loop ``num`` over that of loop ``den`` of the same round."""
+    return [a / b for a, b in zip(times[num], times[den])]
+
+
+def _paired(times: dict[str, list[float]], num: str, den: str) -> float:
+    """The median of :func:`_ratios`: what the verdicts use (see the module docstring)."""
+    return statistics.median(_ratios(times, num, den))
+
+
+def _measure(
+    cfg, dm, batches, steps: int, epochs: int, device: str, rounds: int
+) -> tuple[list[dict], dict[str, list[float]]]:
+    """ms/step of the loops on ``device`` in ``rounds`` alternated rounds: the table rows (the
+    medians) and every round's figure of each loop."""
     loops = {
         "reference (plain torch)": lambda: _reference(cfg, dm, batches, steps, device),
         "project plain loop": lambda: _plain(cfg, dm, batches, steps, device),
         "Lightning (train())": lambda: _lightning(cfg, dm, epochs, device) / steps,
         NO_CHECKPOINT: lambda: _lightning(cfg, dm, epochs, device, checkpoint=False) / steps,
+        EVERY_EPOCH: lambda: _lightning(cfg, dm, epochs, device, every_s=0.0) / steps,
     }
     times: dict[str, list[float]] = {name: [] for name in loops}
     for _ in range(rounds):
         for name, loop in loops.items():
             times[name].append(1e3 * loop())
-    return [
+    rows = [
         {
             "device": device,
             "loop": name,
@@ -120,6 +156,7 @@ def _measure(cfg, dm, batches, steps: int, epochs: int, device: str, rounds: int
         }
         for name, ts in times.items()
     ]
+    return rows, times
 
 
 def _anneal(cfg, n: int, steps: int) -> list[float]:
@@ -185,11 +222,14 @@ def _plain(cfg, dm, batches, steps: int, device: str) -> float:
     return (time.perf_counter() - t0) / len(batches)
 
 
-def _lightning(cfg, dm, epochs: int, device: str, checkpoint: bool = True) -> float:
+def _lightning(
+    cfg, dm, epochs: int, device: str, checkpoint: bool = True, every_s: float | None = None
+) -> float:
     """Seconds per epoch of the project's model under train()'s Lightning Trainer.
 
     ``checkpoint=False`` leaves out train()'s checkpoints (a diagnosis: what they cost of
-    Lightning's overhead; train() always writes them).
+    Lightning's overhead; train() always writes them); ``every_s`` replaces the config's
+    ``trainer.checkpoint_every_s``.
     """
     import dataclasses
 
@@ -199,7 +239,10 @@ def _lightning(cfg, dm, epochs: int, device: str, checkpoint: bool = True) -> fl
     from vaedmp.train.callbacks import lightning_output
 
     accel = "gpu" if device == "cuda" else "cpu"
-    cfg = dataclasses.replace(cfg, trainer=dataclasses.replace(cfg.trainer, accelerator=accel))
+    trainer_cfg = dataclasses.replace(cfg.trainer, accelerator=accel)
+    if every_s is not None:
+        trainer_cfg = dataclasses.replace(trainer_cfg, checkpoint_every_s=every_s)
+    cfg = dataclasses.replace(cfg, trainer=trainer_cfg)
     torch.manual_seed(cfg.seed)
     model = build_model_for(cfg, dm)
     module = build_module(cfg, model, dm)

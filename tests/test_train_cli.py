@@ -257,6 +257,19 @@ def _run_id(uri: str) -> str:
     return run.info.run_id
 
 
+def _resume_in_a_process(run_id: str, uri: str, out: Path, cwd: Path, env: dict) -> None:
+    """``vaedmp fit --resume RUN`` as a new process, which must succeed."""
+    done = subprocess.run(
+        _fit_cmd("--resume", run_id, "--tracking-uri", uri, "--out-dir", str(out), "--quiet"),
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
 @pytest.mark.slow  # a kill-and-resume fault test: a real fit killed mid-run
 def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
     # the kill comes as soon as the checkpoint of epoch 1 exists (so epoch 0 is logged and
@@ -297,17 +310,7 @@ def test_killed_run_resumes(tmp_path, tiny_demos, mlflow_uri):
     assert cl.get_run(run_id).info.status == "RUNNING"
     assert len(before) < epochs
 
-    done = subprocess.run(
-        _fit_cmd(
-            "--resume", run_id, "--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"
-        ),
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    _resume_in_a_process(run_id, mlflow_uri, out, tmp_path, env)
     run = cl.get_run(run_id)
     assert run.info.status == "FINISHED"
     hist = cl.get_metric_history(run_id, "train/anneal_c")
@@ -385,17 +388,7 @@ def test_a_run_killed_between_checkpoints_trains_the_lost_epochs_again_logged_on
             "last.ckpt",
         ]
 
-    done = subprocess.run(
-        _fit_cmd(
-            "--resume", run_id, "--tracking-uri", mlflow_uri, "--out-dir", str(out), "--quiet"
-        ),
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    _resume_in_a_process(run_id, mlflow_uri, out, tmp_path, env)
     assert cl.get_run(run_id).info.status == "FINISHED"
     hist = cl.get_metric_history(run_id, "train/loss")
     steps = [m.step for m in hist]

@@ -424,10 +424,12 @@ def load_trained(run_id: str, tracking_uri: str | None = None) -> Trained:
 def ensembles_enabled() -> bool:
     """Whether :func:`train_all` trains runs that differ only in their seed as one ensemble.
 
-    On unless ``VAEDMP_ENSEMBLES=0``: on this project's 2-core CPU, 3 seeds of humanoid_5d as
-    one batched model took 2.6x the time of one seed with one thread against 3.15x one after
-    another (``benchmarks/bench_ensemble.py``), and the learning experiment ran 1.13x faster end
-    to end (``benchmarks/bench_learning.py``).
+    On unless ``VAEDMP_ENSEMBLES=0``. On 2 CPU cores, 3 seeds of humanoid_5d as one batched
+    model took 3.01x the time of one seed with one thread against 3.16x one after another, and
+    2.44x with two threads (``benchmarks/bench_ensemble.py``); the learning experiment, whose
+    two worker processes already keep both cores busy, ran 0.96x as fast as without ensembles
+    (``benchmarks/bench_learning.py``; 1.16x while ``train()`` still wrote a checkpoint every
+    epoch). The committed reports were made with ensembles on.
     """
     env = os.environ.get("VAEDMP_ENSEMBLES", "1")
     if env not in ("0", "1"):

@@ -1,15 +1,16 @@
 """``train(config) -> TrainResult`` and the builders it is made of.
 
 ``train`` is the plain-Python entry point that the CLI, the sweeps, the experiments and the
-quickstart all call. One run: seed everything, build the data module and the model (n_dims / n_steps linked from the
-data), train with Lightning (annealing of eq. 21, NaN/inf guard, checkpoints in
-``<out_dir>/checkpoints/<run_id>/``, whose ``run.lock`` the run holds while it trains:
-:mod:`vaedmp.train.run_lock`; ``last.ckpt`` is written at the end of an epoch at most every
-``trainer.checkpoint_every_s`` seconds, and when the fit ends), evaluate on whole demonstrations in radians, and log to
-MLflow: params (the flattened resolved config: every key with its default), per-epoch metrics,
-the same resolved ``config.yaml``, the data set as a dataset input, provenance tags (user, git
-commit), the weights as ``model.pt`` (:mod:`vaedmp.train.artifact`) and as the MLflow Model
-``model`` (:mod:`vaedmp.train.mlflow_model`), a figure of reconstructions and the Rerun
+quickstart all call. One run: seed everything, build the data module and the model (n_dims /
+n_steps linked from the data), train with Lightning (annealing of eq. 21, NaN/inf guard,
+checkpoints in ``<out_dir>/checkpoints/<run_id>/``, whose ``run.lock`` the run holds while it
+trains: :mod:`vaedmp.train.run_lock`; ``last.ckpt`` is written at the end of an epoch at most
+every ``trainer.checkpoint_every_s`` seconds, and when the fit ends), evaluate on whole
+demonstrations in radians, and log to MLflow: params (the flattened resolved config: every key
+with its default), per-epoch metrics, the same resolved ``config.yaml``, the data set as a
+dataset input, provenance tags (user, git commit), the weights as ``model.pt``
+(:mod:`vaedmp.train.artifact`) and as the MLflow Model ``model``
+(:mod:`vaedmp.train.mlflow_model`), a figure of reconstructions and the Rerun
 recording. Reading a run back is :mod:`vaedmp.train.runs`.
 """
 

@@ -87,8 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     for device in devices:
         t = {r["loop"]: r["ms/step"] for r in rows if r["device"] == device}
-        ref = _paired(paired[device], "project plain loop", "reference (plain torch)")
-        pl = _paired(paired[device], "Lightning (train())", "project plain loop")
+        paired_ratio = {}
         for name, (num, den) in {
             "plain loop / reference": ("project plain loop", "reference (plain torch)"),
             "Lightning / plain loop": ("Lightning (train())", "project plain loop"),
@@ -96,12 +95,14 @@ def main(argv: list[str] | None = None) -> int:
             "every epoch / plain loop": (EVERY_EPOCH, "project plain loop"),
         }.items():
             per_round = _ratios(paired[device], num, den)
+            paired_ratio[name] = statistics.median(per_round)  # what the verdicts use
             print(
                 f"{device} {name}: {t[num] / t[den]:.3f}x (ratio of the medians), "
-                f"{statistics.median(per_round):.3f}x (median of the rounds: "
+                f"{paired_ratio[name]:.3f}x (median of the rounds: "
                 + " / ".join(f"{r:.3f}" for r in per_round)
                 + ")"
             )
+        ref, pl = paired_ratio["plain loop / reference"], paired_ratio["Lightning / plain loop"]
         verdict(f"training_vs_reference_{device}", f"{ref:.2f}x", "<= 1.2x", ref <= 1.2)
         verdict(f"training_lightning_{device}", f"{pl:.2f}x", "<= 1.1x", pl <= 1.1)
     if not args.no_write:
@@ -124,11 +125,6 @@ def _sync(device: str) -> None:
 def _ratios(times: dict[str, list[float]], num: str, den: str) -> list[float]:
     """Round by round, the time of loop ``num`` over that of loop ``den`` of the same round."""
     return [a / b for a, b in zip(times[num], times[den])]
-
-
-def _paired(times: dict[str, list[float]], num: str, den: str) -> float:
-    """The median of :func:`_ratios`: what the verdicts use (see the module docstring)."""
-    return statistics.median(_ratios(times, num, den))
 
 
 def _measure(
@@ -159,9 +155,18 @@ def _measure(
     return rows, times
 
 
-def _anneal(cfg, n: int, steps: int) -> list[float]:
-    t = cfg.trainer
-    return [min(1.0, 0.01 + (i // steps) / max(t.anneal_epochs, 1)) for i in range(n)]
+def _per_step(step, batches, cfg, steps: int, device: str) -> float:
+    """Seconds per call of ``step(batch, c)`` over ``batches``, c the annealing weight of eq. 21
+    at each batch's epoch (``steps`` batches an epoch), as train()'s callback sets it."""
+    from vaedmp.train.callbacks import anneal_c
+
+    anneal = [anneal_c(i // steps, cfg.trainer.anneal_epochs) for i in range(len(batches))]
+    _sync(device)
+    t0 = time.perf_counter()
+    for b, c in zip(batches, anneal):
+        step(b, c)
+    _sync(device)
+    return (time.perf_counter() - t0) / len(batches)
 
 
 def _reference(cfg, dm, batches, steps: int, device: str) -> float:
@@ -171,7 +176,6 @@ def _reference(cfg, dm, batches, steps: int, device: str) -> float:
     from vaedmp.train.api import build_model_for
 
     t = cfg.trainer
-    on_device = [b.to(device) for b in batches]
     torch.manual_seed(cfg.seed)
     model = build_model_for(cfg, dm).to(device)
     ref = ReferenceVAEDMP(
@@ -185,14 +189,11 @@ def _reference(cfg, dm, batches, steps: int, device: str) -> float:
     ).to(device)
     ref.load_project_state(model.state_dict())
     opt = torch.optim.AdamW(ref.parameters(), lr=t.lr, weight_decay=t.weight_decay)
-    plain_dicts = [b.__dict__ for b in on_device]
-    anneal = _anneal(cfg, len(batches), steps)
-    _sync(device)
-    t0 = time.perf_counter()
-    for b, c in zip(plain_dicts, anneal):
-        reference_step(ref, opt, b, c, t.grad_clip or 1e9)
-    _sync(device)
-    return (time.perf_counter() - t0) / len(batches)
+    plain_dicts = [b.to(device).__dict__ for b in batches]
+    clip = t.grad_clip or 1e9
+    return _per_step(
+        lambda b, c: reference_step(ref, opt, b, c, clip), plain_dicts, cfg, steps, device
+    )
 
 
 def _plain(cfg, dm, batches, steps: int, device: str) -> float:
@@ -203,23 +204,20 @@ def _plain(cfg, dm, batches, steps: int, device: str) -> float:
     from vaedmp.train.api import build_model_for
 
     t = cfg.trainer
-    on_device = [b.to(device) for b in batches]
     torch.manual_seed(cfg.seed)
     model = build_model_for(cfg, dm).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     model.train()
-    anneal = _anneal(cfg, len(batches), steps)
-    _sync(device)
-    t0 = time.perf_counter()
-    for b, c in zip(on_device, anneal):
+
+    def step(b, c):
         loss, _ = model.loss(b, c)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if t.grad_clip:
             torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
         opt.step()
-    _sync(device)
-    return (time.perf_counter() - t0) / len(batches)
+
+    return _per_step(step, [b.to(device) for b in batches], cfg, steps, device)
 
 
 def _lightning(

@@ -7,7 +7,11 @@
 3. the project's model under the Lightning Trainer exactly as ``train()`` configures it
    (annealing, NaN guard, its checkpoints at ``trainer.checkpoint_every_s``; no MLflow);
 4. diagnoses, no target: the same Trainer without checkpoints, and writing one at the end of
-   every epoch (``trainer.checkpoint_every_s = 0``, what train() did before the default of 10 s).
+   every epoch (``trainer.checkpoint_every_s = 0``, what train() did before the default of 10 s);
+   the plain loop with torch's default AdamW instead of the fused one train() uses.
+
+The optimiser of 1 to 3 is torch's AdamW with its fused kernel where torch has one (the CPU,
+CUDA), as ``train()`` uses it, so that the reference ratio compares the models' steps.
 
 The loops run in ``--rounds`` rounds, alternated, and each table figure is the median of its
 rounds: one pass of each moved by several per cent between runs on a quiet machine. A ratio is
@@ -43,6 +47,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: the end of every epoch (``trainer.checkpoint_every_s = 0``, what train() did before)
 NO_CHECKPOINT = "Lightning, no checkpoints"
 EVERY_EPOCH = "Lightning, a checkpoint every epoch"
+#: the diagnostic row of the optimiser: the plain loop with torch's default (unfused) AdamW
+DEFAULT_ADAMW = "plain loop, torch's default AdamW"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             "Lightning / plain loop": ("Lightning (train())", "project plain loop"),
             "no checkpoints / plain loop": (NO_CHECKPOINT, "project plain loop"),
             "every epoch / plain loop": (EVERY_EPOCH, "project plain loop"),
+            "default AdamW / plain loop": (DEFAULT_ADAMW, "project plain loop"),
         }.items():
             per_round = _ratios(paired[device], num, den)
             paired_ratio[name] = statistics.median(per_round)  # what the verdicts use
@@ -135,6 +142,7 @@ def _measure(
     loops = {
         "reference (plain torch)": lambda: _reference(cfg, dm, batches, steps, device),
         "project plain loop": lambda: _plain(cfg, dm, batches, steps, device),
+        DEFAULT_ADAMW: lambda: _plain(cfg, dm, batches, steps, device, fused=False),
         "Lightning (train())": lambda: _lightning(cfg, dm, epochs, device) / steps,
         NO_CHECKPOINT: lambda: _lightning(cfg, dm, epochs, device, checkpoint=False) / steps,
         EVERY_EPOCH: lambda: _lightning(cfg, dm, epochs, device, every_s=0.0) / steps,
@@ -188,7 +196,8 @@ def _reference(cfg, dm, batches, steps: int, device: str) -> float:
         g_hidden=model.config.g_hidden,
     ).to(device)
     ref.load_project_state(model.state_dict())
-    opt = torch.optim.AdamW(ref.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+    fused = True if device in ("cpu", "cuda") else None  # torch's fused kernel, as train()'s
+    opt = torch.optim.AdamW(ref.parameters(), lr=t.lr, weight_decay=t.weight_decay, fused=fused)
     plain_dicts = [b.to(device).__dict__ for b in batches]
     clip = t.grad_clip or 1e9
     return _per_step(
@@ -196,17 +205,20 @@ def _reference(cfg, dm, batches, steps: int, device: str) -> float:
     )
 
 
-def _plain(cfg, dm, batches, steps: int, device: str) -> float:
+def _plain(cfg, dm, batches, steps: int, device: str, fused: bool = True) -> float:
     """Seconds per step of the project's model in a plain loop: the same init, batches, loss,
-    optimiser and clipping as the reference."""
+    optimiser (train()'s ``adamw``; ``fused=False``: torch's default AdamW) and clipping as the
+    reference."""
     import torch
 
     from vaedmp.train.api import build_model_for
+    from vaedmp.train.stacked_optim import adamw
 
     t = cfg.trainer
     torch.manual_seed(cfg.seed)
     model = build_model_for(cfg, dm).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+    make = adamw if fused else torch.optim.AdamW
+    opt = make(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     model.train()
 
     def step(b, c):

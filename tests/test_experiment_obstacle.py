@@ -330,17 +330,33 @@ def test_a_report_run_trains_the_kr5_model_once_for_both_robot_experiments(tmp_p
 
 
 def test_goal_changing_trains_its_kr5_model_over_seeds_as_one_ensemble_unit():
-    """Every seed of the table over seeds is the seed-0 model's config but for its seed."""
+    """Every seed of the table over seeds is the seed-0 model's config but for its seed, and
+    the latent-size ablation's runs that config but for their latent size: one ensemble each."""
     from vaedmp.experiments import goal_changing
     from vaedmp.experiments.training import ensemble_units
 
     for mode, seeds in goal_changing.SEEDS.items():
         configs = goal_changing.job_configs(mode)
-        assert list(configs) == [goal_changing.seed_role(s) for s in seeds]
-        assert [c["seed"] for c in configs.values()] == list(seeds)
-        assert [c["data"]["seed"] for c in configs.values()] == list(seeds)
+        sizes = (2, *goal_changing.LATENT_SIZES[mode])
+        assert list(configs) == [goal_changing.seed_role(s, z) for z in sizes for s in seeds]
+        assert [c["seed"] for c in configs.values()] == list(seeds) * len(sizes)
+        assert [c["data"]["seed"] for c in configs.values()] == list(seeds) * len(sizes)
         base = configs["vae_dmp_kuka"]
-        for cfg in configs.values():
-            same = {**cfg, "seed": 0, "data": {**cfg["data"], "seed": 0}}
-            assert same == base
-        assert len(ensemble_units([(c, r) for r, c in configs.items()])) == 1
+        assert base["model"]["latent_dim"] == 2  # the paper's
+        for z in sizes:
+            for s in seeds:
+                cfg = configs[goal_changing.seed_role(s, z)]
+                # the seeds' runs are the seed-0 run but for the seed, the ablation's its latent
+                same = {
+                    **cfg,
+                    "seed": 0,
+                    "data": {**cfg["data"], "seed": 0},
+                    "model": {**cfg["model"], "latent_dim": 2},
+                }
+                assert same == base
+                assert cfg["model"]["latent_dim"] == z
+        units = ensemble_units([(c, r) for r, c in configs.items()])
+        # one batched ensemble per latent size, of its seeds
+        assert [[r for _, r in u] for u in units] == [
+            [goal_changing.seed_role(s, z) for s in seeds] for z in sizes
+        ]

@@ -371,19 +371,20 @@ class _PlaneDecoder(torch.nn.Module):
         return z @ self.b
 
 
-def test_decoder_reach_is_a_global_bound_of_the_latent_search():
+@pytest.mark.parametrize("z", [2, 3])  # the paper's latent size, and the ablation's
+def test_decoder_reach_is_a_global_bound_of_the_latent_search(z):
     from vaedmp.data.sources import load_demonstrations
     from vaedmp.experiments.goal_changing import REACH_MARGIN, decoder_reach
     from vaedmp.generalize.task_space import limit_penalty, normalised_bounds, task_fk
 
     d = load_demonstrations("kuka", n_steps=20)
-    dec = _PlaneDecoder(d.n_dims)
+    dec = _PlaneDecoder(d.n_dims, z=z)
     fk, bounds = task_fk(d), normalised_bounds(d, dec)
     with torch.no_grad():
         zf = dec.encode(torch.as_tensor(d.normalised().reshape(-1, d.n_dims)))
         lo, hi = zf.min(0).values, zf.max(0).values
         # tools of random latent points within the grid's box and within the limits
-        u = torch.rand(400, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+        u = torch.rand(400, z, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
         z = lo - REACH_MARGIN * (hi - lo) + u * (1 + 2 * REACH_MARGIN) * (hi - lo)
         x = dec.decode(z)
         p = fk(x)[limit_penalty(x, bounds) <= 0]
@@ -395,7 +396,7 @@ def test_decoder_reach_is_a_global_bound_of_the_latent_search():
     # no point of the box comes closer to the far goal than the grid's minimum (grid spacing)
     assert reach[1] <= float((p - torch.as_tensor(far)).norm(dim=-1).min()) + 0.05
     assert reach[1] > 0.5
-    assert decoder_reach(_PlaneDecoder(d.n_dims, z=3), d, far) is None
+    assert decoder_reach(_PlaneDecoder(d.n_dims, z=4), d, far) is None  # no grid in 4D
 
 
 def test_the_cli_names_every_experiment():
@@ -464,3 +465,47 @@ def test_goal_changing_over_seeds_names_the_decoder_or_the_search(residuals, say
     assert says in text, text
     assert ("falls short" in text) == says.startswith("ends up to")
     assert _seeds_text({0: per_seed[0]}, ["p7"]) == ""  # one seed: nothing over seeds
+
+
+def _task_numbers(final: float, dev: float, limits: int = 0, reach: float | None = None) -> dict:
+    """One seed's VAE-DMP task metrics at goal p7 (the latent-size ablation's numbers)."""
+    from vaedmp.experiments.goal_changing import metric_key
+
+    k = metric_key("p7", "VAE-DMP task")
+    m = {f"{k}/final_error_m": final, f"{k}/max_dev_m": dev, f"{k}/limit_violation_steps": limits}
+    return m if reach is None else {**m, "p7/decoder_reach_m": reach}
+
+
+def test_the_latent_size_ablation_counts_the_seeds_meeting_each_target():
+    """Per latent size: the seeds within 1 cm, within half the joint DMP's deviation, without a
+    limit step and meeting all three; the page says which size reaches and which stays straight."""
+    from vaedmp.experiments.goal_changing import _latent_counts, _latent_table, _latent_text
+
+    per_latent = {  # d' = 2 straight but short of p7; d' = 3 at p7 but bent, one seed both
+        2: {0: _task_numbers(0.03, 0.10, reach=0.029), 1: _task_numbers(0.06, 0.12, reach=0.06)},
+        3: {0: _task_numbers(0.004, 0.30), 1: _task_numbers(0.008, 0.15, limits=2)},
+    }
+    counts = _latent_counts(per_latent, ["p7"], {"p7": 0.36})  # target: <= 0.18 m
+    assert (counts[(2, "p7")]["final"], counts[(2, "p7")]["deviation"]) == (0, 2)
+    assert (counts[(3, "p7")]["final"], counts[(3, "p7")]["deviation"]) == (2, 1)
+    assert (counts[(3, "p7")]["limits"], counts[(3, "p7")]["all"]) == (1, 0)
+    text = _latent_text(counts, ["p7"])
+    assert "d' = 2 ends within 0.01 m in 0 of 2 seeds" in text
+    assert "d' = 3 ends within 0.01 m in 2 of 2 seeds" in text
+    assert "no latent size tried meets every target in any seed" in text
+    assert (
+        "d' = 3 reaches the goal in more seeds than d' = 2 but keeps within the deviation "
+        "target in fewer" in text
+    )
+    rows = [r for r in _latent_table(counts).splitlines() if r.startswith("| ")][1:]
+    assert rows[0].startswith("| 2 (paper) | p7 | 0.0450 ± 0.0212 | 0 of 2 |")
+    assert rows[0].rstrip(" |").endswith("0.029-0.060") and rows[1].rstrip(" |").endswith("-")
+    # seed 1 of d' = 3 without its limit steps meets every target: the page says so
+    per_latent[3][1] = _task_numbers(0.008, 0.15)
+    text = _latent_text(_latent_counts(per_latent, ["p7"], {"p7": 0.36}), ["p7"])
+    assert "meets every target in 1: d' = 3 meets every target in more seeds" in text
+    # a larger latent that reaches p7 as straight as d' = 2: no cost to the line is claimed
+    per_latent[3] = {0: _task_numbers(0.004, 0.10), 1: _task_numbers(0.008, 0.12)}
+    text = _latent_text(_latent_counts(per_latent, ["p7"], {"p7": 0.36}), ["p7"])
+    assert "meets every target in 2: d' = 3 meets every target in more seeds" in text
+    assert "cost of the straight path" not in text

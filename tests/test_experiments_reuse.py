@@ -52,7 +52,8 @@ CASES = [
     # one run for every seed's role: each seed would have been analysed as that one run
     (
         ["goal_changing", "--run", "RID"],
-        "a run of its own for each role: vae_dmp_kuka, vae_dmp_kuka_s1 would all be this one",
+        "a run of its own for each role: vae_dmp_kuka, vae_dmp_kuka_s1, vae_dmp_kuka_d3, "
+        "vae_dmp_kuka_d3_s1 would all be this one",
     ),
     (
         ["goal_changing", "--run", "vae_dmp_kuka=RID", "--run", "vae_dmp_kuka_s1=RID"],

@@ -12,7 +12,7 @@ from conftest import tiny_run_config
 from vaedmp.errors import VaedmpError
 from vaedmp.train.callbacks import NonFiniteLossError
 from vaedmp.train.ensemble import shape_key, train_ensemble, train_members
-from vaedmp.train.stacked_optim import StackedAdamW, clip_member_grads
+from vaedmp.train.stacked_optim import StackedAdamW, adamw, clip_member_grads, fusable
 
 
 def config(seed: int, epochs: int = 3, **trainer):
@@ -216,15 +216,21 @@ def test_the_joint_space_dmp_is_refused_with_the_reason(tiny_demos, tmp_path):
         train_ensemble([cfg], tracking_uri=None, out_dir=tmp_path, demos=tiny_demos)
 
 
-def test_stacked_adamw_is_torch_adamw_per_member():
+@pytest.mark.parametrize(
+    "lr, wd",
+    [
+        ([1e-3, 3e-2, 0.1], [0.0, 0.01, 0.5]),  # every member its own: one update per member
+        ([1e-2] * 3, [0.1] * 3),  # shared: one update of the stacked tensors
+        ([1e-2, 1e-3, 1e-2], [0.1, 0.0, 0.1]),  # members 0 and 2 share theirs
+    ],
+)
+def test_stacked_adamw_is_the_single_model_adamw_per_member(lr, wd):
+    """Member k's slice steps as train()'s optimiser (adamw) of member k alone."""
     torch.manual_seed(0)
-    lr, wd = torch.tensor([1e-3, 3e-2, 0.1]), torch.tensor([0.0, 0.01, 0.5])
+    lr, wd = torch.tensor(lr), torch.tensor(wd)
     stacked = torch.randn(3, 4, 5, requires_grad=True)
     alone = [stacked[k].detach().clone().requires_grad_() for k in range(3)]
-    opts = [
-        torch.optim.AdamW([p], lr=float(lr[k]), weight_decay=float(wd[k]))
-        for k, p in enumerate(alone)
-    ]
+    opts = [adamw([p], lr=float(lr[k]), weight_decay=float(wd[k])) for k, p in enumerate(alone)]
     ours = StackedAdamW([stacked], lr=lr, weight_decay=wd)
     for _ in range(5):
         grad = torch.randn(3, 4, 5)
@@ -243,10 +249,7 @@ def test_stacked_adamw_keeps_the_rows_of_the_members_that_stay():
     lr, wd = torch.tensor([1e-3, 3e-2, 0.1]), torch.tensor([0.0, 0.01, 0.5])
     stacked = torch.randn(3, 4, requires_grad=True)
     alone = [stacked[k].detach().clone().requires_grad_() for k in range(3)]
-    opts = [
-        torch.optim.AdamW([p], lr=float(lr[k]), weight_decay=float(wd[k]))
-        for k, p in enumerate(alone)
-    ]
+    opts = [adamw([p], lr=float(lr[k]), weight_decay=float(wd[k])) for k, p in enumerate(alone)]
     ours = StackedAdamW([stacked], lr=lr, weight_decay=wd)
     rows = [0, 1, 2]
     for step in range(6):
@@ -276,7 +279,7 @@ def test_stacked_adamw_skips_a_parameter_without_gradient_as_torch_does():
         for k in range(2)
     ]
     opts = [
-        torch.optim.AdamW(list(pair), lr=float(lr[k]), weight_decay=float(wd[k]))
+        adamw(list(pair), lr=float(lr[k]), weight_decay=float(wd[k]))
         for k, pair in enumerate(alone)
     ]
     ours = StackedAdamW([used, unused], lr=lr, weight_decay=wd)
@@ -293,6 +296,40 @@ def test_stacked_adamw_skips_a_parameter_without_gradient_as_torch_does():
     for k in range(2):
         torch.testing.assert_close(used[k].detach(), alone[k][0].detach(), rtol=1e-5, atol=1e-7)
         torch.testing.assert_close(unused[k].detach(), alone[k][1].detach(), rtol=1e-5, atol=1e-7)
+
+
+def test_adamw_is_torch_adamw_fused_where_torch_has_the_kernel():
+    """train()'s optimiser: the fused kernel on the CPU, torch's default on another device;
+    the same AdamW arithmetic either way."""
+    torch.manual_seed(3)
+    p = torch.nn.Parameter(torch.randn(4, 5))
+    q = torch.nn.Parameter(p.detach().clone())
+    ours, torchs = (
+        adamw([p], lr=1e-2, weight_decay=0.1),
+        torch.optim.AdamW([q], 1e-2, weight_decay=0.1),
+    )
+    assert ours.defaults["fused"] is True and torchs.defaults["fused"] is None
+    for _ in range(5):
+        g = torch.randn(4, 5)
+        p.grad, q.grad = g.clone(), g.clone()
+        ours.step()
+        torchs.step()
+    torch.testing.assert_close(p.detach(), q.detach(), rtol=1e-5, atol=1e-7)
+    off = torch.nn.Parameter(torch.empty(3, device="meta"))
+    assert not fusable([off]) and adamw([off], lr=1e-3, weight_decay=0.0).defaults["fused"] is None
+
+
+def test_train_steps_with_the_fused_adamw(tiny_demos, tmp_path):
+    """The LightningModule's optimiser is :func:`adamw`'s (fused on the CPU)."""
+    from vaedmp.train.api import build_datamodule, build_model_for, build_module
+    from vaedmp.train.config import from_dict
+
+    cfg = from_dict(config(0))
+    dm = build_datamodule(cfg, demos=tiny_demos)
+    module = build_module(cfg, build_model_for(cfg, dm), dm)
+    opt = module.configure_optimizers()
+    assert isinstance(opt, torch.optim.AdamW) and opt.defaults["fused"] is True
+    assert opt.defaults["lr"] == cfg.trainer.lr
 
 
 def test_gradient_clipping_is_per_member():

@@ -18,10 +18,15 @@ joint-space DMP's, no step outside the joint limits.
 Seed 0 draws the figures and the recordings (and is the run the obstacle experiment shares);
 every seed of :data:`SEEDS` is sent to p6 and p7 in every goal mode, with its decoder's reach,
 for the table over seeds: how much of a result is the one trained model's.
+
+An ablation of the latent size (:data:`LATENT_SIZES`, not the paper's d' = 2) trains the same
+model with a larger latent over the same seeds: whether a goal the 2D decoder does not reach
+comes within reach of a larger one, and what that costs the path's straightness.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,14 +43,23 @@ CLAIM = (
     "straight line, while the joint-space DMP keeps the invariance of each joint separately, "
     "strays from the line and is likely to push joints out of range (Fig. 12)."
 )
-ROLES = ("vae_dmp_kuka", "vae_dmp_kuka_s<seed>")
+ROLES = ("vae_dmp_kuka", "vae_dmp_kuka_s<seed>", "vae_dmp_kuka_d<size>[_s<seed>]")
 #: the KR5 VAE-DMP's seeds per mode (seed 0: the role ``vae_dmp_kuka``, figures, recordings)
 SEEDS = {"reduced": (0, 1), "full": (0, 1, 2, 3, 4)}
+#: the paper's latent size of the KR5 VAE-DMP, and the larger ones of the ablation (each trained
+#: over :data:`SEEDS`)
+PAPER_LATENT = 2
+LATENT_SIZES = {"reduced": (3,), "full": (3, 4)}
 
 
-def seed_role(seed: int) -> str:
-    """The role of the KR5 VAE-DMP of ``seed``: ``vae_dmp_kuka`` (seed 0), ``vae_dmp_kuka_s1``."""
-    return "vae_dmp_kuka" if seed == 0 else f"vae_dmp_kuka_s{seed}"
+def seed_role(seed: int, latent: int = PAPER_LATENT) -> str:
+    """The role of the KR5 VAE-DMP of ``seed`` and latent size ``latent``.
+
+    ``vae_dmp_kuka`` (seed 0, the paper's size), ``vae_dmp_kuka_s1``, ``vae_dmp_kuka_d3``,
+    ``vae_dmp_kuka_d3_s1``.
+    """
+    size = "" if latent == PAPER_LATENT else f"_d{latent}"
+    return f"vae_dmp_kuka{size}" + ("" if seed == 0 else f"_s{seed}")
 
 
 #: the robot's sizes per mode (full: the paper's d -> 100 -> 2 -> 100 -> d, h = 5, l_sub = 10;
@@ -175,16 +189,27 @@ class _Setup:
     p0: np.ndarray  # (3,) the tool's start
     promp: Any = None  # the ProMP of all the lines (one movement type)
     seeds: dict[int, T.Trained] = field(default_factory=dict)  # every seed's run (0 included)
+    #: {latent size: {seed: run}} of the ablation's larger latents
+    latents: dict[int, dict[int, T.Trained]] = field(default_factory=dict)
 
 
 def job_configs(
     mode: str, config: Any = None, tracking_uri: str | None = None
 ) -> dict[str, dict[str, Any]]:
-    """{role: run config} of the runs the experiment trains (the roles ``--run`` may name)."""
+    """{role: run config} of the runs the experiment trains (the roles ``--run`` may name).
+
+    The paper's latent size over :data:`SEEDS`, then each size of :data:`LATENT_SIZES`.
+    """
     return {
-        seed_role(seed): T.kuka_config(
-            NAME, mode, config=config, tracking_uri=tracking_uri, seed=seed
+        seed_role(seed, latent): T.kuka_config(
+            NAME,
+            mode,
+            config=config,
+            tracking_uri=tracking_uri,
+            seed=seed,
+            design=None if latent == PAPER_LATENT else {"latent_dim": latent},
         )
+        for latent in (PAPER_LATENT, *LATENT_SIZES[mode])
         for seed in SEEDS[mode]
     }
 
@@ -201,23 +226,31 @@ def _setup(frame: C.Frame) -> _Setup:
     d = tr.demos
     promp = T.promp_for(d, cfg, per_type=False)  # labels name single lines: one ProMP of all
     seeds = {seed: T.with_test_goals(trained[seed_role(seed)]) for seed in SEEDS[frame.mode]}
-    return _Setup(tr, d, d1, dmp, d.extras["ee_path"][0, 0], promp, seeds)
+    latents = {
+        latent: {
+            seed: T.with_test_goals(trained[seed_role(seed, latent)]) for seed in SEEDS[frame.mode]
+        }
+        for latent in LATENT_SIZES[frame.mode]
+    }
+    return _Setup(tr, d, d1, dmp, d.extras["ee_path"][0, 0], promp, seeds, latents)
 
 
-#: the latent grid of :func:`decoder_reach`: points per axis, and how far it extends beyond the
-#: box of the encoded demonstration frames on each side (in multiples of the box's size)
-REACH_GRID = 300
+#: the latent grid of :func:`decoder_reach`: points per axis by latent size, and how far it
+#: extends beyond the box of the encoded demonstration frames on each side (in multiples of the
+#: box's size); the grid is decoded this many points at a time
+REACH_GRID = {2: 300, 3: 100}
 REACH_MARGIN = 2.0
+REACH_CHUNK = 65536
 
 
 def decoder_reach(model: Any, d: Any, p_goals: np.ndarray) -> np.ndarray | None:
     """(G,) the closest the decoder comes to each task-space goal at all (metres), or None.
 
-    The tool of decode(z) within the joint limits, minimised over a :data:`REACH_GRID`-point
-    grid per latent axis that covers the encoded demonstration frames' box widened by
-    :data:`REACH_MARGIN` times its size on each side: a global bound on what any latent goal
-    search (``task``) can reach with this decoder. None for more than 2 latent dimensions (the
-    grid would be too large).
+    The tool of decode(z) within the joint limits, minimised over a grid of
+    :data:`REACH_GRID` points per latent axis that covers the encoded demonstration frames' box
+    widened by :data:`REACH_MARGIN` times its size on each side: a global bound on what any
+    latent goal search (``task``) can reach with this decoder. None for a latent size without a
+    grid (more than 3 dimensions: the grid would be too large).
     """
     import torch
 
@@ -225,27 +258,34 @@ def decoder_reach(model: Any, d: Any, p_goals: np.ndarray) -> np.ndarray | None:
     from vaedmp.models.base import model_input
 
     xn = d.normalised()
+    fk, bounds = task_fk(d), normalised_bounds(d, model)
     with torch.no_grad():
         zf = model.encode(model_input(model, xn.reshape(-1, xn.shape[-1])))  # (N T, Z)
-        if zf.shape[-1] != 2:
+        n = REACH_GRID.get(zf.shape[-1])
+        if n is None:
             return None
         lo, hi = zf.min(0).values, zf.max(0).values
         span = hi - lo
         axes = [
             torch.linspace(
-                float(lo[i] - REACH_MARGIN * span[i]),
-                float(hi[i] + REACH_MARGIN * span[i]),
-                REACH_GRID,
+                float(lo[i] - REACH_MARGIN * span[i]), float(hi[i] + REACH_MARGIN * span[i]), n
             )
-            for i in range(2)
+            for i in range(zf.shape[-1])
         ]
-        z = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2).to(zf.dtype)
-        x = model.decode(z)  # (M, D)
-        p = task_fk(d)(x)  # (M, 3)
-        inside = limit_penalty(x, normalised_bounds(d, model)) <= 0
-        goals = torch.as_tensor(np.asarray(p_goals), dtype=p.dtype)  # (G, 3)
-        dist = torch.cdist(goals, p[inside] if inside.any() else p)  # (G, M')
-        return dist.min(1).values.double().numpy()
+        grid = torch.cartesian_prod(*axes).to(zf.dtype)  # (n^Z, Z)
+        goals = torch.as_tensor(np.asarray(p_goals))
+        inside_best = torch.full((goals.shape[0],), math.inf, dtype=torch.float64)
+        any_best = inside_best.clone()
+        for z in grid.split(REACH_CHUNK):
+            x = model.decode(z)  # (M, D)
+            dist = torch.cdist(goals.to(x.dtype), fk(x)).double()  # (G, M)
+            any_best = torch.minimum(any_best, dist.min(1).values)
+            inside = limit_penalty(x, bounds) <= 0
+            if inside.any():
+                inside_best = torch.minimum(inside_best, dist[:, inside].min(1).values)
+        # no decoded configuration within the limits at all: the closest of every one
+        best = inside_best if torch.isfinite(inside_best).all() else any_best
+        return best.numpy()
 
 
 def _method_metrics(key: str, g, q: np.ndarray, pm: dict, kw: dict, settle: bool, d, p0, p_goal):
@@ -450,29 +490,32 @@ def _reach_text(metrics: Mapping[str, float], goals: list[str]) -> str:
             f"(the {TARGET_FINAL_M} m target is {why})"
         )
     return (
-        f"What limits the task mode (measured over a {REACH_GRID} x {REACH_GRID} grid of the "
-        f"latent plane, the encoded demonstrations' box widened by {REACH_MARGIN:g} times its "
+        f"What limits the task mode (measured over a {REACH_GRID[2]} x {REACH_GRID[2]} grid of "
+        f"the latent plane, the encoded demonstrations' box widened by {REACH_MARGIN:g} times its "
         "size on each side): " + "; ".join(parts) + ". "
     )
 
 
 def _reach_of(model: Any, d: Any, tests: Mapping[str, Any]) -> dict[str, float]:
-    """{``<goal>/decoder_reach_m``: metres} of every test goal (empty beyond a 2D latent)."""
+    """{``<goal>/decoder_reach_m``: metres} of every test goal (empty beyond a 3D latent)."""
     ends = np.stack([_goal_of(d, v["index"])[1] for v in tests.values()])
     reach = decoder_reach(model, d, ends)
     return {} if reach is None else {f"{g}/decoder_reach_m": float(r) for g, r in zip(tests, reach)}
 
 
-def _vae_metrics(tr: T.Trained, p0: np.ndarray, tests: Mapping[str, Any]) -> dict[str, float]:
-    """One seed's VAE-DMP sent to every test goal in every goal mode, and its decoder's reach.
+def _vae_metrics(
+    tr: T.Trained, p0: np.ndarray, tests: Mapping[str, Any], modes: tuple = VAE_MODES
+) -> dict[str, float]:
+    """One seed's VAE-DMP sent to every test goal in the goal modes ``modes``, and its reach.
 
-    The keys are those of seed 0's metrics (``p7/VAE-DMP/task/final_error_m``, ...).
+    ``modes``: entries of :data:`VAE_MODES`. The keys are those of seed 0's metrics
+    (``p7/VAE-DMP/task/final_error_m``, ...).
     """
     d = tr.demos
     out: dict[str, float] = {}
     for name, info in tests.items():
         q_goal, p_goal = _goal_of(d, info["index"])
-        for label, mode, settle in VAE_MODES:
+        for label, mode, settle in modes:
             goal = p_goal if mode == "task" else q_goal
             key = metric_key(name, label)
             out.update(_send(tr.model, d, goal, {"goal_mode": mode}, settle, d, p0, p_goal, key)[2])
@@ -629,6 +672,141 @@ def _seeds_text(per_seed: Mapping[int, Mapping[str, float]], goals: list[str]) -
     return out
 
 
+#: the goal mode of the latent-size ablation: the Cartesian search, the one mode the decoder's
+#: reach bounds
+TASK = next(m for m in VAE_MODES if m[1] == "task")
+
+
+def _latent_counts(
+    per_latent: Mapping[int, Mapping[int, Mapping[str, float]]],
+    goals: list[str],
+    joint_dev: Mapping[str, float],
+) -> dict[tuple[int, str], dict[str, Any]]:
+    """Per (latent size, goal): the task mode's numbers over seeds, and the targets' counts.
+
+    In how many seeds it meets each target (:func:`targets_met`, against the joint-space DMP's
+    ``joint_dev``) and all three.
+    """
+    out: dict[tuple[int, str], dict[str, Any]] = {}
+    for latent, per_seed in per_latent.items():
+        for g in goals:
+            k = metric_key(g, TASK[0])
+            nums = [{f: m[f"{k}/{f}"] for f in SEED_FIELDS} for m in per_seed.values()]
+            met = [targets_met(n, joint_dev[g]) for n in nums]
+            out[(latent, g)] = {
+                "n": len(nums),
+                **{t: sum(ok[t] for ok in met) for t in ("final", "deviation", "limits")},
+                "all": sum(all(ok.values()) for ok in met),
+                "final_m": [n["final_error_m"] for n in nums],
+                "dev_m": [n["max_dev_m"] for n in nums],
+                "reach_m": [
+                    m[f"{g}/decoder_reach_m"]
+                    for m in per_seed.values()
+                    if f"{g}/decoder_reach_m" in m
+                ],
+            }
+    return out
+
+
+def _latent_metrics(counts: Mapping[tuple[int, str], Mapping[str, Any]]) -> dict[str, float]:
+    """``latent_d<size>/<goal>/task/...``: the seeds meeting each target, and the means."""
+    out: dict[str, float] = {}
+    for (latent, g), c in counts.items():
+        key = f"latent_d{latent}/{g}/task"
+        for t in ("final", "deviation", "limits", "all"):
+            out[f"{key}/seeds_meeting_{t}"] = float(c[t])
+        out[f"{key}/final_error_m/mean"] = float(np.mean(c["final_m"]))
+        out[f"{key}/max_dev_m/mean"] = float(np.mean(c["dev_m"]))
+    return out
+
+
+#: the columns of the latent-size table
+LATENT_HEADERS = (
+    "latent size d'",
+    "goal",
+    "task final error (m), mean ± SD",
+    "seeds within 0.01 m",
+    "task max deviation (m), mean ± SD",
+    "seeds within half the joint-space DMP's",
+    "seeds with no step outside the limits",
+    "seeds meeting every target",
+    "decoder reach (m), range",
+)
+
+
+def _latent_table(counts: Mapping[tuple[int, str], Mapping[str, Any]]) -> str:
+    """A row per latent size and goal: the task mode over the seeds."""
+
+    def mean_sd(v: list[float], digits: int) -> str:
+        sd = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+        return f"{C.fmt(float(np.mean(v)), digits)} ± {C.fmt(sd, digits)}"
+
+    rows = []
+    for (latent, g), c in counts.items():
+        n, reach = c["n"], c["reach_m"]
+        rows.append(
+            [
+                f"{latent}" + (" (paper)" if latent == PAPER_LATENT else ""),
+                g,
+                mean_sd(c["final_m"], 4),
+                f"{c['final']} of {n}",
+                mean_sd(c["dev_m"], 3),
+                f"{c['deviation']} of {n}",
+                f"{c['limits']} of {n}",
+                f"{c['all']} of {n}",
+                f"{C.fmt(min(reach), 3)}-{C.fmt(max(reach), 3)}" if len(reach) == n else "-",
+            ]
+        )
+    return C.markdown_table(list(LATENT_HEADERS), rows)
+
+
+def _latent_text(counts: Mapping[tuple[int, str], Mapping[str, Any]], goals: list[str]) -> str:
+    """The measured paragraph's sentences on the latent size.
+
+    Per goal: what a larger latent reaches against the paper's, and at what cost to the line.
+    """
+    sizes = sorted({latent for latent, _ in counts})
+    larger = [z for z in sizes if z != PAPER_LATENT]
+    if not larger or PAPER_LATENT not in sizes:
+        return ""
+    parts = []
+    for g in goals:
+        paper = counts[(PAPER_LATENT, g)]
+        n = paper["n"]
+
+        def said(latent: int, g: str = g, n: int = n) -> str:
+            c = counts[(latent, g)]
+            return (
+                f"d' = {latent} ends within {TARGET_FINAL_M} m in {c['final']} of {n} seeds "
+                f"(range {C.fmt(min(c['final_m']), 3)}-{C.fmt(max(c['final_m']), 3)} m), keeps "
+                f"its max deviation within the target in {c['deviation']} (range "
+                f"{C.fmt(min(c['dev_m']), 3)}-{C.fmt(max(c['dev_m']), 3)} m) and meets every "
+                f"target in {c['all']}"
+            )
+
+        text = f"{g}: " + "; ".join(said(z) for z in sizes)
+        best = max(sizes, key=lambda z: (counts[(z, g)]["all"], -z))
+        if counts[(best, g)]["all"] == 0:
+            text += ": no latent size tried meets every target in any seed"
+        elif best != PAPER_LATENT and counts[(best, g)]["all"] > paper["all"]:
+            text += f": d' = {best} meets every target in more seeds than the paper's size"
+        reach = [z for z in larger if counts[(z, g)]["final"] > paper["final"]]
+        bent = [z for z in reach if counts[(z, g)]["deviation"] < paper["deviation"]]
+        if bent:
+            verb = ("reaches", "keeps") if len(bent) == 1 else ("reach", "keep")
+            text += (
+                f"; d' = {', '.join(map(str, bent))} {verb[0]} the goal in more seeds than "
+                f"d' = {PAPER_LATENT} but {verb[1]} within the deviation target in fewer: what "
+                f"the {PAPER_LATENT}D decoder cannot reach, a larger one reaches at the cost of "
+                "the straight path"
+            )
+        parts.append(text)
+    return (
+        f" The latent size (an ablation; the paper's is d' = {PAPER_LATENT}), VAE-DMP task over "
+        f"the same seeds (the latent-size table): " + "; ".join(parts) + "."
+    )
+
+
 def _promp_text(metrics: Mapping[str, float], goals: list[str]) -> str:
     """The ProMP baseline's sentence of the measured paragraph (its numbers per goal)."""
     parts = []
@@ -695,6 +873,14 @@ def run(frame: C.Frame) -> C.ExperimentResult:
     }
     stats = _seed_metrics(per_seed, goals)
     metrics.update(stats)
+    per_latent = {PAPER_LATENT: per_seed}
+    for latent, runs in s.latents.items():
+        per_latent[latent] = {
+            seed: _vae_metrics(tr, s.p0, tests, modes=(TASK,)) for seed, tr in runs.items()
+        }
+    joint_dev = {g: metrics[f"{metric_key(g, JOINT)}/max_dev_m"] for g in goals}
+    counts = _latent_counts(per_latent, goals, joint_dev)
+    metrics.update(_latent_metrics(counts))
     tables = {
         "New goals p6, p7 (forcing term f^1), every goal mode": C.markdown_table(
             list(HEADERS), rows
@@ -705,14 +891,27 @@ def run(frame: C.Frame) -> C.ExperimentResult:
         tables["VAE-DMP over seeds: every goal mode and the decoder's reach"] = _seed_table(
             per_seed, convergence, goals, stats
         )
+    if len(per_latent) > 1:
+        tables[
+            f"The latent size: d' = {PAPER_LATENT} (the paper's) against larger latents, "
+            "VAE-DMP task over seeds"
+        ] = _latent_table(counts)
     return frame.finish(
         tables=tables,
         figures=figures,
         metrics=metrics,
         measured=_measured(metrics, goals, frame.mode)
         + _seeds_text(per_seed, goals)
+        + _latent_text(counts, goals)
         + _promp_text(metrics, goals),
-        runs={seed_role(seed): tr.run_id for seed, tr in s.seeds.items()},
+        runs={
+            **{seed_role(seed): tr.run_id for seed, tr in s.seeds.items()},
+            **{
+                seed_role(seed, latent): tr.run_id
+                for latent, runs in s.latents.items()
+                for seed, tr in runs.items()
+            },
+        },
         recordings=recordings,
         notes=[
             "Data: KR5 straight tool lines by seeded IK (vaedmp.data.kuka), 76 steps.",
@@ -730,14 +929,18 @@ def run(frame: C.Frame) -> C.ExperimentResult:
             "Deviation: distance of each tool position to the segment p0 -> new goal.",
             "ProMP (Paraschos et al. 2013): one ProMP of all five lines (their labels name "
             "single lines), conditioned on x^1's start and the IK goal as via-points.",
-            f"Decoder reach: the tool of decode(z) within the joint limits over a {REACH_GRID} x "
-            f"{REACH_GRID} latent grid ({REACH_MARGIN:g} times the encoded demonstrations' box "
-            "beyond it on each side), closest to each goal: a bound on what any latent goal "
-            "search can reach with this decoder.",
+            "Decoder reach: the tool of decode(z) within the joint limits over a latent grid "
+            f"({REACH_GRID[2]} points per axis in 2D, {REACH_GRID[3]} in 3D; {REACH_MARGIN:g} "
+            "times the encoded demonstrations' box beyond it on each side), closest to each "
+            "goal: a bound on what any latent goal search can reach with this decoder.",
             f"Seeds: the VAE-DMP is trained with seeds {', '.join(map(str, SEEDS[frame.mode]))} "
             "(as one batched ensemble where they differ only in the seed); seed 0 (role "
             "vae_dmp_kuka) gives the first table, the figures and the recordings, and is the "
             "run the obstacle experiment shares; every seed is sent to every goal in every "
             "goal mode for the table over seeds.",
+            "Latent size (an ablation, not the paper's): the same VAE-DMP with d' = "
+            + ", ".join(map(str, LATENT_SIZES[frame.mode]))
+            + " (roles vae_dmp_kuka_d<size>[_s<seed>]) over the same seeds, sent to every goal "
+            "by the task mode; the targets are those above.",
         ],
     )

@@ -579,18 +579,25 @@ KUKA_DESIGN = {"latent_dim": 2, "goal_scaling": "delta"}
 
 
 def kuka_config(
-    name: str, mode: str, *, config: Any = None, tracking_uri: str | None = None, seed: int = 0
+    name: str,
+    mode: str,
+    *,
+    config: Any = None,
+    tracking_uri: str | None = None,
+    seed: int = 0,
+    design: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The KR5 VAE-DMP's run config for experiment ``name`` (seed 0: role ``vae_dmp_kuka``).
 
     The mode's :data:`KUKA_SIZES` (replaced as a whole by a ``-c`` config), the design
-    :data:`KUKA_DESIGN`, the KUKA source with every demonstration in training.
+    :data:`KUKA_DESIGN` (``design`` replaces some of its keys: an ablation), the KUKA source
+    with every demonstration in training.
     """
     own = {} if config is not None else KUKA_SIZES[mode]  # -c replaces the robot's sizes
     return run_config(
         name,
         mode,
-        model={**own.get("model", {}), **KUKA_DESIGN},
+        model={**own.get("model", {}), **KUKA_DESIGN, **(design or {})},
         data={"source": "kuka", "val_fraction": 0.0, "options": {}, **own.get("data", {})},
         trainer=own.get("trainer"),
         seed=seed,

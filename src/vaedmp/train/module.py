@@ -188,8 +188,13 @@ class MovementModule(pl.LightningModule):
         random.setstate(ast.literal_eval(rng["python"]))
 
     def configure_optimizers(self):
-        """AdamW over the trainable parameters (None for a closed-form model)."""
+        """AdamW over the trainable parameters (None for a closed-form model).
+
+        Torch's fused kernel where it has one (:func:`~vaedmp.train.stacked_optim.adamw`).
+        """
+        from vaedmp.train.stacked_optim import adamw
+
         params = [p for p in self.model.parameters() if p.requires_grad]
         if not self.model.trainable or not params:
             return None
-        return torch.optim.AdamW(params, lr=self.lr, weight_decay=self.weight_decay)
+        return adamw(params, lr=self.lr, weight_decay=self.weight_decay)

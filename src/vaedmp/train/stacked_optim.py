@@ -1,24 +1,49 @@
-"""The optimiser step of a batched ensemble: parameters with a leading K axis (K members).
+"""The optimiser steps of one model (:func:`adamw`) and of a batched ensemble.
 
-:class:`StackedAdamW` is torch's AdamW per member slice (its own learning rate and weight
-decay), :func:`clip_member_grads` Lightning's gradient-norm clipping per member; both are
-elementwise over members, so member k follows what training it alone would do.
+A batched ensemble's parameters have a leading K axis (K members).
+
+:func:`adamw` is torch's AdamW with its fused kernel (one kernel over every parameter) where
+torch has one for the parameters' device, instead of torch's default loop over the parameters
+(what that saves a step: ``benchmarks/bench_training.py``, its row with torch's default AdamW).
+The arithmetic is the same AdamW; only the rounding of the fused kernel differs.
+
+:class:`StackedAdamW` is that AdamW per member slice (its own learning rate and weight decay),
+:func:`clip_member_grads` Lightning's gradient-norm clipping per member; both are elementwise
+over members, so member k follows what training it alone would do.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor
+from torch.optim.adamw import adamw as adamw_update
+
+#: the devices whose parameters torch's fused AdamW kernel takes
+FUSED_DEVICES = ("cpu", "cuda")
+
+
+def fusable(params: Sequence[Tensor]) -> bool:
+    """Whether torch's fused AdamW kernel takes ``params`` (floating point, a fused device)."""
+    return bool(params) and all(
+        p.is_floating_point() and p.device.type in FUSED_DEVICES for p in params
+    )
+
+
+def adamw(params, lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """Torch's AdamW over ``params``, fused where :func:`fusable` (else torch's default)."""
+    params = list(params)
+    return torch.optim.AdamW(
+        params, lr=lr, weight_decay=weight_decay, fused=True if fusable(params) else None
+    )
 
 
 class StackedAdamW:
     """AdamW (Loshchilov and Hutter; torch's defaults) on parameters with a leading K axis.
 
-    Elementwise, so member k's slice follows exactly torch.optim.AdamW on member k alone,
-    with member k's learning rate and weight decay.
+    Elementwise, so member k's slice follows :func:`adamw` on member k alone, with member k's
+    learning rate and weight decay.
 
     Args:
         params: the stacked parameters, each (K, ...).
@@ -48,24 +73,58 @@ class StackedAdamW:
 
         A parameter whose ``.grad`` is None (no loss term reached it, e.g. the latent DMP's
         networks at l_sub = 1) is left alone -- no decay, no step -- as torch's AdamW does; the
-        bias corrections count each parameter's own steps.
+        bias corrections count each parameter's own steps. Members that share their learning
+        rate and weight decay step in one call of torch's AdamW update (fused where
+        :func:`fusable`, as :func:`adamw` of a member alone), on their slices when not all do.
         """
-        b1, b2 = self.betas
-        for i, (p, m, v) in enumerate(zip(self.params, self.exp_avg, self.exp_avg_sq)):
-            g = p.grad
-            if g is None:
-                continue
+        live = [i for i, p in enumerate(self.params) if p.grad is not None]
+        if not live:
+            return
+        for i in live:
             self.param_steps[i] += 1
-            n = self.param_steps[i]
-            bc1, bc2_sqrt = 1 - b1**n, math.sqrt(1 - b2**n)
-            shape = (-1,) + (1,) * (p.dim() - 1)
-            decay = (1 - self.lr * self.weight_decay).to(p.dtype).view(shape)
-            step_size = (self.lr / bc1).to(p.dtype).view(shape)
-            p.mul_(decay)
-            m.lerp_(g, 1 - b1)
-            v.mul_(b2).addcmul_(g, g, value=1 - b2)
-            denom = (v.sqrt() / bc2_sqrt).add_(self.eps)
-            p.sub_(m / denom * step_size)
+        fused = fusable([self.params[i] for i in live])
+        for rows, lr, wd in self._groups():
+
+            def part(tensors: list[Tensor], rows=rows) -> list[Tensor]:
+                return tensors if rows is None else [t[k] for t in tensors for k in rows]
+
+            copies = 1 if rows is None else len(rows)
+            steps = [  # the update adds the step itself: it gets the count before this one
+                torch.tensor(float(self.param_steps[i] - 1), device=self.params[i].device)
+                for i in live
+                for _ in range(copies)
+            ]
+            adamw_update(
+                part([self.params[i] for i in live]),
+                part([self.params[i].grad for i in live]),
+                part([self.exp_avg[i] for i in live]),
+                part([self.exp_avg_sq[i] for i in live]),
+                [],
+                steps,
+                foreach=False,
+                fused=fused,
+                amsgrad=False,
+                beta1=self.betas[0],
+                beta2=self.betas[1],
+                lr=lr,
+                weight_decay=wd,
+                eps=self.eps,
+                maximize=False,
+            )
+
+    def _groups(self) -> list[tuple[list[int] | None, float, float]]:
+        """(rows, learning rate, weight decay) of each group of members that share both.
+
+        rows None: every member shares them.
+        """
+        pairs = list(zip(self.lr.tolist(), self.weight_decay.tolist()))
+        groups: dict[tuple[float, float], list[int]] = {}
+        for k, pair in enumerate(pairs):
+            groups.setdefault(pair, []).append(k)
+        if len(groups) == 1:
+            ((lr, wd),) = groups
+            return [(None, lr, wd)]
+        return [(rows, lr, wd) for (lr, wd), rows in groups.items()]
 
     @torch.no_grad()
     def keep(self, rows: Sequence[int], params: Sequence[Tensor]) -> None:

@@ -490,8 +490,9 @@ def test_the_latent_size_ablation_counts_the_seeds_meeting_each_target():
     assert (counts[(3, "p7")]["final"], counts[(3, "p7")]["deviation"]) == (2, 1)
     assert (counts[(3, "p7")]["limits"], counts[(3, "p7")]["all"]) == (1, 0)
     text = _latent_text(counts, ["p7"])
-    assert "d' = 2 ends within 0.01 m in 0 of 2 seeds" in text
-    assert "d' = 3 ends within 0.01 m in 2 of 2 seeds" in text
+    assert "d' = 2 ends within 0.01 m in 0 of 2 seeds (range 0.030-0.060 m; its decoder " in text
+    assert "comes within 0.01 m in 0), keeps its max deviation within the target in 2" in text
+    assert "d' = 3 ends within 0.01 m in 2 of 2 seeds (range 0.004-0.008 m), keeps" in text
     assert "no latent size tried meets every target in any seed" in text
     assert (
         "d' = 3 reaches the goal in more seeds than d' = 2 but keeps within the deviation "

@@ -776,10 +776,15 @@ def _latent_text(counts: Mapping[tuple[int, str], Mapping[str, Any]], goals: lis
 
         def said(latent: int, g: str = g, n: int = n) -> str:
             c = counts[(latent, g)]
-            return (
+            text = (
                 f"d' = {latent} ends within {TARGET_FINAL_M} m in {c['final']} of {n} seeds "
-                f"(range {C.fmt(min(c['final_m']), 3)}-{C.fmt(max(c['final_m']), 3)} m), keeps "
-                f"its max deviation within the target in {c['deviation']} (range "
+                f"(range {C.fmt(min(c['final_m']), 3)}-{C.fmt(max(c['final_m']), 3)} m"
+            )
+            if len(c["reach_m"]) == n:  # the decoder's reach: the bound on any latent search
+                within = sum(r <= TARGET_FINAL_M for r in c["reach_m"])
+                text += f"; its decoder comes within {TARGET_FINAL_M} m in {within}"
+            return text + (
+                f"), keeps its max deviation within the target in {c['deviation']} (range "
                 f"{C.fmt(min(c['dev_m']), 3)}-{C.fmt(max(c['dev_m']), 3)} m) and meets every "
                 f"target in {c['all']}"
             )

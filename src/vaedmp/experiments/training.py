@@ -425,11 +425,10 @@ def ensembles_enabled() -> bool:
     """Whether :func:`train_all` trains runs that differ only in their seed as one ensemble.
 
     On unless ``VAEDMP_ENSEMBLES=0``. On 2 CPU cores, 3 seeds of humanoid_5d as one batched
-    model took 3.01x the time of one seed with one thread against 3.16x one after another, and
-    2.44x with two threads (``benchmarks/bench_ensemble.py``); the learning experiment, whose
-    two worker processes already keep both cores busy, ran 0.96x as fast as without ensembles
-    (``benchmarks/bench_learning.py``; 1.16x while ``train()`` still wrote a checkpoint every
-    epoch). The committed reports were made with ensembles on.
+    model took 2.91x the time of one seed with one thread, as one after another, and 2.30x
+    with two threads (``benchmarks/bench_ensemble.py``); the learning experiment, whose two
+    worker processes already keep both cores busy, ran 1.09x as fast as without ensembles
+    (``benchmarks/bench_learning.py``). The committed reports were made with ensembles on.
     """
     env = os.environ.get("VAEDMP_ENSEMBLES", "1")
     if env not in ("0", "1"):

@@ -207,7 +207,7 @@ def job_configs(
             config=config,
             tracking_uri=tracking_uri,
             seed=seed,
-            design=None if latent == PAPER_LATENT else {"latent_dim": latent},
+            design={"latent_dim": latent},
         )
         for latent in (PAPER_LATENT, *LATENT_SIZES[mode])
         for seed in SEEDS[mode]

@@ -60,6 +60,7 @@ class StackedAdamW:
         eps: float = 1e-8,
     ):
         self.params = list(params)
+        self.fused = fusable(self.params)  # the devices stay when members leave (keep)
         self.lr, self.weight_decay = lr.double(), weight_decay.double()
         self.betas, self.eps = betas, eps
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
@@ -82,7 +83,6 @@ class StackedAdamW:
             return
         for i in live:
             self.param_steps[i] += 1
-        fused = fusable([self.params[i] for i in live])
         for rows, lr, wd in self._groups():
 
             def part(tensors: list[Tensor], rows=rows) -> list[Tensor]:
@@ -102,7 +102,7 @@ class StackedAdamW:
                 [],
                 steps,
                 foreach=False,
-                fused=fused,
+                fused=self.fused,
                 amsgrad=False,
                 beta1=self.betas[0],
                 beta2=self.betas[1],

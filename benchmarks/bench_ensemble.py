@@ -11,6 +11,12 @@ number of epochs (no plateau stop, no MLflow), seeds 0 .. K-1:
    the ensemble's steps and work, without vmap), which tells how far below K x one seed a
    batched ensemble can go on this machine at all.
 
+Then why the floor lies where it does (``--no-diagnosis`` skips it): one model's training step
+(loss, backward, fused AdamW) on one thread at batch B and K x B, timed and profiled. It prints
+the share of the step spent in matrix products, the rate they run at (torch's profiler counts
+their floating-point operations) and, beside it, the rate of one large 2048^3 product in the same
+process: products near that rate are arithmetic, which batching cannot make cheaper.
+
 Target: K = 3 seeds in <= 1.4x the wall time of one seed.
 
     .venv/bin/python benchmarks/bench_ensemble.py [--epochs 4] [--members 3] [--repeat 3]
@@ -44,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         "--repeat", type=int, default=3, help="rounds of every row, alternated; medians shown"
     )
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--no-diagnosis", action="store_true", help="skip the step profile")
     args = ap.parse_args(argv)
 
     from vaedmp.train.api import train
@@ -100,9 +107,77 @@ def main(argv: list[str] | None = None) -> int:
     print_table(rows, title)
     ratio = best / one
     verdict(f"ensemble_{args.members}_seeds", f"{ratio:.2f}x one seed", "<= 1.4x", ratio <= 1.4)
+    if not args.no_diagnosis:
+        diagnosis = _diagnose(args.config, configs[0].data.batch_size, k)
+        print_table(diagnosis, f"why: one model's step, 1 thread, batch B and {k} B")
+        rows += diagnosis
     if not args.no_write:
         write_results("ensemble", rows)
     return 0
+
+
+PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm")
+
+
+def _diagnose(config: str, batch: int, k: int, steps: int = 20, rounds: int = 5) -> list[dict]:
+    """One model's training step at batch B and K B: time, matrix products' share and rate."""
+    import torch
+    from torch.profiler import profile
+
+    from vaedmp.train.api import build_datamodule, build_model_for, seed_all
+    from vaedmp.train.config import load_config
+    from vaedmp.train.stacked_optim import adamw
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        a = torch.randn(2048, 2048)
+        a @ a
+        peak = 2 * 2048**3 / time_it(lambda: a @ a, repeats=3, warmup=1) / 1e9
+        steps_of = {}
+        for size in (batch, k * batch):
+            cfg = load_config(config, [f"data.batch_size={size}", "tracking.enabled=false"])
+            seed_all(cfg)
+            torch.set_num_threads(1)
+            dm = build_datamodule(cfg)
+            model = build_model_for(cfg, dm).train()
+            opt = adamw(model.parameters(), lr=1e-4, weight_decay=0.0)
+            fixed = next(iter(dm.train_dataloader()))
+
+            def step(model=model, opt=opt, fixed=fixed) -> None:
+                loss, _ = model.loss(fixed, 1.0)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+
+            steps_of[size] = step
+        times = {size: [] for size in steps_of}
+        for _ in range(rounds):  # alternated, so that drift hits both sizes alike
+            for size, step in steps_of.items():
+                times[size].append(time_it(step, repeats=steps, warmup=3) * 1e3)
+        rows = []
+        for size, step in steps_of.items():
+            with profile(with_flops=True) as prof:
+                for _ in range(steps):
+                    step()
+            events = prof.key_averages()
+            total = sum(e.self_cpu_time_total for e in events)
+            mm = [e for e in events if e.key in PRODUCTS]
+            mm_us = sum(e.self_cpu_time_total for e in mm)
+            flops = sum(e.flops for e in mm)
+            rows.append(
+                {
+                    "batch": size,
+                    "ms/step (median)": statistics.median(times[size]),
+                    "x batch B": statistics.median(times[size]) / statistics.median(times[batch]),
+                    "products' share of the step": f"{100 * mm_us / total:.0f} %",
+                    "products GFLOP/s": flops / (mm_us * 1e-6) / 1e9 if mm_us else 0.0,
+                    "2048^3 product GFLOP/s": peak,
+                }
+            )
+        return rows
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _floor_config(args, over: list[str]):

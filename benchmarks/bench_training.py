@@ -8,7 +8,11 @@
    (annealing, NaN guard, its checkpoints at ``trainer.checkpoint_every_s``; no MLflow);
 4. diagnoses, no target: the same Trainer without checkpoints, and writing one at the end of
    every epoch (``trainer.checkpoint_every_s = 0``, what train() did before the default of 10 s);
-   the plain loop with torch's default AdamW instead of the fused one train() uses.
+   the plain loop with torch's default AdamW instead of the fused one train() uses; and the
+   Lightning row split in two: its loop from the first batch's start to the last batch's end
+   (ms a step) and the fit's fixed start and end around it (setup, the last checkpoint,
+   teardown; ms once a fit), which a fit of these 10 epochs counts against 240 steps. The
+   callback that notes those two moments runs in the Lightning row (two hook calls a step).
 
 The optimiser of 1 to 3 is torch's AdamW with its fused kernel where torch has one (the CPU,
 CUDA), as ``train()`` uses it, so that the reference ratio compares the models' steps.
@@ -22,7 +26,7 @@ round (the host's other load) does not move; the ratio of the medians is printed
 Targets: project plain loop <= 1.2x the reference; Lightning <= 1.1x the project's plain loop.
 With CUDA present, the same three are timed on the GPU too.
 
-    .venv/bin/python benchmarks/bench_training.py [--epochs 10] [--rounds 3] [--config ...]
+    .venv/bin/python benchmarks/bench_training.py [--epochs 10] [--rounds 5] [--config ...]
 """
 
 from __future__ import annotations
@@ -49,13 +53,15 @@ NO_CHECKPOINT = "Lightning, no checkpoints"
 EVERY_EPOCH = "Lightning, a checkpoint every epoch"
 #: the diagnostic row of the optimiser: the plain loop with torch's default (unfused) AdamW
 DEFAULT_ADAMW = "plain loop, torch's default AdamW"
+#: the diagnostic split of the Lightning row: its loop alone (first batch to last), per step
+LOOP_ONLY = "Lightning (train()), its loop alone"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "humanoid_5d.yaml"))
     ap.add_argument("--epochs", type=int, default=10)
-    ap.add_argument("--rounds", type=int, default=3, help="rounds of the four loops, alternated")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of the loops, alternated")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--device", default="auto", help="cpu, cuda, or auto (both if CUDA is there)")
@@ -99,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             "Lightning / plain loop": ("Lightning (train())", "project plain loop"),
             "no checkpoints / plain loop": (NO_CHECKPOINT, "project plain loop"),
             "every epoch / plain loop": (EVERY_EPOCH, "project plain loop"),
+            "Lightning's loop alone / plain loop": (LOOP_ONLY, "project plain loop"),
             "default AdamW / plain loop": (DEFAULT_ADAMW, "project plain loop"),
         }.items():
             per_round = _ratios(paired[device], num, den)
@@ -139,11 +146,19 @@ def _measure(
 ) -> tuple[list[dict], dict[str, list[float]]]:
     """ms/step of the loops on ``device`` in ``rounds`` alternated rounds: the table rows (the
     medians) and every round's figure of each loop."""
+    split: dict[str, list[float]] = {"loop": [], "fixed": []}  # the Lightning row's, per round
+
+    def lightning_split() -> float:
+        per_epoch, loop_s, fixed_s = _lightning(cfg, dm, epochs, device, split=True)
+        split["loop"].append(loop_s / (epochs * steps))
+        split["fixed"].append(fixed_s)
+        return per_epoch / steps
+
     loops = {
         "reference (plain torch)": lambda: _reference(cfg, dm, batches, steps, device),
         "project plain loop": lambda: _plain(cfg, dm, batches, steps, device),
         DEFAULT_ADAMW: lambda: _plain(cfg, dm, batches, steps, device, fused=False),
-        "Lightning (train())": lambda: _lightning(cfg, dm, epochs, device) / steps,
+        "Lightning (train())": lightning_split,
         NO_CHECKPOINT: lambda: _lightning(cfg, dm, epochs, device, checkpoint=False) / steps,
         EVERY_EPOCH: lambda: _lightning(cfg, dm, epochs, device, every_s=0.0) / steps,
     }
@@ -151,6 +166,7 @@ def _measure(
     for _ in range(rounds):
         for name, loop in loops.items():
             times[name].append(1e3 * loop())
+    times[LOOP_ONLY] = [1e3 * t for t in split["loop"]]
     rows = [
         {
             "device": device,
@@ -160,6 +176,14 @@ def _measure(
         }
         for name, ts in times.items()
     ]
+    rows.append(
+        {
+            "device": device,
+            "loop": "Lightning (train()), the fit's start and end (ms once a fit)",
+            "ms/step": 1e3 * statistics.median(split["fixed"]),
+            "rounds": " / ".join(f"{1e3 * t:.3g}" for t in split["fixed"]),
+        }
+    )
     return rows, times
 
 
@@ -233,13 +257,20 @@ def _plain(cfg, dm, batches, steps: int, device: str, fused: bool = True) -> flo
 
 
 def _lightning(
-    cfg, dm, epochs: int, device: str, checkpoint: bool = True, every_s: float | None = None
-) -> float:
+    cfg,
+    dm,
+    epochs: int,
+    device: str,
+    checkpoint: bool = True,
+    every_s: float | None = None,
+    split: bool = False,
+):
     """Seconds per epoch of the project's model under train()'s Lightning Trainer.
 
     ``checkpoint=False`` leaves out train()'s checkpoints (a diagnosis: what they cost of
     Lightning's overhead; train() always writes them); ``every_s`` replaces the config's
-    ``trainer.checkpoint_every_s``.
+    ``trainer.checkpoint_every_s``. ``split=True`` returns (seconds per epoch, seconds from
+    the first batch's start to the last batch's end, the rest of the fit in seconds).
     """
     import dataclasses
 
@@ -257,6 +288,7 @@ def _lightning(
     model = build_model_for(cfg, dm)
     module = build_module(cfg, model, dm)
     module.demos_val = None
+    marks = _batch_marks(device)
     with tempfile.TemporaryDirectory() as tmp:
         trainer, _ = build_trainer(
             cfg,
@@ -264,12 +296,38 @@ def _lightning(
             checkpoint_dir=Path(tmp) if checkpoint else None,
             progress=False,
             epoch_line=False,
+            callbacks=[marks] if split else (),
         )
         t0 = time.perf_counter()
         with lightning_output(progress=False):
             trainer.fit(module, train_dataloaders=dm.train_dataloader())
         _sync(device)
-        return (time.perf_counter() - t0) / epochs
+        total = time.perf_counter() - t0
+    if not split:
+        return total / epochs
+    loop = marks.last_end - marks.first_start
+    return total / epochs, loop, total - loop
+
+
+def _batch_marks(device: str):
+    """A Lightning callback noting when the first training batch starts and the last one ends
+    (``first_start``, ``last_end``: ``time.perf_counter`` seconds)."""
+    from lightning.pytorch import Callback
+
+    class BatchMarks(Callback):
+        first_start: float | None = None
+        last_end: float | None = None
+
+        def on_train_batch_start(self, *args) -> None:
+            if self.first_start is None:
+                _sync(device)
+                self.first_start = time.perf_counter()
+
+        def on_train_batch_end(self, *args) -> None:
+            _sync(device)
+            self.last_end = time.perf_counter()
+
+    return BatchMarks()
 
 
 if __name__ == "__main__":

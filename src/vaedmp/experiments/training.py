@@ -425,10 +425,11 @@ def ensembles_enabled() -> bool:
     """Whether :func:`train_all` trains runs that differ only in their seed as one ensemble.
 
     On unless ``VAEDMP_ENSEMBLES=0``. On 2 CPU cores, 3 seeds of humanoid_5d as one batched
-    model took 2.91x the time of one seed with one thread, as one after another, and 2.30x
-    with two threads (``benchmarks/bench_ensemble.py``); the learning experiment, whose two
-    worker processes already keep both cores busy, ran 1.09x as fast as without ensembles
-    (``benchmarks/bench_learning.py``). The committed reports were made with ensembles on.
+    model took about as long as one after another with one thread (2.71x one seed against
+    2.82x) and 2.28x one seed with two threads (``benchmarks/bench_ensemble.py``); the learning
+    experiment, whose two worker processes already keep both cores busy, ran 1.04-1.09x as fast
+    as without ensembles (``benchmarks/bench_learning.py``; benchmarks/README.md has the runs).
+    The committed reports were made with ensembles on.
     """
     env = os.environ.get("VAEDMP_ENSEMBLES", "1")
     if env not in ("0", "1"):

@@ -12,10 +12,12 @@ number of epochs (no plateau stop, no MLflow), seeds 0 .. K-1:
    batched ensemble can go on this machine at all.
 
 Then why the floor lies where it does (``--no-diagnosis`` skips it): one model's training step
-(loss, backward, fused AdamW) on one thread at batch B and K x B, timed and profiled. It prints
-the share of the step spent in matrix products, the rate they run at (torch's profiler counts
-their floating-point operations) and, beside it, the rate of one large 2048^3 product in the same
-process: products near that rate are arithmetic, which batching cannot make cheaper.
+(loss, backward, fused AdamW) on one thread at batch B and K x B, timed and profiled. The part of
+a step that grows with the batch is arithmetic, which batching members together does not make
+cheaper; only the part that does not grow (per-operation overhead) is shared. It prints the two
+step times, the share of the step spent in matrix products, the rate they run at (torch's
+profiler counts their floating-point operations) and, beside it, the rate of one large 2048^3
+product in the same process: how well those products use the core.
 
 Target: K = 3 seeds in <= 1.4x the wall time of one seed.
 

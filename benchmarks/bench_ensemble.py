@@ -134,7 +134,6 @@ def _diagnose(config: str, batch: int, k: int, steps: int = 20, rounds: int = 5)
     torch.set_num_threads(1)
     try:
         a = torch.randn(2048, 2048)
-        a @ a
         peak = 2 * 2048**3 / time_it(lambda: a @ a, repeats=3, warmup=1) / 1e9
         steps_of = {}
         for size in (batch, k * batch):

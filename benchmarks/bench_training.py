@@ -288,7 +288,7 @@ def _lightning(
     model = build_model_for(cfg, dm)
     module = build_module(cfg, model, dm)
     module.demos_val = None
-    marks = _batch_marks(device)
+    marks = _batch_marks(device) if split else None
     with tempfile.TemporaryDirectory() as tmp:
         trainer, _ = build_trainer(
             cfg,
@@ -296,14 +296,14 @@ def _lightning(
             checkpoint_dir=Path(tmp) if checkpoint else None,
             progress=False,
             epoch_line=False,
-            callbacks=[marks] if split else (),
+            callbacks=[marks] if marks is not None else (),
         )
         t0 = time.perf_counter()
         with lightning_output(progress=False):
             trainer.fit(module, train_dataloaders=dm.train_dataloader())
         _sync(device)
         total = time.perf_counter() - t0
-    if not split:
+    if marks is None:
         return total / epochs
     loop = marks.last_end - marks.first_start
     return total / epochs, loop, total - loop

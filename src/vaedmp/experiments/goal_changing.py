@@ -48,7 +48,7 @@ ROLES = ("vae_dmp_kuka", "vae_dmp_kuka_s<seed>", "vae_dmp_kuka_d<size>[_s<seed>]
 SEEDS = {"reduced": (0, 1), "full": (0, 1, 2, 3, 4)}
 #: the paper's latent size of the KR5 VAE-DMP, and the larger ones of the ablation (each trained
 #: over :data:`SEEDS`)
-PAPER_LATENT = 2
+PAPER_LATENT = int(T.KUKA_DESIGN["latent_dim"])
 LATENT_SIZES = {"reduced": (3,), "full": (3, 4)}
 
 
@@ -910,12 +910,9 @@ def run(frame: C.Frame) -> C.ExperimentResult:
         + _latent_text(counts, goals)
         + _promp_text(metrics, goals),
         runs={
-            **{seed_role(seed): tr.run_id for seed, tr in s.seeds.items()},
-            **{
-                seed_role(seed, latent): tr.run_id
-                for latent, runs in s.latents.items()
-                for seed, tr in runs.items()
-            },
+            seed_role(seed, latent): tr.run_id
+            for latent, runs in {PAPER_LATENT: s.seeds, **s.latents}.items()
+            for seed, tr in runs.items()
         },
         recordings=recordings,
         notes=[

@@ -14,6 +14,7 @@ over members, so member k follows what training it alone would do.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
@@ -84,10 +85,7 @@ class StackedAdamW:
         for i in live:
             self.param_steps[i] += 1
         for rows, lr, wd in self._groups():
-
-            def part(tensors: list[Tensor], rows=rows) -> list[Tensor]:
-                return tensors if rows is None else [t[k] for t in tensors for k in rows]
-
+            part = functools.partial(_slices, rows=rows)
             copies = 1 if rows is None else len(rows)
             steps = [  # the update adds the step itself: it gets the count before this one
                 torch.tensor(float(self.param_steps[i] - 1), device=self.params[i].device)
@@ -145,6 +143,11 @@ class StackedAdamW:
         """Drop the gradients (set to None, as torch's optimisers do by default)."""
         for p in self.params:
             p.grad = None
+
+
+def _slices(tensors: list[Tensor], rows: list[int] | None) -> list[Tensor]:
+    """``tensors`` (each (K, ...)) whole when ``rows`` is None, else each one's member slices."""
+    return tensors if rows is None else [t[k] for t in tensors for k in rows]
 
 
 def clip_member_grads(params: Sequence[Tensor], max_norm: Tensor) -> Tensor:
